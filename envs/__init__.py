@@ -1,0 +1,1 @@
+"""MuJoCo MJX manipulation scenes, tasks, scripted experts, renderer and demo collection."""
