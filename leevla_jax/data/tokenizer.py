@@ -1,0 +1,34 @@
+"""Byte-level instruction tokenizer Ψ for the from-scratch scales (SPEC §3).
+
+Token ids: 0 is padding, a UTF-8 byte b maps to b + 1, so the vocabulary has 257 entries.
+Instructions longer than `max_len` bytes are rejected (never silently truncated): pick
+`max_len` from the longest instruction of the suites you train on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PAD_ID = 0
+VOCAB_SIZE = 257
+
+
+def encode(text: str, max_len: int) -> tuple[np.ndarray, np.ndarray]:
+    """Encode one instruction. Returns (ids int32[max_len], mask bool[max_len])."""
+    if not isinstance(text, str):
+        raise TypeError(f"instruction must be str, got {type(text).__name__}")
+    raw = text.encode("utf-8")
+    if len(raw) > max_len:
+        raise ValueError(
+            f"instruction {text!r} is {len(raw)} bytes, longer than max_len={max_len}")
+    ids = np.zeros(max_len, np.int32)
+    ids[: len(raw)] = np.frombuffer(raw, np.uint8).astype(np.int32) + 1
+    mask = np.zeros(max_len, bool)
+    mask[: len(raw)] = True
+    return ids, mask
+
+
+def decode(ids: np.ndarray) -> str:
+    """Inverse of `encode` (padding dropped)."""
+    ids = np.asarray(ids)
+    return bytes((ids[ids != PAD_ID] - 1).astype(np.uint8).tolist()).decode("utf-8")
