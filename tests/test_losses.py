@@ -485,3 +485,68 @@ def test_bad_input_names_the_argument():
         losses.sdg_factor(x[:, 0], x[:, 1], tau=0.0)
     with pytest.raises(ValueError, match="use_sdg"):
         losses.AuxLossConfig(use_dpp=False, use_sdg=True)
+
+
+# ----------------------------------------------------------------------------- batched entry
+
+B = 2
+
+
+@pytest.fixture(scope="module")
+def batch_inputs():
+    v_t, v_tT = rand(40, B, N, D), rand(41, B, N, D)
+    pred = v_tT + 0.3 * rand(42, B, N, D)
+    x_t, x_tT, lang = rand(43, B, N, 5), rand(44, B, N, 5), rand(45, B, 7, 5)
+    lang_mask = np.ones((B, 7), bool)
+    lang_mask[1, 4:] = False
+    return pred, v_t, v_tT, x_t, x_tT, lang, lang_mask
+
+
+def np_batch_reference(inputs, structure, cfg):
+    pred, v_t, v_tT, x_t, x_tT, lang, lang_mask = inputs
+    p2p, mc, betas = [], [], []
+    for b in range(B):
+        theta = 1 - np_cosine(v_t[b], v_tT[b])
+        if cfg.use_sdg:
+            omega = np_sdg(np_relevance(x_t[b], lang[b], lang_mask[b]),
+                           np_relevance(x_tT[b], lang[b], lang_mask[b]), cfg.tau, cfg.delta)
+        else:
+            omega = np.ones(N)
+        beta = 1 / (1 + np.exp(-omega * theta)) if cfg.use_dpp else np.zeros(N)
+        alpha = cfg.alpha if cfg.use_alpha else 0.0
+        p2p.append(np_p2p_loss(pred[b], v_tT[b], structure["assign"][b], beta, alpha))
+        mc.append(np_mc_loss(pred[b], v_tT[b], cfg.k, cfg.m, cfg.tau_c))
+        betas.append(beta)
+    return np.mean(p2p), np.mean(mc), np.stack(betas)
+
+
+@pytest.mark.parametrize("switches", [
+    {}, {"use_sdg": False}, {"use_sdg": False, "use_dpp": False}, {"use_alpha": False},
+    {"use_p2p": False, "use_mc": False, "reorder": False}])
+def test_auxiliary_losses_match_reference_and_switches(batch_inputs, switches):
+    cfg = losses.AuxLossConfig(num_clusters=4, k=4, m=2, **switches)
+    structure = {k: np.asarray(v) for k, v in
+                 losses.p2p_structure(batch_inputs[2], jax.random.PRNGKey(0), cfg).items()}
+    for b in range(B):
+        expected = (np_p2p_order(batch_inputs[2][b], structure["assign"][b],
+                                 structure["centroids"][b]) if cfg.reorder else np.arange(N))
+        np.testing.assert_array_equal(structure["perm"][b], expected)
+    out = losses.auxiliary_losses(*batch_inputs, cfg, structure=structure)
+    p2p, mc, beta = np_batch_reference(batch_inputs, structure, cfg)
+    np.testing.assert_allclose(np.asarray(out["beta"]), beta, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(float(out["p2p"]), p2p if cfg.use_p2p else 0.0, rtol=1e-4)
+    np.testing.assert_allclose(float(out["mc"]), mc if cfg.use_mc else 0.0, rtol=1e-4)
+
+
+def test_sffg_dgdp_one_call_equals_two_step(batch_inputs):
+    cfg = losses.AuxLossConfig(num_clusters=4, k=4, m=2)
+    key = jax.random.PRNGKey(7)
+    one = losses.sffg_dgdp(*batch_inputs, key, cfg)
+    structure = losses.p2p_structure(batch_inputs[2], key, cfg)
+    two = losses.auxiliary_losses(*batch_inputs, cfg, structure=structure)
+    for name in ("p2p", "mc", "beta"):
+        np.testing.assert_allclose(np.asarray(one[name]), np.asarray(two[name]), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(one["perm"]), np.asarray(structure["perm"]))
+    grad = jax.grad(lambda p: losses.sffg_dgdp(p, *batch_inputs[1:], key, cfg)["p2p"]
+                    + losses.sffg_dgdp(p, *batch_inputs[1:], key, cfg)["mc"])(batch_inputs[0])
+    assert np.all(np.isfinite(np.asarray(grad))) and np.any(np.asarray(grad) != 0)
