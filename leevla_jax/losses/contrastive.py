@@ -35,11 +35,13 @@ def mutual_neighbors(sim, k: int = 10, m: int = 5):
         return jnp.zeros((n, n), bool)
     sim = jax.lax.stop_gradient(sim)
     k_eff, m_eff = min(k, n - 1), min(m, n - 1)
-    first = _top_neighbors(sim, k_eff)  # [N, k]
+    # One top-max(k, m) pass serves both lists: top-m is a prefix of top-k (same tie order).
+    ranked = _top_neighbors(sim, max(k_eff, m_eff))
+    first = ranked[:, :k_eff]  # [N, k]
     rows = jnp.arange(n)[:, None]
     adjacency = jnp.zeros((n, n), bool).at[rows, first].set(True)
     if m_eff > 0:
-        second = _top_neighbors(sim, m_eff)[first].reshape(n, k_eff * m_eff)  # [N, k·m]
+        second = ranked[:, :m_eff][first].reshape(n, k_eff * m_eff)  # [N, k·m]
         adjacency = adjacency.at[rows, second].set(True)
     adjacency = adjacency & ~jnp.eye(n, dtype=bool)
     return adjacency & adjacency.T
@@ -63,9 +65,8 @@ def mc_loss(pred, target, k: int = 10, m: int = 5, tau_c: float = 0.1, *, logits
     if n <= 1:
         return jnp.zeros((), jnp.float32) + 0.0 * jnp.sum(pred)
     target = jax.lax.stop_gradient(target)
-    positives = mutual_neighbors(cosine_matrix(target, target), k, m)
-    other = target if logits == "pred_target" else pred
-    s = cosine_matrix(pred, other) / tau_c  # [N, N]
+    positives = mutual_neighbors(cosine_matrix(target), k, m)
+    s = (cosine_matrix(pred, target) if logits == "pred_target" else cosine_matrix(pred)) / tau_c
     diagonal = jnp.eye(n, dtype=bool)
     lse = jax.nn.logsumexp(jnp.where(diagonal, -jnp.inf, s), axis=-1)  # [N]
     num_pos = jnp.sum(positives, axis=-1)

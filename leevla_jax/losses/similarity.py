@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 COSINE_EPS = 1e-8
@@ -28,6 +29,35 @@ def cosine(a, b):
     return jnp.sum(normalize(a) * normalize(b), axis=-1)
 
 
-def cosine_matrix(a, b):
-    """Pairwise cosine: a: [N, D], b: [K, D] -> [N, K]; one N×K×D matmul."""
-    return normalize(a) @ normalize(b).T
+@jax.custom_vjp
+def gram(a):
+    """a @ aᵀ for a: [N, D] -> [N, N], with a one-matmul backward: d a = (G + Gᵀ) a.
+
+    Plain autodiff of einsum(a, a) emits two N×N×D matmuls (one per operand); this halves the
+    backward cost of the MC logits, the dominant term of MC's training cost.
+    """
+    return jnp.einsum("nd,md->nm", a, a)
+
+
+def _gram_fwd(a):
+    return gram(a), a
+
+
+def _gram_bwd(a, g):
+    return (jnp.einsum("nm,md->nd", g + g.T, a),)
+
+
+gram.defvjp(_gram_fwd, _gram_bwd)
+
+
+def cosine_matrix(a, b=None):
+    """Pairwise cosine a: [N, D], b: [K, D] (default: b = a) -> [N, K], one N×K×D matmul.
+
+    Computed as (a·bᵀ) / (max(‖a_i‖, 1e-8)·max(‖b_j‖, 1e-8)): scaling the matmul's output
+    instead of normalizing its inputs lets XLA feed the matmul directly.
+    """
+    inv_a = 1.0 / safe_norm(a, COSINE_EPS)
+    if b is None:
+        return gram(a) * inv_a[:, None] * inv_a[None, :]
+    inv_b = 1.0 / safe_norm(b, COSINE_EPS)
+    return jnp.einsum("nd,md->nm", a, b) * inv_a[:, None] * inv_b[None, :]

@@ -43,6 +43,13 @@ def _kmeans_inputs(x, num_clusters, seed):
             "uniforms": np.asarray(losses.kmeans_seeding_uniforms(key, num_clusters))}
 
 
+def _np_cos_matrix(a, b):
+    """Inputs are built with NumPy so they do not move when the code under test changes."""
+    na = np.maximum(np.linalg.norm(a, axis=-1), 1e-8)
+    nb = np.maximum(np.linalg.norm(b, axis=-1), 1e-8)
+    return ((a @ b.T) / na[:, None] / nb[None, :]).astype(np.float32)
+
+
 def build_cases() -> list[Case]:
     """All golden cases, including the SPEC §2 edge cases."""
     n, d, dm, m = 32, 8, 6, 7
@@ -84,14 +91,14 @@ def build_cases() -> list[Case]:
         Case("p2p_loss/zero_pred", "p2p_loss",
              {"pred": np.zeros_like(a), "target": b, "assign": p_assign, "beta": beta}, {"alpha": 1.0}),
     ]
-    sim = np.asarray(losses.cosine_matrix(b, b))
+    sim = _np_cos_matrix(b, b)
     small = _normal(12, 5, d)
     cases += [
         Case("mutual_neighbors/basic", "mutual_neighbors", {"sim": sim}, {"k": 10, "m": 5}),
         Case("mutual_neighbors/all_ties", "mutual_neighbors", {"sim": np.ones((8, 8), np.float32)},
              {"k": 3, "m": 2}),
         Case("mutual_neighbors/n_le_k", "mutual_neighbors",
-             {"sim": np.asarray(losses.cosine_matrix(small, small))}, {"k": 10, "m": 5}),
+             {"sim": _np_cos_matrix(small, small)}, {"k": 10, "m": 5}),
     ]
     pred = b + 0.5 * a
     odd = np.array([[1, 0], [1, 0.01], [0, 1], [-1, -1]], np.float32)
@@ -109,10 +116,10 @@ def build_cases() -> list[Case]:
     ]
     x_t, x_tT, c = _normal(14, n, dm), _normal(15, n, dm), _normal(16, m, dm)
     c_mask = np.array([1, 1, 1, 0, 1, 0, 0], bool)
-    r_t = np.asarray(losses.instruction_relevance(x_t, c, c_mask))
-    r_tT = np.asarray(losses.instruction_relevance(x_tT, c, c_mask))
-    theta = np.asarray(losses.dpp_scores(a, b))
-    omega = np.asarray(losses.sdg_factor(r_t, r_tT))
+    r_t = np.tanh(_normal(19, n))
+    r_tT = np.tanh(_normal(20, n))
+    theta = np.random.default_rng(21).uniform(0, 2, n).astype(np.float32)
+    omega = np.exp(np.random.default_rng(22).uniform(-1, 1, n)).astype(np.float32)
     cases += [
         Case("dpp_scores/basic", "dpp_scores", {"v_t": a, "v_tT": b}, {}),
         Case("dpp_scores/zero_vectors", "dpp_scores", {"v_t": zero_a, "v_tT": b}, {}),
