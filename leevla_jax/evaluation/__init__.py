@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: protocol, jitted and Python-loop rollouts, results, videos, heatmaps."""

@@ -1,0 +1,142 @@
+"""Suite-level evaluation: builds the episode table of the protocol, runs it through the jitted
+rollout in batches of at most 128 episodes (tasks of one scene mixed in a batch), and collects
+per-episode outcomes (SPEC §7)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from leevla_jax.data import tokenizer
+from leevla_jax.evaluation.protocol import EvalProtocol, initial_state_keys
+from leevla_jax.evaluation.rollout import Controller, rollout_batch, rollout_python_loop, stack_trees
+
+
+@dataclasses.dataclass
+class SuiteOutcome:
+    suite: str
+    tasks: list[str]
+    instructions: list[str]
+    success: np.ndarray        # bool[tasks, seeds, episodes]
+    success_step: np.ndarray   # i32[tasks, seeds, episodes], -1 = never
+    diverged: np.ndarray       # bool[tasks, seeds, episodes]
+    final_qpos: np.ndarray     # f32[tasks, seeds, episodes, nq]
+    seconds: float
+    videos: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # task -> u8[R,T,H,W,3]
+
+
+def make_suite_envs(suite: str, image_size: int):
+    """The envs of a suite, without per-step rendering (the evaluator renders at query time)."""
+    import envs
+    if suite not in envs.SUITES:
+        raise ValueError(f"unknown suite {suite!r}; valid suites: {', '.join(sorted(envs.SUITES))}")
+    return [envs.make(task, image_size=image_size, render=False) for task in envs.SUITES[suite]]
+
+
+def _scene_signature(env):
+    m = env.mj_model
+    return (m.nq, m.nv, m.nu, m.nbody, m.ngeom, m.nsite, m.ncam)
+
+
+def token_table(instructions: list[str]):
+    """Encode all instructions with one padded length (a multiple of 16, ≥ 16)."""
+    longest = max(len(s.encode("utf-8")) for s in instructions)
+    max_len = max(16, -(-longest // 16) * 16)
+    pairs = [tokenizer.encode(s, max_len) for s in instructions]
+    return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+
+
+def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
+                   protocol: EvalProtocol, *, image_size: int, videos_per_task: int = 0,
+                   progress: bool = True, envs_list=None) -> SuiteOutcome:
+    """Evaluate every task × seed × episode of a suite with the jitted rollout."""
+    start = time.perf_counter()
+    envs_list = envs_list or make_suite_envs(suite, image_size)
+    tasks = [e.name for e in envs_list]
+    instructions = [e.instruction for e in envs_list]
+    tokens, token_mask = token_table(instructions)
+    n_seeds, n_eps = len(protocol.seeds), protocol.episodes
+    success = np.zeros((len(tasks), n_seeds, n_eps), bool)
+    success_step = np.full((len(tasks), n_seeds, n_eps), -1, np.int32)
+    diverged = np.zeros((len(tasks), n_seeds, n_eps), bool)
+    final_qpos = np.zeros((len(tasks), n_seeds, n_eps, envs_list[0].mj_model.nq), np.float32)
+    videos = {}
+    groups: dict[tuple, list[int]] = {}
+    for i, env in enumerate(envs_list):
+        groups.setdefault(_scene_signature(env), []).append(i)
+    total = len(tasks) * n_seeds * n_eps
+    bar = tqdm(total=total, desc=f"eval {suite}", unit="ep", disable=not progress)
+    for task_ids in groups.values():
+        env = envs_list[task_ids[0]]
+        controller = make_controller(env)
+        horizon = protocol.wait_steps + max(envs_list[i].max_steps for i in task_ids)
+        # The episode table: (task, seed, episode) for every task of this scene.
+        table = [(i, s, e) for i in task_ids for s in range(n_seeds) for e in range(n_eps)]
+        keys = {(i, s): initial_state_keys(tasks[i], protocol.seeds[s], n_eps)
+                for i in task_ids for s in range(n_seeds)}
+        run = _batch_runner(env, controller, envs_list, keys, tokens, token_mask, protocol, horizon)
+        size = min(protocol.batch_size, len(table))
+        for lo in range(0, len(table), size):
+            rows = table[lo:lo + size]
+            padded = rows + [rows[-1]] * (size - len(rows))  # one compiled shape for all batches
+            out = run(padded, jax.random.key(17))
+            for j, (i, s, e) in enumerate(rows):
+                success[i, s, e] = out["success"][j]
+                success_step[i, s, e] = out["success_step"][j]
+                diverged[i, s, e] = out["diverged"][j]
+                final_qpos[i, s, e] = out["final_qpos"][j]
+            bar.update(len(rows))
+        if videos_per_task:
+            rows = [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
+            for lo in range(0, len(rows), protocol.batch_size):
+                part = rows[lo:lo + protocol.batch_size]
+                out = run(part, jax.random.key(17), record=len(part))
+                frames = np.asarray(out["frames"])  # [T, R, H, W, 3]
+                for j, (i, _, e) in enumerate(part):
+                    videos.setdefault(tasks[i], []).append(frames[:, j])
+    bar.close()
+    videos = {t: np.stack(v) for t, v in videos.items()}
+    return SuiteOutcome(suite, tasks, instructions, success, success_step, diverged, final_qpos,
+                        time.perf_counter() - start, videos)
+
+
+def _batch_runner(env, controller, envs_list, keys, tokens, token_mask, protocol, horizon):
+    params = {i: e.params for i, e in enumerate(envs_list)}
+    limits = {i: protocol.wait_steps + e.max_steps for i, e in enumerate(envs_list)}
+
+    def run(rows, act_key, record: int = 0):
+        out = rollout_batch(
+            env, controller, stack_trees([params[i] for i, _, _ in rows]),
+            jnp.stack([keys[(i, s)][e] for i, s, e in rows]),
+            jnp.asarray(tokens[[i for i, _, _ in rows]]),
+            jnp.asarray(token_mask[[i for i, _, _ in rows]]),
+            jnp.asarray([limits[i] for i, _, _ in rows], jnp.int32), act_key,
+            horizon=horizon, wait_steps=protocol.wait_steps, record=record)
+        return jax.device_get(out)
+
+    return run
+
+
+def evaluate_python_loop(suite_envs, make_controller, protocol: EvalProtocol,
+                         episodes: list[tuple[int, int, int]]) -> list[dict]:
+    """The plain Python-loop evaluator on chosen (task index, seed index, episode) triples."""
+    tokens, token_mask = token_table([e.instruction for e in suite_envs])
+    horizon = protocol.wait_steps + max(e.max_steps for e in suite_envs)
+    controllers = {}
+    results = []
+    for i, s, e in episodes:
+        env = suite_envs[i]
+        base = suite_envs[0]  # one scene: the first env's functions serve every task
+        controller = controllers.setdefault(id(base), make_controller(base))
+        key = initial_state_keys(env.name, protocol.seeds[s], protocol.episodes)[e]
+        results.append(rollout_python_loop(
+            base, controller, env.params, key, tokens[i], token_mask[i],
+            protocol.wait_steps + env.max_steps, jax.random.key(17), horizon=horizon,
+            wait_steps=protocol.wait_steps))
+    return results
