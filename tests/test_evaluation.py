@@ -87,3 +87,28 @@ def test_video_round_trip(tmp_path):
     assert read[0][8, 4, 2] > 200 and read[0][8, 20, 2] < 60  # BGR: red stays on the left
     with pytest.raises(ValueError, match="frames"):
         report.write_video(str(path), frames[0])
+
+
+def test_heatmaps_are_written_and_not_constant(tmp_path):
+    import cv2
+    from leevla_jax.config import TRAIN_DEFAULTS, get_scale
+    from leevla_jax.evaluation import diagnostics
+    from leevla_jax.training.state import create_train_state
+    cfg, tcfg = get_scale("tiny"), TRAIN_DEFAULTS["tiny"]
+    state = create_train_state(cfg, tcfg, jax.random.key(0))
+    rng = np.random.default_rng(0)
+    s = cfg.image_size
+    img = lambda: rng.integers(0, 255, (2, s, s, 3), dtype=np.uint8)
+    batch = {"agentview_rgb": img(), "eye_in_hand_rgb": img(), "future_agentview_rgb": img(),
+             "future_eye_in_hand_rgb": img(), "tokens": rng.integers(1, 200, (2, 8)).astype(np.int32),
+             "token_mask": np.ones((2, 8), bool)}
+    maps = diagnostics.patch_maps(cfg, tcfg, state.params, state.target_params, batch)
+    n = 2 * cfg.vision.towers[0].num_patches
+    assert all(maps[k].shape == (2, n) for k in diagnostics.MAPS)
+    assert np.all((maps["beta"] >= 0.5) & (maps["beta"] < 1.0))
+    paths = diagnostics.write_heatmaps(str(tmp_path), cfg, tcfg, state.params, state.target_params, batch)
+    assert len(paths) == 2
+    for path in paths:
+        picture = cv2.imread(path)
+        assert picture is not None and picture.std() > 1.0  # a real, non-constant picture
+        assert picture.shape[1] == 6 * s * 4 and picture.shape[0] == 2 * s * 4

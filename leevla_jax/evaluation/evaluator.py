@@ -31,12 +31,17 @@ class SuiteOutcome:
     videos: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # task -> u8[R,T,H,W,3]
 
 
-def make_suite_envs(suite: str, image_size: int):
-    """The envs of a suite, without per-step rendering (the evaluator renders at query time)."""
+def make_suite_envs(suite: str, image_size: int, tasks: list[str] | None = None):
+    """The envs of a suite (or of a subset of its tasks), without per-step rendering (the
+    evaluator renders at query time)."""
     import envs
     if suite not in envs.SUITES:
         raise ValueError(f"unknown suite {suite!r}; valid suites: {', '.join(sorted(envs.SUITES))}")
-    return [envs.make(task, image_size=image_size, render=False) for task in envs.SUITES[suite]]
+    unknown = sorted(set(tasks or []) - set(envs.SUITES[suite]))
+    if unknown:
+        raise ValueError(f"tasks {unknown} are not in suite {suite!r}: {envs.SUITES[suite]}")
+    names = [t for t in envs.SUITES[suite] if tasks is None or t in tasks]
+    return [envs.make(task, image_size=image_size, render=False) for task in names]
 
 
 def _scene_signature(env):

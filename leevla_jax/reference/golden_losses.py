@@ -144,6 +144,24 @@ def build_cases() -> list[Case]:
         Case("action_l1/all_masked", "action_l1",
              {"pred": act_p, "target": act_t, "mask": np.zeros(8, bool)}, {}),
     ]
+    # Cases that make common porting slips visible (docs/parity.md): norms below the epsilons
+    # (a wrong epsilon or torch's old max(‖a‖·‖b‖, eps) form changes the value), a drift spread
+    # far below 1 but above 1e-12, and an asymmetric similarity (a transposed sim is caught).
+    tiny_a, tiny_b = a.copy(), b.copy()
+    tiny_a[:4] *= 1e-10
+    tiny_b[4:8] *= 1e-10
+    tiny_x = x_t.copy()
+    tiny_x[:4] *= 1e-14
+    cases += [
+        Case("cosine/tiny_norms", "cosine", {"a": tiny_a, "b": tiny_b}, {}),
+        Case("instruction_relevance/tiny_norms", "instruction_relevance",
+             {"x": tiny_x, "c": c, "c_mask": c_mask}, {}),
+        Case("sdg_factor/tiny_spread", "sdg_factor",
+             {"r_t": np.zeros(n, np.float32), "r_tT": (1e-7 * r_tT).astype(np.float32)},
+             {"tau": 1.0, "delta": 0.25, "tau_gain": None}),
+        Case("mutual_neighbors/asymmetric", "mutual_neighbors",
+             {"sim": _np_cos_matrix(a, b)}, {"k": 4, "m": 3}),
+    ]
     return cases
 
 

@@ -1,0 +1,340 @@
+"""Frozen dataclass configs of the LEEVLA model and its training, and the named scales (SPEC §3, §6).
+
+`SCALES[name]` gives a `ModelConfig`; `TRAIN_DEFAULTS[name]` the matching `TrainConfig`.
+`config_to_dict` / `model_config_from_dict` / `train_config_from_dict` round-trip them through
+JSON (no pickle anywhere).
+
+Scales:
+  tiny        tests: a few thousand parameters' worth of shapes, compiles and runs in seconds.
+  mini        the default, trained from scratch on a 2-core CPU: 64x64 images, patch 8 (64 tokens
+              per view), byte-level vocabulary.
+  mini-paper  LEEVLA-mini's shapes: Qwen2.5-0.5B backbone, DINOv2-L/14 + SigLIP-SO400M/14 fused
+              vision (d0 = 1024 + 1152 = 2176) at 224 px (256 patches per view).
+  large-paper LEEVLA-large's shapes: Llama-2-7B backbone, OpenVLA's (Prismatic) fused
+              DINOv2-L/14 + SigLIP-SO400M/14 vision stack at 224 px.
+The paper scales are for accelerators; on CPU they are only shape-checked (`jax.eval_shape`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from leevla_jax.data.tokenizer import VOCAB_SIZE
+
+# --------------------------------------------------------------------------------------------
+# Model configs
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class VisionTowerConfig:
+    """One ViT tower (pre-LN blocks: LN -> MHSA -> +, LN -> GELU MLP -> +).
+
+    `feature_layers` = how many blocks run to produce the patch features: Prismatic/OpenVLA take
+    the second-to-last layer's output (`layers - 1` blocks, no final norm); from-scratch towers
+    use all blocks followed by the final LayerNorm (`final_norm=True`).
+    """
+
+    width: int
+    layers: int
+    heads: int
+    mlp_dim: int
+    patch: int
+    image_size: int
+    num_prefix_tokens: int = 0      # class token (+ register tokens), dropped from the output
+    layer_scale: bool = False       # DINOv2 LayerScale
+    gelu_approximate: bool = False  # SigLIP uses the tanh GELU
+    map_head: bool = False          # SigLIP's attention-pooling head (published count only)
+    feature_layers: int | None = None  # None -> all layers
+    final_norm: bool = True         # LayerNorm on the features (False for second-to-last layer)
+    ln_eps: float = 1e-6
+
+    @property
+    def grid(self) -> int:
+        return self.image_size // self.patch
+
+    @property
+    def num_patches(self) -> int:
+        return self.grid * self.grid
+
+    @property
+    def used_layers(self) -> int:
+        return self.layers if self.feature_layers is None else self.feature_layers
+
+
+@dataclasses.dataclass(frozen=True)
+class VisionConfig:
+    """E_v: one or more towers applied to the same image, features concatenated channel-wise."""
+
+    towers: tuple[VisionTowerConfig, ...]
+
+    @property
+    def d0(self) -> int:
+        return sum(t.width for t in self.towers)
+
+    @property
+    def num_patches(self) -> int:
+        n = {t.num_patches for t in self.towers}
+        if len(n) != 1:
+            raise ValueError(f"fused towers must give the same number of patches, got {sorted(n)}")
+        return n.pop()
+
+    @property
+    def image_size(self) -> int:
+        s = {t.image_size for t in self.towers}
+        if len(s) != 1:
+            raise ValueError(f"fused towers must share the image size, got {sorted(s)}")
+        return s.pop()
+
+
+@dataclasses.dataclass(frozen=True)
+class BackboneConfig:
+    """Qwen2-style transformer (RMSNorm, RoPE, GQA with optional q/k/v biases, SwiGLU)."""
+
+    hidden: int
+    layers: int
+    heads: int
+    kv_heads: int
+    ffn: int
+    vocab: int = VOCAB_SIZE
+    qkv_bias: bool = True
+    rope_theta: float = 1e6
+    rms_eps: float = 1e-6
+    tied_embeddings: bool = True  # informational: no LM head is instantiated (no LM loss)
+
+    @property
+    def head_dim(self) -> int:
+        return self.hidden // self.heads
+
+
+@dataclasses.dataclass(frozen=True)
+class DecoderConfig:
+    """Future Feature Decoder D (training only): causal Qwen2-style blocks at the backbone width."""
+
+    layers: int
+    heads: int
+    kv_heads: int
+    ffn: int
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    name: str
+    vision: VisionConfig
+    backbone: BackboneConfig
+    decoder: DecoderConfig
+    chunk: int = 8        # T
+    action_dim: int = 7   # F
+    proprio_dim: int = 8
+    head_blocks: int = 2  # residual blocks of the OFT action head
+
+    @property
+    def num_vision_tokens(self) -> int:
+        """N = 2 * N_v (third-person view first, then wrist view)."""
+        return 2 * self.vision.num_patches
+
+    @property
+    def num_action_tokens(self) -> int:
+        return self.chunk * self.action_dim
+
+    @property
+    def image_size(self) -> int:
+        return self.vision.image_size
+
+    def seq_len(self, num_lang: int) -> int:
+        """Backbone sequence length: [vision N ; proprio 1 ; language M ; actions T*F]."""
+        return self.num_vision_tokens + 1 + num_lang + self.num_action_tokens
+
+
+# Published tower shapes (SPEC §3). Features = second-to-last layer, no final norm (Prismatic).
+DINOV2_L14 = VisionTowerConfig(
+    width=1024, layers=24, heads=16, mlp_dim=4096, patch=14, image_size=224,
+    num_prefix_tokens=5,  # class token + 4 registers (OpenVLA uses dinov2 ViT-L/14 "reg4")
+    layer_scale=True, feature_layers=23, final_norm=False)
+SIGLIP_SO400M14 = VisionTowerConfig(
+    width=1152, layers=27, heads=16, mlp_dim=4304, patch=14, image_size=224,
+    num_prefix_tokens=0, gelu_approximate=True, map_head=True, feature_layers=26,
+    final_norm=False)
+
+QWEN25_05B = BackboneConfig(
+    hidden=896, layers=24, heads=14, kv_heads=2, ffn=4864, vocab=151936, qkv_bias=True,
+    rope_theta=1e6, rms_eps=1e-6, tied_embeddings=True)
+LLAMA2_7B = BackboneConfig(
+    hidden=4096, layers=32, heads=32, kv_heads=32, ffn=11008, vocab=32000, qkv_bias=False,
+    rope_theta=1e4, rms_eps=1e-5, tied_embeddings=False)
+
+# Published parameter counts the paper scales are checked against (SPEC §3).
+PUBLISHED_PARAMS = {
+    "qwen2.5-0.5b": 494e6,
+    "llama-2-7b": 6.74e9,
+    "dinov2-vit-l14": 304e6,
+    "siglip-so400m14": 428e6,
+}
+
+SCALES: dict[str, ModelConfig] = {
+    "tiny": ModelConfig(
+        name="tiny",
+        vision=VisionConfig((VisionTowerConfig(
+            width=16, layers=1, heads=2, mlp_dim=32, patch=8, image_size=16),)),
+        backbone=BackboneConfig(hidden=32, layers=2, heads=4, kv_heads=2, ffn=64),
+        decoder=DecoderConfig(layers=1, heads=4, kv_heads=2, ffn=64),
+        chunk=2, action_dim=7),
+    "mini": ModelConfig(
+        name="mini",
+        vision=VisionConfig((VisionTowerConfig(
+            width=128, layers=4, heads=4, mlp_dim=256, patch=8, image_size=64),)),
+        backbone=BackboneConfig(hidden=128, layers=4, heads=4, kv_heads=2, ffn=512),
+        decoder=DecoderConfig(layers=1, heads=4, kv_heads=2, ffn=256),
+        chunk=8, action_dim=7),
+    "mini-paper": ModelConfig(
+        name="mini-paper",
+        vision=VisionConfig((DINOV2_L14, SIGLIP_SO400M14)),
+        backbone=QWEN25_05B,
+        decoder=DecoderConfig(layers=2, heads=14, kv_heads=2, ffn=4864),
+        chunk=8, action_dim=7),
+    "large-paper": ModelConfig(
+        name="large-paper",
+        vision=VisionConfig((DINOV2_L14, SIGLIP_SO400M14)),
+        backbone=LLAMA2_7B,
+        decoder=DecoderConfig(layers=2, heads=32, kv_heads=32, ffn=11008),
+        chunk=8, action_dim=7),
+}
+
+
+def get_scale(name: str) -> ModelConfig:
+    if name not in SCALES:
+        raise ValueError(f"unknown scale {name!r}; valid scales: {sorted(SCALES)}")
+    return SCALES[name]
+
+
+# --------------------------------------------------------------------------------------------
+# Training config
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimizer, loss weights, ablation switches and augmentation (SPEC §6, paper Eq. 11).
+
+    λ1 = 1 as in OFT. λ2, λ3 (the paper gives no values) default to 1.0 and 0.1: with τ_c = 0.1
+    the InfoNCE term starts near log(N) ≈ 5 at N = 128, so 0.1 keeps it of the order of L_P2P
+    (≤ 2(α+1)) and L_action (~0.5) at initialization.
+    """
+
+    steps: int = 2000
+    batch_size: int = 32
+    seed: int = 0
+    lr: float = 3e-4
+    warmup_steps: int = 100
+    end_lr_fraction: float = 0.05  # cosine decay to lr * end_lr_fraction
+    weight_decay: float = 0.01
+    b1: float = 0.9
+    b2: float = 0.95
+    grad_clip: float = 1.0
+    ema_decay: float = 0.99        # target encoder; 1.0 = frozen (pretrained E_v)
+    lambda_action: float = 1.0     # λ1
+    lambda_p2p: float = 1.0        # λ2
+    lambda_mc: float = 0.1         # λ3
+    # Ablation switches (SPEC §2), mapped onto losses.AuxLossConfig.
+    use_p2p: bool = True
+    use_mc: bool = True
+    use_dpp: bool = True
+    use_sdg: bool = True
+    use_alpha: bool = True
+    reorder: bool = True
+    # Aux-loss hyperparameters (losses.AuxLossConfig fields).
+    num_clusters: int = 16
+    kmeans_iters: int = 10
+    k: int = 10
+    m: int = 5
+    tau_c: float = 0.1
+    tau: float = 1.0
+    delta: float = 0.25
+    alpha: float = 1.0
+    mc_logits: str = "pred"
+    # OFT-style augmentation (random_resized_crop scale 0.9 ratio 1, colour jitter).
+    augment: bool = True
+    crop_area: float = 0.9
+    brightness: float = 0.2
+    contrast: float = 0.2
+    saturation: float = 0.2
+    hue: float = 0.05
+    # Checkpointing / logging.
+    save_every: int = 500
+    keep_checkpoints: int = 3
+    log_every: int = 10
+
+    @property
+    def use_decoder(self) -> bool:
+        """The Future Feature Decoder is only run when one of its losses is on."""
+        return self.use_p2p or self.use_mc
+
+    def aux_loss_config(self):
+        """The matching `leevla_jax.losses.AuxLossConfig` (interface (D))."""
+        from leevla_jax import losses  # local: config must import without the loss library
+        return losses.AuxLossConfig(
+            num_clusters=self.num_clusters, kmeans_iters=self.kmeans_iters, k=self.k, m=self.m,
+            tau_c=self.tau_c, tau=self.tau, delta=self.delta, alpha=self.alpha,
+            use_p2p=self.use_p2p, use_mc=self.use_mc, use_dpp=self.use_dpp,
+            # SDG only modulates DPP's θ: --no-dpp turns SDG off too (weights = α alone).
+            use_sdg=self.use_sdg and self.use_dpp, use_alpha=self.use_alpha, reorder=self.reorder,
+            mc_logits=self.mc_logits)
+
+
+TRAIN_DEFAULTS: dict[str, TrainConfig] = {
+    "tiny": TrainConfig(steps=20, batch_size=4, warmup_steps=2, num_clusters=4, k=3, m=2,
+                        kmeans_iters=3, save_every=5, log_every=1),
+    # Provisional: ~97 GFLOP per step at B=32 (bench/bench_train_step.py), ~1.5 s/step on a
+    # quiet 2-core machine -> B=16 x 1200 steps is ~15 min of training. The lead sizes the
+    # default run (SPEC §9: <= 45 min including data collection).
+    "mini": TrainConfig(batch_size=16, steps=1200, warmup_steps=50, lr=5e-4, save_every=200),
+    "mini-paper": TrainConfig(lr=2e-5, steps=20000, batch_size=64, ema_decay=1.0),
+    "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
+}
+
+ABLATION_FLAGS = ("p2p", "mc", "dpp", "sdg", "alpha", "reorder")
+
+
+def with_ablations(cfg: TrainConfig, disabled: tuple[str, ...] | list[str]) -> TrainConfig:
+    """`disabled` e.g. ("mc", "reorder") -> the config with `use_mc=False, reorder=False`."""
+    updates = {}
+    for name in disabled:
+        if name not in ABLATION_FLAGS:
+            raise ValueError(f"unknown ablation {name!r}; valid: {list(ABLATION_FLAGS)}")
+        updates["reorder" if name == "reorder" else f"use_{name}"] = False
+    return dataclasses.replace(cfg, **updates)
+
+
+# --------------------------------------------------------------------------------------------
+# JSON round trip
+# --------------------------------------------------------------------------------------------
+
+
+def config_to_dict(cfg: Any) -> dict:
+    """Nested plain dict (tuples -> lists) of a config dataclass, ready for `json.dump`."""
+    return dataclasses.asdict(cfg)
+
+
+def _tower(d: dict) -> VisionTowerConfig:
+    return VisionTowerConfig(**d)
+
+
+def model_config_from_dict(d: dict) -> ModelConfig:
+    try:
+        return ModelConfig(
+            name=d["name"],
+            vision=VisionConfig(tuple(_tower(t) for t in d["vision"]["towers"])),
+            backbone=BackboneConfig(**d["backbone"]),
+            decoder=DecoderConfig(**d["decoder"]),
+            **{k: d[k] for k in ("chunk", "action_dim", "proprio_dim", "head_blocks") if k in d})
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"bad model config dict: {e}") from e
+
+
+def train_config_from_dict(d: dict) -> TrainConfig:
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"unknown TrainConfig keys: {unknown}")
+    return TrainConfig(**d)

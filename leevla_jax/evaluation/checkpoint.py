@@ -1,0 +1,64 @@
+"""Load a trained run folder (training.run_dir layout) as a policy for evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+from leevla_jax.config import ModelConfig, TrainConfig
+from leevla_jax.data.normalize import NormStats
+from leevla_jax.training import run_dir
+
+
+@dataclasses.dataclass
+class LoadedRun:
+    path: str
+    scale: str
+    model_cfg: ModelConfig
+    train_cfg: TrainConfig
+    stats: NormStats
+    params: dict
+    target_params: dict  # EMA target encoder (DGDP diagnostics)
+    step: int
+    data: dict  # config.json's "data" entry (where the demonstrations are)
+
+    def policy(self):
+        from leevla_jax.model.policy import policy_for
+        crop = self.train_cfg.crop_area if self.train_cfg.augment else None
+        return policy_for(self.model_cfg, crop)
+
+    def controller_factory(self):
+        from leevla_jax.evaluation.rollout import policy_controller
+        policy = self.policy()
+        return lambda env: policy_controller(env, policy, self.params, self.stats)
+
+
+def load_run(path: str, step: int | None = None) -> LoadedRun:
+    """config.json + norm_stats.json + the latest (or given) complete checkpoint of a run.
+
+    Raises run_dir.RunDirError naming the missing or incompatible piece.
+    """
+    if not os.path.isdir(path):
+        raise run_dir.RunDirError(f"--checkpoint {path}: no such run folder")
+    raw, model_cfg, train_cfg = run_dir.load_config(path)
+    stats_path = os.path.join(path, run_dir.NORM_STATS)
+    if not os.path.isfile(stats_path):
+        raise run_dir.RunDirError(f"{path}: {run_dir.NORM_STATS} is missing")
+    stats = NormStats.load(stats_path)
+    ckpt_dir = os.path.join(path, run_dir.CHECKPOINTS)
+    from leevla_jax.training.checkpoint import Checkpointer
+    from leevla_jax.training.state import abstract_train_state
+    ckpt = Checkpointer(ckpt_dir)
+    try:
+        if ckpt.latest_step() is None:
+            raise run_dir.RunDirError(f"{path}: no complete checkpoint in {ckpt_dir}")
+        try:
+            state, _ = ckpt.restore(abstract_train_state(model_cfg, train_cfg), step)
+        except (ValueError, KeyError, TypeError) as e:
+            raise run_dir.RunDirError(
+                f"{ckpt_dir}: the checkpoint does not match the model of config.json "
+                f"(scale {raw.get('scale')!r}): {e}") from e
+    finally:
+        ckpt.close()
+    return LoadedRun(path, raw.get("scale", "?"), model_cfg, train_cfg, stats, state.params,
+                     state.target_params, int(state.step), raw.get("data", {}))

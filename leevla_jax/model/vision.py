@@ -1,0 +1,118 @@
+"""Vision encoder E_v (SPEC §3, paper §3): patch ViT towers, fused channel-wise.
+
+From-scratch scales use one small tower. The paper scales fuse DINOv2-L/14 and SigLIP-SO400M/14
+as Prismatic/OpenVLA do: both towers see the same 224 px image, their second-to-last-layer patch
+features (no final norm, prefix tokens dropped) are concatenated along channels, d0 = 2176.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import flax.linen as nn
+
+from leevla_jax.config import VisionConfig, VisionTowerConfig
+from leevla_jax.model.layers import GQAttention, flat
+
+_INIT = nn.initializers.normal(stddev=0.02)
+
+
+def preprocess_images(images):
+    """u8[..., H, W, 3] (or float in [0, 1]) -> f32 in [-1, 1]."""
+    x = images.astype(jnp.float32)
+    if images.dtype == jnp.uint8:
+        x = x / 255.0
+    return x * 2.0 - 1.0
+
+
+class ViTBlock(nn.Module):
+    """Pre-LN ViT block with optional LayerScale (DINOv2).   x: [B, S, D]"""
+
+    heads: int
+    mlp_dim: int
+    layer_scale: bool = False
+    gelu_approximate: bool = False
+    eps: float = 1e-6
+
+    @nn.compact
+    def __call__(self, x):
+        d = x.shape[-1]
+        scale = lambda name: (self.param(name, nn.initializers.constant(1e-5 if d > 256 else 1.0),
+                                         (d,)) if self.layer_scale else 1.0)
+        h = nn.LayerNorm(self.eps, name="norm1")(x)
+        h = GQAttention(self.heads, self.heads, qkv_bias=True, o_bias=True, name="attn")(
+            h, jnp.zeros((1, 1, 1, 1), jnp.float32))
+        x = x + scale("ls1") * h
+        h = nn.LayerNorm(self.eps, name="norm2")(x)
+        h = flat(nn.Dense(self.mlp_dim, kernel_init=_INIT, name="fc1"), h)
+        h = nn.gelu(h, approximate=self.gelu_approximate)
+        h = flat(nn.Dense(d, kernel_init=_INIT, name="fc2"), h)
+        return x + scale("ls2") * h
+
+
+class MAPHead(nn.Module):
+    """SigLIP's multihead attention-pooling head. Not used for patch features: it exists so the
+    published tower's parameter count can be reproduced (SPEC §3).   x: [B, S, D] -> [B, D]"""
+
+    heads: int
+    mlp_dim: int
+    gelu_approximate: bool = True
+
+    @nn.compact
+    def __call__(self, x):
+        b, _, d = x.shape
+        probe = self.param("probe", _INIT, (1, 1, d))
+        q = jnp.broadcast_to(probe, (b, 1, d))
+        y = nn.MultiHeadDotProductAttention(self.heads, kernel_init=_INIT, name="attn")(q, x)
+        h = nn.LayerNorm(1e-6, name="norm")(y)
+        h = nn.Dense(self.mlp_dim, kernel_init=_INIT, name="fc1")(h)
+        h = nn.Dense(d, kernel_init=_INIT, name="fc2")(
+            nn.gelu(h, approximate=self.gelu_approximate))
+        return (y + h)[:, 0]
+
+
+class ViTTower(nn.Module):
+    """images f32[B, H, W, 3] in [-1, 1] -> patch features f32[B, N_v, width] (raster order).
+
+    Runs `cfg.used_layers` blocks (Prismatic's second-to-last layer for pretrained towers).
+    `published=True` runs every block, the final norm and the MAP head, so `init` creates the
+    parameters of the published model (for parameter-count checks only).
+    """
+
+    cfg: VisionTowerConfig
+    published: bool = False
+
+    @nn.compact
+    def __call__(self, images):
+        c = self.cfg
+        b, h, w, _ = images.shape
+        if h != c.image_size or w != c.image_size:
+            raise ValueError(f"images are {h}x{w}, the vision tower expects "
+                             f"{c.image_size}x{c.image_size}")
+        x = nn.Conv(c.width, (c.patch, c.patch), strides=(c.patch, c.patch), padding="VALID",
+                    kernel_init=_INIT, name="patch_embed")(images)
+        x = x.reshape(b, c.num_patches, c.width)
+        x = x + self.param("pos_embed", _INIT, (1, c.num_patches, c.width))
+        if c.num_prefix_tokens:
+            prefix = self.param("prefix_tokens", _INIT, (1, c.num_prefix_tokens, c.width))
+            x = jnp.concatenate([jnp.broadcast_to(prefix, (b,) + prefix.shape[1:]), x], axis=1)
+        n_layers = c.layers if self.published else c.used_layers
+        for i in range(n_layers):
+            x = ViTBlock(c.heads, c.mlp_dim, c.layer_scale, c.gelu_approximate, c.ln_eps,
+                         name=f"block_{i}")(x)
+        if c.final_norm or self.published:
+            x = nn.LayerNorm(c.ln_eps, name="final_norm")(x)
+        if self.published and c.map_head:
+            MAPHead(c.heads, c.mlp_dim, c.gelu_approximate, name="map_head")(x)
+        return x[:, c.num_prefix_tokens:]
+
+
+class VisionEncoder(nn.Module):
+    """E_v: images u8[B, H, W, 3] -> f32[B, N_v, d0], towers concatenated channel-wise."""
+
+    cfg: VisionConfig
+
+    @nn.compact
+    def __call__(self, images):
+        x = preprocess_images(images)
+        feats = [ViTTower(t, name=f"tower_{i}")(x) for i, t in enumerate(self.cfg.towers)]
+        return feats[0] if len(feats) == 1 else jnp.concatenate(feats, axis=-1)

@@ -1,0 +1,91 @@
+"""The output folder of a training run (SPEC §6):
+
+    OUT/config.json        {"scale", "model": ModelConfig, "train": TrainConfig, "data": {...}}
+    OUT/norm_stats.json    action / proprio normalization statistics (leevla_jax.data.NormStats)
+    OUT/metrics.jsonl      one JSON object per logged step
+    OUT/tensorboard/       TensorBoard event files (tensorboardX)
+    OUT/checkpoints/       orbax checkpoints (training.checkpoint.Checkpointer)
+    OUT/eval/              the final evaluation (results.json, results.md, videos/)
+
+JSON everywhere, no pickle. An existing run folder is refused unless resuming.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+from leevla_jax.config import (ModelConfig, TrainConfig, config_to_dict, model_config_from_dict,
+                               train_config_from_dict)
+
+CONFIG = "config.json"
+NORM_STATS = "norm_stats.json"
+METRICS = "metrics.jsonl"
+CHECKPOINTS = "checkpoints"
+
+
+class RunDirError(ValueError):
+    pass
+
+
+def prepare(out: str, *, resume: bool) -> None:
+    """Create OUT, or check it is resumable. An existing non-empty OUT without resume is refused."""
+    exists = os.path.isdir(out) and bool(os.listdir(out))
+    if exists and not resume:
+        raise RunDirError(f"{out} already exists and is not empty: pass --resume to continue "
+                          "that run, or choose another --out")
+    if resume and not os.path.isfile(os.path.join(out, CONFIG)):
+        raise RunDirError(f"--resume: {out} has no {CONFIG}; nothing to resume")
+    os.makedirs(out, exist_ok=True)
+
+
+def _write_json_atomic(path: str, obj) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, sort_keys=True)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def save_config(out: str, scale: str, model_cfg: ModelConfig, train_cfg: TrainConfig,
+                data: dict) -> None:
+    _write_json_atomic(os.path.join(out, CONFIG), {
+        "scale": scale, "model": config_to_dict(model_cfg), "train": config_to_dict(train_cfg),
+        "data": data})
+
+
+def load_config(out: str) -> tuple[dict, ModelConfig, TrainConfig]:
+    path = os.path.join(out, CONFIG)
+    if not os.path.isfile(path):
+        raise RunDirError(f"{out} is not a run folder: {CONFIG} is missing")
+    try:
+        with open(path) as f:
+            raw = json.load(f)
+        return raw, model_config_from_dict(raw["model"]), train_config_from_dict(raw["train"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+        raise RunDirError(f"{path} does not match this code's config: {e}") from e
+
+
+class MetricsLog:
+    """metrics.jsonl (append; a resumed run continues the file) + TensorBoard scalars."""
+
+    def __init__(self, out: str, tensorboard: bool = True):
+        self._file = open(os.path.join(out, METRICS), "a")
+        self._tb = None
+        if tensorboard:
+            from tensorboardX import SummaryWriter
+            self._tb = SummaryWriter(os.path.join(out, "tensorboard"))
+
+    def log(self, step: int, metrics: dict) -> None:
+        clean = {k: (v if math.isfinite(v) else str(v)) for k, v in metrics.items()}
+        self._file.write(json.dumps({"step": step, **clean}) + "\n")
+        self._file.flush()
+        if self._tb is not None:
+            for k, v in metrics.items():
+                self._tb.add_scalar(f"train/{k}", v, step)
+
+    def close(self) -> None:
+        self._file.close()
+        if self._tb is not None:
+            self._tb.close()

@@ -1,0 +1,81 @@
+"""Train state and optimizer (SPEC §6): AdamW (optax) with linear warmup + cosine decay and
+global-norm gradient clipping; an EMA copy of the vision encoder as the target encoder."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from leevla_jax.config import ModelConfig, TrainConfig
+from leevla_jax.model import LEEVLA, dummy_inputs
+from leevla_jax.model.policy import INIT_COMPILER_OPTIONS
+
+
+@struct.dataclass
+class TrainState:
+    step: jax.Array          # i32[]
+    params: Any              # all LEEVLA parameters (see leevla_jax.model.leevla)
+    target_params: Any       # EMA target encoder: same tree as params["vision"]
+    opt_state: Any
+
+
+def lr_schedule(cfg: TrainConfig):
+    """Linear warmup from 0 to cfg.lr over warmup_steps, then cosine decay to
+    cfg.lr * end_lr_fraction at cfg.steps."""
+    return optax.warmup_cosine_decay_schedule(
+        init_value=0.0, peak_value=cfg.lr, warmup_steps=max(cfg.warmup_steps, 1),
+        decay_steps=max(cfg.steps, cfg.warmup_steps + 1), end_value=cfg.lr * cfg.end_lr_fraction)
+
+
+def _decay_mask(params):
+    """Weight decay on matrices (kernels, embeddings) only; not on biases, norms, LayerScale."""
+    return jax.tree_util.tree_map(lambda x: x.ndim >= 2, params)
+
+
+def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
+    return optax.chain(
+        optax.clip_by_global_norm(cfg.grad_clip),
+        optax.adamw(lr_schedule(cfg), b1=cfg.b1, b2=cfg.b2, weight_decay=cfg.weight_decay,
+                    mask=_decay_mask))
+
+
+def create_train_state(model_cfg: ModelConfig, train_cfg: TrainConfig, key,
+                       num_tokens: int = 8) -> TrainState:
+    """Fresh state: params from `key`, target encoder = a copy of params["vision"]."""
+    return _create_jit(model_cfg, train_cfg, num_tokens)(key)
+
+
+@functools.lru_cache(maxsize=None)
+def _create_jit(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int):
+    return jax.jit(_create_fn(model_cfg, train_cfg, num_tokens),
+                   compiler_options=INIT_COMPILER_OPTIONS)
+
+
+def _create_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int):
+    model = LEEVLA(model_cfg)
+    tx = make_optimizer(train_cfg)
+
+    def create(key):
+        params = model.init(key, *dummy_inputs(model_cfg, 1, num_tokens),
+                            method=LEEVLA.init_all)["params"]
+        target = jax.tree_util.tree_map(jnp.copy, params["vision"])
+        return TrainState(step=jnp.zeros((), jnp.int32), params=params, target_params=target,
+                          opt_state=tx.init(params))
+
+    return create
+
+
+def abstract_train_state(model_cfg: ModelConfig, train_cfg: TrainConfig,
+                         num_tokens: int = 8) -> TrainState:
+    """Shapes/dtypes of a train state (for checkpoint restore), nothing allocated."""
+    return jax.eval_shape(_create_fn(model_cfg, train_cfg, num_tokens), jax.random.key(0))
+
+
+def ema_update(target, online, decay: float):
+    """target <- decay * target + (1 - decay) * online (decay = 1.0 keeps it frozen)."""
+    return jax.tree_util.tree_map(lambda t, o: decay * t + (1.0 - decay) * o, target, online)
