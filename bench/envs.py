@@ -149,17 +149,13 @@ def bench_experts(episodes: int = 100, seed: int = 0, horizon: int = 300, chunk:
 
 def bench_render(batch: int = 64, size: int = 64) -> dict:
   """The renderer's own benchmark (bench/render.py, owned by the renderer engineer) on this
-  scene's reset states: frames/s per camera vs native mj_multiRay on the same rays."""
+  scene (its "goal" scene = this suite's reset states): frames/s per camera vs native
+  mj_multiRay on the same rays."""
   try:
     from bench import render as br
   except ImportError as e:
     return {"skipped": f"bench/render.py not importable: {e!r}"}
-  states = br._goal_scene_states(batch)
-  if states is None:
-    return {"skipped": "goal scene unavailable"}
-  m, datas, cams, groups = states
-  res = br.bench_render(m, datas, camera_ids=cams, geomgroups=groups, height=size, width=size)
-  return {"batch": batch, "size": size, **res}
+  return br.main(["--scenes", "goal", "--batch", str(batch), "--size", str(size)])
 
 
 def main(argv=None):

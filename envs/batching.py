@@ -1,9 +1,10 @@
 """Batching helpers: never hand MJX more than `MAX_VMAP` environments in one vmapped call.
 
 SPEC §9: a `jit(vmap(mjx.step))` with the implicitfast integrator over 256 environments hung
-forever on the 2-core CPU (futex waits in JAX's batched LAPACK kernels); 16-128 ran. Larger
-batches are split into chunks of at most `MAX_VMAP` and the chunks run one after the other with
-`lax.map` inside the same jit.
+forever on the 2-core CPU (futex waits in JAX's batched LAPACK kernels). The scene now avoids
+LAPACK altogether (envs/scene.py, docs/ENVS.md), but batches are still split into chunks of at
+most `MAX_VMAP` that run one after the other with `lax.map` inside the same jit (bounded
+memory, and the configuration that was verified).
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ from __future__ import annotations
 from typing import Callable
 
 import jax
-import jax.numpy as jnp
 
 MAX_VMAP = 128
 

@@ -73,15 +73,17 @@ _SHARED_API = ("params", "reset_with", "step_with", "expert_action_with", "data_
 @dataclasses.dataclass(frozen=True)
 class CollectConfig:
     """episodes: successful demos per task; batch: slots (None: `default_batch`); segment: control
-    steps per jitted scan between slot recycling; action_noise: std of the Gaussian added to the expert's dims 0–5
-    (action units: 1 = 5 cm / 0.5 rad); max_attempts_factor: attempts per task are bounded by
+    steps per jitted scan between slot recycling; action_noise: std of the Gaussian added to the
+    expert's dims 0–5 (action units: 1 = 5 cm / 0.5 rad; 0.01 = 0.5 mm / 5 mrad per step: the
+    grasp experts kept 16/16 at 0.01 and 0.0 but only ~1/40 at 0.05, whose 2.5 mm jitter per
+    step defeats their 5 mm phase tolerances); max_attempts_factor: attempts per task are bounded by
     ceil(factor × episodes); render_chunk: frames per vmapped render call (shared path)."""
     episodes: int = 50
     image_size: int = 64
     seed: int = 0
     batch: int | None = None
     segment: int = 10
-    action_noise: float = 0.05
+    action_noise: float = 0.01
     max_attempts_factor: float = 4.0
     render_chunk: int = 128
     compression: str | None = "gzip"
@@ -491,9 +493,6 @@ class _TaskJob:
     env: Any
     path: str
     result: TaskResult
-    demos: list = dataclasses.field(default_factory=list)
-    attrs: list = dataclasses.field(default_factory=list)
-    next_attempt: int = 0
 
 
 def collect_tasks(jobs: list[_TaskJob], cfg: CollectConfig, *, progress=None, phys_env=None,
@@ -561,7 +560,7 @@ def _make(make_env, task, image_size, **kw):
 
 
 def collect_suite(suite: str, episodes: int, out_dir: str, *, seed: int = 0, image_size: int = 64,
-                  batch: int | None = None, action_noise: float = 0.05,
+                  batch: int | None = None, action_noise: float = 0.01,
                   tasks: Sequence[str] | None = None, overwrite: bool = False,
                   progress: bool = True, shared: bool | None = None,
                   make_env: Callable | None = None,
@@ -651,7 +650,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--batch", type=int, default=None, help=f"vmapped slots (<= {MAX_VMAP_ENVS}; default {DEFAULT_SHARED_BATCH})")
-    p.add_argument("--action-noise", type=float, default=0.05)
+    p.add_argument("--action-noise", type=float, default=0.01)
     p.add_argument("--segment", type=int, default=10)
     p.add_argument("--tasks", nargs="*", default=None, help="only these tasks")
     p.add_argument("--overwrite", action="store_true", help="recollect complete tasks too")

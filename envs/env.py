@@ -5,7 +5,7 @@ functions that work under `jax.jit` and `jax.vmap`. One `step` = one 20 Hz contr
 
   1. sanitize the action (non-finite -> 0, clip to [-1, 1]; `envs.robot`),
   2. DLS IK -> arm servo targets, gripper command -> finger servo target,
-  3. `scene.N_SUBSTEPS` x `mjx.step` (implicitfast, 5 ms),
+  3. `scene.N_SUBSTEPS` x `mjx.step` (5 ms each; solver settings in envs/scene.py),
   4. fresh kinematics for obs / predicate / next IK, render both cameras,
   5. latch `info["success"]` when the task predicate holds, advance the expert's phase tracker,
   6. divergence guard: a non-finite qpos/qvel (or |qvel| > 1e3) ends the episode as failed
@@ -191,7 +191,10 @@ class Env:
     info = {"success": jnp.array(False), "diverged": jnp.array(False),
             "steps": jnp.array(0, jnp.int32), "phase": jnp.array(0, jnp.int32),
             "phase_t": jnp.array(0, jnp.int32), "phase_ref": self._refs(params, d, jnp.array(0))}
-    return State(d, self._obs(d), jnp.array(0.0), jnp.array(False), {"success": jnp.array(0.0)}, info)
+    # Strongly typed float32 zeros: a weak-typed reward here would make the first jitted step
+    # on a reset state compile a second variant.
+    zero = jnp.zeros((), jnp.float32)
+    return State(d, self._obs(d), zero, jnp.array(False), {"success": zero}, info)
 
   def physics_step(self, d: mjx.Data, action: jax.Array) -> mjx.Data:
     """Sanitized action [7] -> next mjx.Data (with fresh kinematics)."""

@@ -7,7 +7,6 @@ shares ONE compiled rollout: all ten tasks x 2 initial states in a single vmappe
 state). Independent references: native MuJoCo (model load, open-loop replay, IK), NumPy.
 """
 
-import os
 
 import jax
 import jax.numpy as jnp

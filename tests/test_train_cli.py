@@ -63,3 +63,49 @@ def test_existing_out_refused_then_resumed(tiny_run, capsys):
     lines = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
     assert [l["step"] for l in lines] == [0, 1, 2, 3, 4, 5]
     assert all(np.isfinite(l["loss"]) for l in lines)
+
+
+def test_sigkill_then_resume_continues(tiny_run, tmp_path):
+    """Kill train.py with SIGKILL mid-training, resume: steps continue from the last complete
+    checkpoint, whose first step reproduces the killed run's loss of that step exactly (later
+    steps differ slightly: a shorter --steps changes the cosine learning-rate schedule)."""
+    import signal
+    import subprocess
+    import time
+    _, data = tiny_run
+    out = tmp_path / "killed"
+    cmd = [sys.executable, os.path.join(os.path.dirname(train.__file__), "train.py"), "--scale",
+           "tiny", "--tasks", TASK, "--demos", "1", "--steps", "400", "--save-every", "4",
+           "--eval-episodes", "0", "--out", str(out), "--data", str(data), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = out / "metrics.jsonl"
+    deadline = time.time() + 300
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            if metrics.exists() and len(metrics.read_text().splitlines()) >= 10:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "train.py ended before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    before = {}
+    for line in metrics.read_text().splitlines():
+        row = json.loads(line)
+        before[row["step"]] = row["loss"]
+    assert len(before) >= 10
+    from leevla_jax.training.checkpoint import Checkpointer
+    ckpt = Checkpointer(str(out / "checkpoints"))
+    last = ckpt.latest_step()
+    ckpt.close()
+    assert last is not None and last % 4 == 0 and last <= max(before) + 1
+    assert train.main(cmd[2:cmd.index("--steps") + 1] + [str(last + 3)]
+                      + cmd[cmd.index("--steps") + 2:] + ["--resume"]) == 0
+    rows = [json.loads(l) for l in metrics.read_text().splitlines()]
+    resumed = rows[len(before):]
+    assert [r["step"] for r in resumed] == [last, last + 1, last + 2]
+    if last in before:  # the killed run had taken this step after saving: same loss
+        assert resumed[0]["loss"] == before[last]
+    assert all(np.isfinite(r["loss"]) for r in resumed)

@@ -211,6 +211,7 @@ def write_task_file(
     compression: str | None = "gzip",
     compression_opts: int | None = 1,
     image_convention: str = "opencv",
+    chunk_frames: int = 16,
 ) -> str:
     """Writes one task's demos atomically in LIBERO's layout (module docstring). Returns the path.
 
@@ -224,6 +225,8 @@ def write_task_file(
       uncompressed; h5py reads either transparently). Our flat-shaded renders compress well.
     image_convention: stored as `macros_image_convention`; ours are "opencv" (row 0 = top), real
       LIBERO is "opengl" (upside-down).
+    chunk_frames: HDF5 chunk length (frames) of the compressed image datasets: small enough that a
+      random frame read decompresses little, large enough to compress well.
     """
     path = os.fspath(path)
     if not isinstance(language_instruction, str) or not language_instruction:
@@ -275,7 +278,7 @@ def write_task_file(
                     img = np.ascontiguousarray(demo[f"obs/{key}"])
                     obs.create_dataset(key, data=img, compression=compression,
                                        compression_opts=compression_opts if compression == "gzip" else None,
-                                       chunks=(min(n, 16), *img.shape[1:]) if compression else None)
+                                       chunks=(min(n, chunk_frames), *img.shape[1:]) if compression else None)
                 for key in LOWDIM_OBS_KEYS:
                     obs.create_dataset(key, data=demo[f"obs/{key}"].astype(np.float64))
                 obs.create_dataset("ee_states", data=np.concatenate(
@@ -475,9 +478,20 @@ def read_image_rows(path: str | os.PathLike, demo: str, rows: np.ndarray, *, fli
     Reads only the HDF5 chunks that hold those frames (random access for `LiberoDataset.get_batch`
     in stream mode)."""
     rows = np.asarray(rows, np.int64)
+    out = {}
     with h5py.File(os.fspath(path), "r") as f:
         g = f["data"][demo]["obs"]
-        return {k: process_images(g[k][rows], flip=flip, image_size=image_size) for k in IMAGE_KEYS}
+        for k in IMAGE_KEYS:
+            ds = g[k]
+            # h5py's fancy indexing costs ~ms per call; a few single-frame reads or one
+            # contiguous slice is 10-100x cheaper.
+            if len(rows) <= 8:
+                imgs = np.stack([ds[int(r)] for r in rows])
+            else:
+                lo = int(rows.min())
+                imgs = ds[lo:int(rows.max()) + 1][rows - lo]
+            out[k] = process_images(imgs, flip=flip, image_size=image_size)
+    return out
 
 
 def read_demo(path: str | os.PathLike, demo: str | int, *, flip: bool = False,
