@@ -183,14 +183,13 @@ def main(argv=None) -> int:
         from leevla_jax.evaluation.checkpoint import load_run
         from leevla_jax.evaluation.cli import run_evaluation
         t0 = time.perf_counter()
-        results = run_evaluation(load_run(out), [args.suite] if args.suite != "all" else None,
+        run_evaluation(load_run(out), [args.suite] if args.suite != "all" else None,
                                  tasks=args.tasks.split(",") if args.tasks else None,
                                  episodes=eval_episodes, seeds=(0,),
                                  out_dir=os.path.join(out, "eval"), videos_per_task=1,
                                  progress=not args.no_progress)
         phases["eval_s"] = time.perf_counter() - t0
         print(open(os.path.join(out, "eval", "results.md")).read())
-        del results
     print("phases: " + ", ".join(f"{k} {v:.0f}" for k, v in phases.items()), flush=True)
     print(f"run folder: {out}")
     return 0

@@ -49,7 +49,6 @@ def bench_shape(name, s, repeats):
     pred, v_t, v_tT, x_t, x_tT, lang, lang_mask = make_inputs(s)
     cfg = losses.AuxLossConfig(num_clusters=s["clusters"], k=s["k"], m=s["m"])
     key = jax.random.PRNGKey(0)
-    beta = jnp.full(pred.shape[:2], 0.75)
 
     # Every input is an argument (closed-over arrays would be constant-folded by XLA).
     def p2p(p, v_t, v_tT, x_t, x_tT, lang, lang_mask, key):

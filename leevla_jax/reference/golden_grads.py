@@ -10,7 +10,6 @@ Gradients through a stop-gradient input are exactly zero (`p2p_loss` target/β, 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 
 import jax

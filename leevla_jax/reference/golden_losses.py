@@ -11,13 +11,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from leevla_jax import losses
+from leevla_jax.reference import io
 
 FORMAT = "leevla-golden"
 VERSION = 1
@@ -114,7 +114,7 @@ def build_cases() -> list[Case]:
         Case("mc_loss/some_anchors_without_positives", "mc_loss",
              {"pred": _normal(13, 4, 2), "target": odd}, {"k": 1, "m": 0, "tau_c": 0.1, "logits": "pred"}),
     ]
-    x_t, x_tT, c = _normal(14, n, dm), _normal(15, n, dm), _normal(16, m, dm)
+    x_t, c = _normal(14, n, dm), _normal(16, m, dm)
     c_mask = np.array([1, 1, 1, 0, 1, 0, 0], bool)
     r_t = np.tanh(_normal(19, n))
     r_tT = np.tanh(_normal(20, n))
@@ -189,18 +189,6 @@ def _case_file(name: str) -> str:
     return name.replace("/", "__") + ".npz"
 
 
-def _write_atomic(path: str, write) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.splitext(path)[1])
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def export(directory: str) -> dict:
     """Write every case as `<name>.npz` (inputs as `in.<name>`, outputs as `out.<name>`) plus
     `manifest.json`. Returns the manifest."""
@@ -211,7 +199,7 @@ def export(directory: str) -> dict:
         arrays = {f"in.{k}": np.asarray(v) for k, v in case.inputs.items()}
         arrays.update({f"out.{k}": v for k, v in outputs.items()})
         file = _case_file(case.name)
-        _write_atomic(os.path.join(directory, file), lambda f: np.savez(f, **arrays))
+        io.write_atomic(os.path.join(directory, file), lambda f: np.savez(f, **arrays))
         entries.append({
             "name": case.name, "function": case.function, "file": file,
             "inputs": {k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))}
@@ -222,8 +210,7 @@ def export(directory: str) -> dict:
         })
     manifest = {"format": FORMAT, "version": VERSION, "jax_version": jax.__version__,
                 "cases": entries}
-    text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
-    _write_atomic(os.path.join(directory, "manifest.json"), lambda f: f.write(text.encode()))
+    io.write_json(os.path.join(directory, "manifest.json"), manifest)
     return manifest
 
 
