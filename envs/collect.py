@@ -12,7 +12,7 @@ Continuous rollout with slot recycling. B slots (default 64; never more than 128
 vmapped MJX call, SPEC §9 — and 128 slots of the full goal rollout hung here, see docs/DATA.md) are
 stepped in segments of `segment` control steps: one jitted `jax.lax.scan` over steps of a
 `jax.vmap` over slots; each step is `a = clip(expert_action(state, key) + N(0, action_noise²) on
-dims 0–5, −1, 1)` then `step`. Between segments the host copies the records out; a slot whose
+dims 0–2, −1, 1)` then `step`. Between segments the host copies the records out; a slot whose
 episode succeeded, failed (reached its task's `max_steps`) or is no longer needed gets a new
 attempt: a vmapped reset of the fresh slots merged per slot (`jnp.where`) into the batch state.
 So the batch never waits for its slowest episode.
@@ -74,9 +74,12 @@ _SHARED_API = ("params", "reset_with", "step_with", "expert_action_with", "data_
 class CollectConfig:
     """episodes: successful demos per task; batch: slots (None: `default_batch`); segment: control
     steps per jitted scan between slot recycling; action_noise: std of the Gaussian added to the
-    expert's dims 0–5 (action units: 1 = 5 cm / 0.5 rad; 0.01 = 0.5 mm / 5 mrad per step: the
+    expert's position dims 0–2 (action units: 1 = 5 cm; 0.01 = 0.5 mm per step: the
     grasp experts kept 16/16 at 0.01 and 0.0 but only ~1/40 at 0.05, whose 2.5 mm jitter per
-    step defeats their 5 mm phase tolerances); max_attempts_factor: attempts per task are bounded by
+    step defeats their 5 mm phase tolerances). The rotation dims 3–5 get no noise: the
+    fixed-orientation experts never rotate, so noise there is pure label noise the policy cannot
+    learn (with it, 1.0 of a trained mini policy's L_action of 1.32 was those three dims); kept
+    at exactly 0 they are constant dims, normalized to 0 (SPEC §5). max_attempts_factor: attempts per task are bounded by
     ceil(factor × episodes); render_chunk: frames per vmapped render call (shared path)."""
     episodes: int = 50
     image_size: int = 64
@@ -163,8 +166,9 @@ def step_keys(key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
 
 
 def noisy_action(expert: jax.Array, k_noise: jax.Array, action_noise: float) -> jax.Array:
-    """clip(expert + N(0, action_noise²) on dims 0–5, −1, 1): the action actually executed."""
-    mask = jnp.asarray([1.0] * 6 + [0.0], jnp.float32)
+    """clip(expert + N(0, action_noise²) on the position dims 0–2, −1, 1): the action executed
+    (and recorded). See CollectConfig for why rotation and gripper get none."""
+    mask = jnp.asarray([1.0] * 3 + [0.0] * 4, jnp.float32)
     a = expert + action_noise * mask * jax.random.normal(k_noise, (7,)) if action_noise > 0 else expert
     return jnp.clip(a, -1.0, 1.0).astype(jnp.float32)
 

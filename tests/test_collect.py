@@ -153,7 +153,7 @@ def replay_episode(env, seed, noise, task, attempt):
     for _ in range(env.max_steps):
         k, k_exp, k_noise = jax.random.split(k, 3)
         a = np.array(env.expert_action(state, k_exp), np.float32)
-        a[:6] += noise * np.asarray(jax.random.normal(k_noise, (7,)))[:6]
+        a[:3] += noise * np.asarray(jax.random.normal(k_noise, (7,)))[:3]
         a = np.clip(a, -1, 1)
         frames.append((jax.device_get(state.obs), a))
         state = env.step(state, jnp.asarray(a))

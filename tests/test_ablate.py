@@ -1,0 +1,75 @@
+"""The ablation driver: its rows are the paper's switches, and the table it writes from
+results.json files holds the means, stds and noise verdicts a NumPy computation gives."""
+
+import json
+
+import numpy as np
+import pytest
+
+from leevla_jax import ablate
+from leevla_jax.config import ABLATION_FLAGS
+
+
+def test_rows_use_known_switches_and_cover_the_paper():
+    for row, flags in ablate.ROWS.items():
+        assert set(flags) <= set(ABLATION_FLAGS), row
+    assert set(ablate.ROWS) == set(ablate.PAPER_GOAL) == set(ablate.LABELS)
+    assert ablate.ROWS["full"] == () and ablate.ROWS["full_no_alpha"] == ("alpha",)
+
+
+def test_dry_run_commands(capsys):
+    assert ablate.main(["--dry-run", "--rows", "p2p_no_reorder", "--seeds", "2", "--steps", "7",
+                        "--out", "/tmp/x"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 4  # train + eval per seed
+    train0 = lines[0].split()
+    for flag in ("--no-mc", "--no-dpp", "--no-sdg", "--no-reorder"):
+        assert flag in train0
+    assert "--no-p2p" not in train0
+    assert train0[train0.index("--seed") + 1] == "0" and train0[train0.index("--steps") + 1] == "7"
+    assert "/tmp/x/p2p_no_reorder-s1" in lines[3]
+
+
+def test_unknown_row_is_refused(capsys):
+    assert ablate.main(["--rows", "full,bogus", "--dry-run"]) == 2
+    assert "bogus" in capsys.readouterr().err
+
+
+def _write(out, row, seed, per_task, episodes=10):
+    tasks = {f"t{i}": {"instruction": f"do {i}", "success": float(s)} for i, s in enumerate(per_task)}
+    entry = {"success": float(np.mean(per_task)), "std": 0.0, "episodes": episodes * len(per_task),
+             "tasks": tasks}
+    d = out / ablate.run_name(row, seed) / "eval"
+    d.mkdir(parents=True)
+    (d / "results.json").write_text(json.dumps({"suites": {"goal": entry}, "protocol": {}}))
+
+
+def test_table_from_results(tmp_path):
+    out, doc = tmp_path / "runs", tmp_path / "ABLATION.md"
+    base = np.array([[0.2, 0.4, 0.3, 0.1, 0.5, 0.3, 0.2, 0.4, 0.3, 0.3],
+                     [0.3, 0.3, 0.4, 0.2, 0.4, 0.3, 0.3, 0.3, 0.2, 0.3]])
+    full = base + 0.5
+    for s in range(2):
+        _write(out, "baseline", s, base[s])
+        _write(out, "full", s, full[s])
+    assert ablate.main(["--table-only", "--seeds", "2", "--out", str(out), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    avg = base.mean(axis=1)
+    row = next(l for l in text.splitlines() if l.startswith("| baseline (OFT) |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1:11] == [f"{100 * v:.0f}" for v in base.mean(axis=0)]
+    assert cells[11] == f"{100 * avg.mean():.1f} ± {100 * avg.std():.1f}"
+    full_row = next(l for l in text.splitlines() if l.startswith("| full (+SDG) |"))
+    assert f"{100 * (full.mean() - base.mean()):+.1f}" in full_row
+    assert "| no |" in full_row  # +50 points, 200 episodes and a 1-point seed spread per row
+    assert "+P2P +MC +DPP | — " in text and "not run" in text
+
+
+def test_noise_floor_matches_binomial_formula():
+    a = {"success": 0.5, "std": 0.0, "seeds": 1, "episodes": 100}
+    b = {"success": 0.6, "std": 0.0, "seeds": 1, "episodes": 100}
+    want = 2 * np.sqrt(0.5 * 0.5 / 100 + 0.6 * 0.4 / 100)
+    assert ablate.noise_floor(a, b) == pytest.approx(want)
+    # Seed-to-seed spread larger than the binomial error takes over.
+    c = dict(a, seeds=3, std=0.2)
+    assert ablate.noise_floor(c, b) == pytest.approx(2 * np.sqrt(0.2 ** 2 / 2 + 0.6 * 0.4 / 100))
