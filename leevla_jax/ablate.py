@@ -38,6 +38,8 @@ import subprocess
 import sys
 import time
 
+from leevla_jax import fileio
+
 ROWS: dict[str, tuple[str, ...]] = {
     "baseline": ("p2p", "mc", "dpp", "sdg"),
     "p2p": ("mc", "dpp", "sdg"),
@@ -197,13 +199,6 @@ def ablation_markdown(rows: dict[str, dict], meta: dict) -> str:
     return "\n".join(lines)
 
 
-def write_doc(path: str, text: str) -> None:
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-
-
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scale", default="mini")
@@ -258,7 +253,7 @@ def main(argv=None) -> int:
             "command": "python -m leevla_jax.ablate " + " ".join(argv if argv is not None else sys.argv[1:]),
             "schedule": f"{len(rows)} rows × {args.seeds} training seed(s), {steps}; "
                         f"this invocation took {time.perf_counter() - t0:.0f} s"}
-    write_doc(args.doc, ablation_markdown(table, meta))
+    fileio.write_text(args.doc, ablation_markdown(table, meta))
     log(f"wrote {args.doc}")
     return 0
 

@@ -27,6 +27,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from leevla_jax import fileio
+
 CONSTANT_EPS = 1e-8
 GRIPPER_DIM = 6
 FORMAT_VERSION = 1
@@ -69,14 +71,8 @@ class NormStats:
             raise ValueError(f"{where}: invalid normalization stats ({e!r})") from e
 
     def save(self, path: str | os.PathLike) -> None:
-        """Writes JSON atomically (temp file + os.replace)."""
-        path = os.fspath(path)
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w") as fh:
-            json.dump(self.to_json(), fh, indent=1)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        """Writes JSON atomically (leevla_jax.fileio)."""
+        fileio.write_json(path, self.to_json(), sort_keys=False)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "NormStats":

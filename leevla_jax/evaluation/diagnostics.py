@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from leevla_jax import losses
+from leevla_jax import fileio, losses
 from leevla_jax.model import LEEVLA
 
 MAPS = ("theta", "omega", "beta", "relevance", "clusters")
@@ -82,10 +82,7 @@ def write_heatmaps(out_dir: str, model_cfg, train_cfg, params, target_params, ba
         ok, buf = cv2.imencode(".png", panel(views, maps, i)[..., ::-1])
         if not ok:
             raise RuntimeError(f"could not encode {path}")
-        tmp = path + ".tmp"
-        with open(tmp, "wb") as f:
-            f.write(buf.tobytes())
-        os.replace(tmp, path)
+        fileio.write_bytes(path, buf.tobytes())
         paths.append(path)
     legend = os.path.join(out_dir, "README.txt")
     with open(legend, "w") as f:

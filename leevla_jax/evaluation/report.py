@@ -3,12 +3,10 @@
 
 from __future__ import annotations
 
-import json
 import os
-import tempfile
-
 import numpy as np
 
+from leevla_jax import fileio
 from leevla_jax.evaluation.evaluator import SuiteOutcome
 
 # SPEC §10: LIBERO success (%) of the paper's models, for side-by-side tables.
@@ -67,22 +65,9 @@ def results_markdown(results: dict, title: str = "LEEVLA-JAX") -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_atomic_text(path: str, text: str) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def write_results(out_dir: str, results: dict, title: str = "LEEVLA-JAX") -> None:
-    write_atomic_text(os.path.join(out_dir, "results.json"), json.dumps(results, indent=1) + "\n")
-    write_atomic_text(os.path.join(out_dir, "results.md"), results_markdown(results, title))
+    fileio.write_json(os.path.join(out_dir, "results.json"), results, sort_keys=False)
+    fileio.write_text(os.path.join(out_dir, "results.md"), results_markdown(results, title))
 
 
 def write_video(path: str, frames: np.ndarray, fps: int = 20) -> None:

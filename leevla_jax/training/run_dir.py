@@ -16,6 +16,7 @@ import json
 import math
 import os
 
+from leevla_jax import fileio
 from leevla_jax.config import (ModelConfig, TrainConfig, config_to_dict, model_config_from_dict,
                                train_config_from_dict)
 
@@ -40,17 +41,9 @@ def prepare(out: str, *, resume: bool) -> None:
     os.makedirs(out, exist_ok=True)
 
 
-def _write_json_atomic(path: str, obj) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True)
-        f.write("\n")
-    os.replace(tmp, path)
-
-
 def save_config(out: str, scale: str, model_cfg: ModelConfig, train_cfg: TrainConfig,
                 data: dict) -> None:
-    _write_json_atomic(os.path.join(out, CONFIG), {
+    fileio.write_json(os.path.join(out, CONFIG), {
         "scale": scale, "model": config_to_dict(model_cfg), "train": config_to_dict(train_cfg),
         "data": data})
 
