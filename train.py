@@ -46,6 +46,13 @@ def parse_args(argv=None):
     p.add_argument("--num-processes", type=int, default=1)
     p.add_argument("--process-id", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--backbone", default=None,
+                   help="Hugging Face folder of a Qwen2/Llama model (config.json, *.safetensors, "
+                        "tokenizer.json) to start the backbone from (docs/PRETRAINED.md)")
+    p.add_argument("--vision", default=None,
+                   help="comma-separated HF folders of DINOv2/SigLIP towers, fused channel-wise")
+    p.add_argument("--lora-rank", type=int, default=0,
+                   help="LoRA rank on the backbone's projections (0 = off; OpenVLA-OFT used 32)")
     return p.parse_args(argv)
 
 
@@ -115,6 +122,18 @@ def main(argv=None) -> int:
     from leevla_jax.training.sharding import make_mesh
 
     model_cfg, train_cfg = build_configs(args)
+    pre = None
+    if args.backbone or args.vision or args.lora_rank:
+        from leevla_jax.model.pretrained import PretrainedRun
+        try:
+            pre = PretrainedRun(model_cfg, train_cfg, backbone=args.backbone,
+                                lora_rank=args.lora_rank,
+                                vision=args.vision.split(",") if args.vision else ())
+        except (OSError, ValueError) as e:  # PretrainedLoadError lists every problem
+            print(f"train.py: {e}", file=sys.stderr)
+            return 2
+        model_cfg, train_cfg = pre.model_cfg, pre.train_cfg
+        print(pre.describe(), flush=True)
     demos, eval_episodes = DATA_DEFAULTS[args.scale]
     demos = args.demos or demos
     eval_episodes = eval_episodes if args.eval_episodes is None else args.eval_episodes
@@ -137,8 +156,14 @@ def main(argv=None) -> int:
                                                    chunk=model_cfg.chunk,
                                                    image_size=model_cfg.image_size, prefetch=0),
                             stats=stats)
+    if pre is not None:
+        pre.tokenize_dataset(dataset)  # the backbone's tokenizer.json instead of bytes
     if jax.process_index() == 0:
         dataset.stats.save(stats_path)
+        if pre is not None and pre.tokenizer is not None:  # evaluation tokenizes with it too
+            from leevla_jax import fileio
+            with open(pre.tokenizer.file, "rb") as f:
+                fileio.write_bytes(os.path.join(out, run_dir.TOKENIZER), f.read())
         run_dir.save_config(out, args.scale, model_cfg, train_cfg,
                             {"dir": data_dir, "suite": args.suite, "demos_per_task": demos,
                              "frames": dataset.num_frames, "max_tokens": dataset.max_tokens})
@@ -147,6 +172,11 @@ def main(argv=None) -> int:
           flush=True)
 
     mesh = make_mesh() if jax.device_count() > 1 else None
+    train_kwargs = {"resume": args.resume}
+    if pre is not None:  # loaded weights -> the run's step-0 checkpoint (model/pretrained)
+        train_kwargs = pre.prepare(os.path.join(out, run_dir.CHECKPOINTS), resume=args.resume,
+                                   num_tokens=dataset.max_tokens, mesh=mesh,
+                                   report_path=os.path.join(out, "pretrained_load.json"))
     log = run_dir.MetricsLog(out) if jax.process_index() == 0 else None
     bar = tqdm(total=train_cfg.steps, desc=f"train {args.scale}", unit="step",
                disable=args.no_progress or jax.process_index() != 0)
@@ -165,7 +195,7 @@ def main(argv=None) -> int:
             model_cfg, train_cfg,
             make_batches(dataset, train_cfg.batch_size, train_cfg.seed, jax.process_index(),
                          jax.process_count()),
-            checkpoint_dir=os.path.join(out, run_dir.CHECKPOINTS), resume=args.resume,
+            checkpoint_dir=os.path.join(out, run_dir.CHECKPOINTS), **train_kwargs,
             num_tokens=dataset.max_tokens, mesh=mesh, on_metrics=on_metrics)
     except NonFiniteLossError as e:
         print(f"train.py: {e}", file=sys.stderr)

@@ -47,7 +47,10 @@ def _median_time(fn, repeats):
   return statistics.median(times)
 
 
-def bench_physics(batch: int = 128, control_steps: int = 20, repeats: int = 3) -> dict:
+def bench_physics(batch: int = 128, control_steps: int = 20, repeats: int = 3,
+                  env_step: bool = True) -> dict:
+  """Physics steps/s of MJX (raw `mjx.step`; the full `env.step` unless env_step=False, which
+  saves its compile) vs native `mujoco.rollout` with 1 and 2 threads, at one batch size."""
   env = envs.make(envs.SUITES["goal"][0], render=False)
   n_sub = envs.scene.N_SUBSTEPS
   keys = jax.random.split(jax.random.PRNGKey(0), batch)
@@ -63,11 +66,13 @@ def bench_physics(batch: int = 128, control_steps: int = 20, repeats: int = 3) -
     return jax.lax.scan(body, s, jax.random.split(k, control_steps))[0]
 
   raw_j = jax.jit(batching.chunked_vmap(raw))
-  full_j = jax.jit(batching.chunked_vmap(full))
   jax.block_until_ready(raw_j(states.data))
-  jax.block_until_ready(full_j(states, keys))
   t_raw = _median_time(lambda: raw_j(states.data), repeats)
-  t_full = _median_time(lambda: full_j(states, keys), repeats)
+  t_full = float("nan")
+  if env_step:
+    full_j = jax.jit(batching.chunked_vmap(full))
+    jax.block_until_ready(full_j(states, keys))
+    t_full = _median_time(lambda: full_j(states, keys), repeats)
   phys_steps = batch * control_steps * n_sub
 
   # Native: same initial states (qpos from the MJX resets), same servo targets, same step count.

@@ -1,8 +1,12 @@
 """MuJoCo MJX manipulation scenes, tasks, scripted experts, renderer and demo collection.
 
 Public API (SPEC §4, interfaces (A)):
-    envs.SUITES: dict[str, list[str]]       suite -> task names
+    envs.SUITES: dict[str, list[str]]       suite -> task names (spatial, object, goal, long)
+    envs.SUITE_SCENES: dict[str, str]       suite -> scene name (envs/scene.py SCENES)
     envs.make(task, *, image_size=64, **kw) -> envs.env.Env
+
+Every task gets an `envs.env.Env`, which loads the task's scene (`spec.scene`) and samples that
+scene's initial-state quantities (`tasks.init_layout`): same API and physics code for all scenes.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 from envs import tasks as _tasks
 
 SUITES: dict[str, list[str]] = {s: [t.name for t in ts] for s, ts in _tasks.SUITE_TASKS.items()}
+SUITE_SCENES: dict[str, str] = {s: ts[0].scene for s, ts in _tasks.SUITE_TASKS.items()}
 
 
 def make(task: str, *, image_size: int = 64, **kwargs):
@@ -21,4 +26,4 @@ def make(task: str, *, image_size: int = 64, **kwargs):
   return Env(_tasks.TASKS[task], image_size=image_size, **kwargs)
 
 
-__all__ = ["SUITES", "make"]
+__all__ = ["SUITES", "SUITE_SCENES", "make"]

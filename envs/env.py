@@ -66,8 +66,9 @@ class Env:
     self.expert_noise = float(expert_noise)
     self.ik_iters = int(ik_iters)
     self.render_images = bool(render)
-    self.mj_model: mujoco.MjModel = scene.load_model()
-    self.mjx_model: mjx.Model = scene.load_mjx_model()
+    self.scene_name = spec.scene
+    self.mj_model: mujoco.MjModel = scene.load_model(spec.scene)
+    self.mjx_model: mjx.Model = scene.load_mjx_model(spec.scene)
     m = self.mj_model
     self.ids = robot.RobotIds.from_model(m)
     self._site = lambda n: scene.name2id(m, "site", n)
@@ -83,7 +84,13 @@ class Env:
     ctrl0[self.ids.grip_act] = scene.FINGER_OPEN
     self._qpos0 = jnp.asarray(q0, jnp.float32)
     self._ctrl0 = jnp.asarray(ctrl0, jnp.float32)
-    self._data0 = scene.make_mjx_data()
+    self._data0 = scene.make_mjx_data(spec.scene)
+    rest = tasks.SCENE_REST_Z[spec.scene]
+    # (qpos address, number of sampled values, rest height or None for a joint) per quantity,
+    # in the order of TaskParams.init_lo / init_hi (tasks.init_layout).
+    self._init_slots = [
+        (self._qadr(f"{n}_jnt") if n in rest else self._qadr(n), k, rest.get(n))
+        for n, k in tasks.init_layout(spec.scene)]
 
   # -- observation ---------------------------------------------------------------------------
   def camera_rays(self, data: mjx.Data, camera: str):
@@ -164,19 +171,19 @@ class Env:
     return mjx.camlight(m, mjx.com_pos(m, mjx.kinematics(m, d)))
 
   def init_qpos(self, params, key: jax.Array) -> jax.Array:
-    """qpos [nq] of a random initial state: uniform in [params.init_lo, params.init_hi]."""
-    m = self.mj_model
+    """qpos [nq] of a random initial state: uniform in [params.init_lo, params.init_hi];
+    objects at rest (yaw 0) 0.5 mm above their rest height, plus dz when the scene samples one
+    (3 values per object: x, y, dz; the goal scene samples x, y only)."""
     u = jax.random.uniform(key, params.init_lo.shape, minval=params.init_lo, maxval=params.init_hi)
     q, i = self._qpos0, 0
-    for name in tasks.INIT_NAMES:
-      if name in tasks.OBJECT_REST_Z:
-        adr = int(m.jnt_qposadr[scene.name2id(m, "joint", f"{name}_jnt")])
-        xyz = jnp.concatenate([u[i:i + 2], jnp.array([tasks.OBJECT_REST_Z[name] + 0.0005])])
-        q = q.at[adr:adr + 3].set(xyz).at[adr + 3:adr + 7].set(jnp.array([1.0, 0.0, 0.0, 0.0]))
-        i += 2
+    for adr, k, rest_z in self._init_slots:
+      if rest_z is None:  # a joint (drawer, button)
+        q = q.at[adr].set(u[i])
       else:
-        q = q.at[self._qadr(name)].set(u[i])
-        i += 1
+        z = jnp.array([rest_z + 0.0005], jnp.float32) + (u[i + 2:i + 3] if k == 3 else 0.0)
+        xyz = jnp.concatenate([u[i:i + 2], z])
+        q = q.at[adr:adr + 3].set(xyz).at[adr + 3:adr + 7].set(jnp.array([1.0, 0.0, 0.0, 0.0]))
+      i += k
     return q
 
   def data_from_qpos(self, qpos: jax.Array) -> mjx.Data:

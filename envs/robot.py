@@ -116,7 +116,30 @@ def action_to_ctrl(m: mjx.Model, d: mjx.Data, ids: RobotIds, action: jax.Array,
   return ctrl.at[ids.grip_act].set(gripper_ctrl(action[6]))
 
 
+ORI_REFERENCE_AXIS = (1.0, 0.0, 0.0)
+
+
+def canonical_rotvec(w: jax.Array, ref=ORI_REFERENCE_AXIS) -> jax.Array:
+  """The rotation vector [3] of the same rotation as `w`, continuous around half-turns.
+
+  A tool pointing down is a rotation by ~pi, where log_map's axis (angle in [0, pi]) flips sign
+  under tiny tilts: the proprio would jump between (+pi, 0, 0) and (-pi, 0, 0) (measured on the
+  goal demos: q01/q99 of that dim were -pi/+pi). For angles > pi/2 whose axis points away from
+  `ref`, this returns the equivalent vector (angle - 2 pi) * axis (the same rotation, magnitude
+  in (pi, 3 pi / 2)), so the axis always lies in ref's half-space and the vector is continuous
+  through pi. Rotations of <= pi/2 (not reached by a tool that points down) are left unchanged.
+  """
+  ang = jnp.linalg.norm(w)
+  flip = (ang > jnp.pi / 2) & (jnp.dot(w, jnp.asarray(ref, w.dtype)) < 0)
+  return jnp.where(flip, w * (1.0 - 2.0 * jnp.pi / jnp.maximum(ang, 1e-9)), w)
+
+
 def proprio(d: mjx.Data, ids: RobotIds) -> jax.Array:
-  """[8] = tool position (3), tool axis-angle (3), finger joint positions (2) (SPEC §5)."""
+  """[8] = tool position (3), tool orientation (3), finger joint positions (2) (SPEC §5).
+
+  The orientation is an axis-angle vector of the tool frame in the world frame (LIBERO's
+  `ee_ori`), canonicalized by `canonical_rotvec` so that it does not flip sign at the
+  tool-down half-turn."""
   p, r = ik.tool_pose(d, ids.tool_site)
-  return jnp.concatenate([p, ik.log_map(r), d.qpos[jnp.asarray(ids.finger_qpos)]]).astype(jnp.float32)
+  ori = canonical_rotvec(ik.log_map(r))
+  return jnp.concatenate([p, ori, d.qpos[jnp.asarray(ids.finger_qpos)]]).astype(jnp.float32)

@@ -36,6 +36,7 @@ the wrist camera, which sits in it), 3 collision-only hulls (never drawn).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import mujoco
@@ -79,6 +80,43 @@ BUTTON_TRAVEL = 0.015  # slide range [-0.015, 0]
 ZONE_POS = (0.30, -0.08)  # push target zone (a painted square, no collision)
 ZONE_HALF = 0.05
 
+
+@dataclasses.dataclass(frozen=True)
+class ObjectDef:
+  """A free object of the clutter scene: collision-box half sizes, colour, mass (kg), whether it
+  is drawn as an open bowl, and its parking spot (x, y) in the off-stage row."""
+  half: tuple[float, float, float]
+  rgba: tuple[float, float, float, float]
+  mass: float
+  park: tuple[float, float]
+  bowl: bool = False
+
+
+# Scenes (SCENES[name] = the suites built on it). The goal scene is frozen; the spatial, object
+# and long suites share the clutter scene, so one compiled rollout serves all 30 of their tasks.
+SCENES = ("goal", "clutter")
+# Parking row of the clutter scene: y = PARK_Y is behind the fixtures, outside the agentview
+# frustum (its lower edge meets the table at y ~ 0.32) and beyond every expert path, so objects
+# a task does not use rest there untouched.
+PARK_Y = 0.40
+_BLACK = (0.08, 0.08, 0.09, 1)
+_park = lambda k: (round(-0.44 + 0.08 * k, 4), PARK_Y)
+CLUTTER_OBJECTS: dict[str, ObjectDef] = {
+    "red_block": ObjectDef((0.02, 0.02, 0.02), (0.85, 0.1, 0.1, 1), 0.05, _park(0)),
+    "green_block": ObjectDef((0.02, 0.02, 0.02), (0.1, 0.7, 0.15, 1), 0.05, _park(1)),
+    "bowl": ObjectDef((0.03, 0.03, 0.02), (0.2, 0.4, 0.9, 1), 0.1, _park(2), bowl=True),
+    "yellow_box": ObjectDef((0.025, 0.035, 0.015), (0.95, 0.85, 0.1, 1), 0.06, _park(3)),
+    "white_carton": ObjectDef((0.02, 0.02, 0.04), (0.95, 0.95, 0.95, 1), 0.08, _park(4)),
+    "orange_box": ObjectDef((0.025, 0.018, 0.03), (0.95, 0.5, 0.1, 1), 0.07, _park(5)),
+    "purple_cube": ObjectDef((0.015, 0.015, 0.015), (0.5, 0.15, 0.7, 1), 0.03, _park(6)),
+    "cyan_bar": ObjectDef((0.015, 0.045, 0.015), (0.1, 0.8, 0.85, 1), 0.05, _park(7)),
+    "brown_box": ObjectDef((0.03, 0.03, 0.025), (0.45, 0.28, 0.12, 1), 0.1, _park(8)),
+    "pink_block": ObjectDef((0.02, 0.02, 0.02), (0.95, 0.45, 0.65, 1), 0.05, _park(9)),
+    "black_bowl_a": ObjectDef((0.03, 0.03, 0.02), _BLACK, 0.1, _park(10), bowl=True),
+    "black_bowl_b": ObjectDef((0.03, 0.03, 0.02), _BLACK, 0.1, _park(11), bowl=True),
+}
+DRAWER_INSIDE = 0.06  # drawer_inside site: this far behind the drawer front's inner face
+
 _STATIC = 'contype="1" conaffinity="0"'
 _OBJECT = 'contype="2" conaffinity="7"'
 _PAD = 'contype="4" conaffinity="8"'
@@ -106,8 +144,36 @@ def _box(name, pos, half, rgba, cls, group=0, extra=""):
           f'rgba="{_fmt(*rgba)}" {cls} group="{group}" {extra}/>')
 
 
-def build_mjcf() -> str:
-  """Returns the MJCF text of the goal-suite scene (see the module docstring for conventions)."""
+def _free_object(name, pos, half, rgba, mass, bowl=False):
+  """XML of one free object body: a collision box (or, `bowl=True`, an open box drawn from thin
+  walls that collides as one box hull in geom group 3, like the goal scene's bowl) + a centre site."""
+  x, y = pos
+  inner = "" if not bowl else "".join(
+      _box(f"{name}_{g}", p, h, rgba, _NOCOL, extra='mass="0"') for g, p, h in (
+          ("bottom", (0, 0, -half[2] + 0.003), (half[0] - 0.002, half[1] - 0.002, 0.003)),
+          ("wall0", (half[0] - 0.003, 0, 0), (0.003, half[1], half[2])),
+          ("wall1", (-half[0] + 0.003, 0, 0), (0.003, half[1], half[2])),
+          ("wall2", (0, half[1] - 0.003, 0), (half[0] - 0.006, 0.003, half[2])),
+          ("wall3", (0, -half[1] + 0.003, 0), (half[0] - 0.006, 0.003, half[2]))))
+  return f"""
+    <body name="{name}" pos="{_fmt(x, y, half[2] + 0.001)}">
+      <freejoint name="{name}_jnt"/>
+      {_box(name, (0, 0, 0), half, rgba, _OBJECT, group=3 if bowl else 0,
+            extra=f'mass="{mass:g}" friction="1.5 0.005 0.0001"')}{inner}
+      <site name="{name}" size="0.005" rgba="0 0 0 0"/>
+    </body>"""
+
+
+def build_mjcf(name: str = "goal") -> str:
+  """Returns the MJCF text of scene `name` (SCENES; module docstring for conventions).
+
+  "goal" is the goal suite's scene (kept byte-identical: datasets and tests depend on it);
+  "clutter" (spatial, object and long suites) has the same robot, fixtures and physics, no push
+  zone, a drawer bottom that objects rest on (static contact class) with a `drawer_inside` site,
+  and the twelve free objects of CLUTTER_OBJECTS."""
+  if name not in SCENES:
+    raise ValueError(f"unknown scene {name!r}; valid scenes: {', '.join(SCENES)}")
+  goal = name == "goal"
   bx, by = BASKET_POS
   bi, (bt, bh) = BASKET_INNER, BASKET_WALL
   walls = []
@@ -148,7 +214,17 @@ def build_mjcf() -> str:
       {_box("bowl_wall3", (0, -0.027, 0.0), (0.024, 0.003, 0.02), (0.2, 0.4, 0.9, 1), _NOCOL, extra='mass="0"')}
       <site name="bowl" size="0.005" rgba="0 0 0 0"/>
     </body>"""
-  return f"""<mujoco model="leevla_goal_scene">
+  if not goal:
+    objects_xml = "".join(_free_object(n, o.park, o.half, o.rgba, o.mass, o.bowl)
+                          for n, o in CLUTTER_OBJECTS.items())
+  zone_xml = f"""
+    {_box("zone", (*ZONE_POS, 0.0005), (ZONE_HALF, ZONE_HALF, 0.0005), (0.95, 0.85, 0.1, 1), _NOCOL)}
+    <site name="zone" pos="{_fmt(*ZONE_POS, 0)}" size="0.005" rgba="0 0 0 0"/>""" if goal else ""
+  drawer_bottom_cls = _NOCOL if goal else _STATIC
+  drawer_site = "" if goal else (
+      f'\n        <site name="drawer_inside" pos="0 {_fmt(front_y + 0.016 + DRAWER_INSIDE)} 0.035" '
+      'size="0.005" rgba="0 0 0 0"/>')
+  return f"""<mujoco model="leevla_{name}_scene">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{TIMESTEP}" integrator="Euler" solver="CG" jacobian="sparse" iterations="30" ls_iterations="10"
           cone="pyramidal" gravity="0 0 -9.81"/>
@@ -178,9 +254,7 @@ def build_mjcf() -> str:
           extra='friction="1.5 0.005 0.0001"')}
     <site name="plate" pos="{_fmt(*PLATE_POS, 2 * PLATE_HALF[2])}" size="0.005" rgba="0 0 0 0"/>
     {"".join(walls)}
-    <site name="basket" pos="{_fmt(bx, by, 0)}" size="0.005" rgba="0 0 0 0"/>
-    {_box("zone", (*ZONE_POS, 0.0005), (ZONE_HALF, ZONE_HALF, 0.0005), (0.95, 0.85, 0.1, 1), _NOCOL)}
-    <site name="zone" pos="{_fmt(*ZONE_POS, 0)}" size="0.005" rgba="0 0 0 0"/>
+    <site name="basket" pos="{_fmt(bx, by, 0)}" size="0.005" rgba="0 0 0 0"/>{zone_xml}
 
     <body name="cabinet" pos="{_fmt(cx, cy, 0)}">
       {_box("cab_top", (0, 0, 2 * chz - 0.01), (chx, chy, 0.01), (0.5, 0.32, 0.18, 1), _NOCOL, extra='material="wood"')}
@@ -192,7 +266,7 @@ def build_mjcf() -> str:
       <body name="drawer" pos="0 0 0">
         <joint name="drawer" type="slide" axis="0 -1 0" range="0 {DRAWER_RANGE}" damping="8" armature="0.2"/>
         {_box("drawer_front", (0, front_y + 0.008, chz), (chx - 0.025, 0.008, chz - 0.03), (0.62, 0.42, 0.25, 1), _NOCOL, extra='mass="0.3"')}
-        {_box("drawer_bottom", (0, front_y + drawer_len / 2, 0.03), (chx - 0.03, drawer_len / 2, 0.005), (0.45, 0.3, 0.16, 1), _NOCOL, extra='mass="0.2"')}
+        {_box("drawer_bottom", (0, front_y + drawer_len / 2, 0.03), (chx - 0.03, drawer_len / 2, 0.005), (0.45, 0.3, 0.16, 1), drawer_bottom_cls, extra='mass="0.2"')}{drawer_site}
         <geom name="handle_post0" type="capsule" fromto="-0.04 {_fmt(front_y)} {HANDLE_Z} -0.04 {_fmt(front_y - HANDLE_STANDOFF)} {HANDLE_Z}"
               size="0.005" material="metal" {_NOCOL} mass="0.01"/>
         <geom name="handle_post1" type="capsule" fromto="0.04 {_fmt(front_y)} {HANDLE_Z} 0.04 {_fmt(front_y - HANDLE_STANDOFF)} {HANDLE_Z}"
@@ -275,24 +349,24 @@ def build_mjcf() -> str:
 
 
 @functools.lru_cache(maxsize=None)
-def load_model() -> mujoco.MjModel:
-  """The native model of the scene (cached; treat as read-only). Home pose = keyframe 0 of
-  `home_qpos()`, set by callers."""
-  return mujoco.MjModel.from_xml_string(build_mjcf())
+def load_model(name: str = "goal") -> mujoco.MjModel:
+  """The native model of scene `name` (cached; treat as read-only). The home pose is set by
+  callers (`robot.home_qpos()`)."""
+  return mujoco.MjModel.from_xml_string(build_mjcf(name))
 
 
 @functools.lru_cache(maxsize=None)
-def load_mjx_model():
-  """`mjx.put_model(load_model())`, cached: every env of the scene shares one device model."""
+def load_mjx_model(name: str = "goal"):
+  """`mjx.put_model(load_model(name))`, cached: every env of a scene shares one device model."""
   from mujoco import mjx
-  return mjx.put_model(load_model())
+  return mjx.put_model(load_model(name))
 
 
 @functools.lru_cache(maxsize=None)
-def make_mjx_data():
-  """A template `mjx.make_data` of the scene (cached; JAX arrays are immutable)."""
+def make_mjx_data(name: str = "goal"):
+  """A template `mjx.make_data` of scene `name` (cached; JAX arrays are immutable)."""
   from mujoco import mjx
-  return mjx.make_data(load_mjx_model())
+  return mjx.make_data(load_mjx_model(name))
 
 
 def name2id(m: mujoco.MjModel, objtype: str, name: str) -> int:

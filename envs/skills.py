@@ -63,19 +63,22 @@ def retreat(height: float = 0.10, grip: float = -1.0) -> list[Waypoint]:
   return [Waypoint("tool", (0.0, 0.0, height), grip=grip, freeze=True, tol=0.02)]
 
 
-def place(site: str, z: float, hover: float = 0.15) -> list[Waypoint]:
-  """Carry the grasped object above `site`, lower it until the tool is at `site` + z, open, retreat."""
+def place(site: str, z: float, hover: float = 0.15, dxy: tuple[float, float] = (0.0, 0.0)) -> list[Waypoint]:
+  """Carry the grasped object above `site` (+ `dxy`), lower it until the tool is at `site` + z,
+  open, retreat. `dxy` places a second object beside a first one (e.g. two blocks in the basket)."""
+  dx, dy = dxy
   return [
-      Waypoint(site, (0.0, 0.0, hover), grip=1.0, tol=0.015, speed=0.8, max_steps=80),
-      Waypoint(site, (0.0, 0.0, z + 0.03), grip=1.0, tol=0.008, speed=0.5),
-      Waypoint(site, (0.0, 0.0, z), grip=1.0, tol=0.006, speed=0.25, max_steps=40),
-      Waypoint(site, (0.0, 0.0, z), grip=-1.0, freeze=True, tol=1.0, min_steps=10),
+      Waypoint(site, (dx, dy, hover), grip=1.0, tol=0.015, speed=0.8, max_steps=80),
+      Waypoint(site, (dx, dy, z + 0.03), grip=1.0, tol=0.008, speed=0.5),
+      Waypoint(site, (dx, dy, z), grip=1.0, tol=0.006, speed=0.25, max_steps=40),
+      Waypoint(site, (dx, dy, z), grip=-1.0, freeze=True, tol=1.0, min_steps=10),
       *retreat(0.10),
   ]
 
 
-def pick_and_place(obj: str, target: str, place_z: float) -> list[Waypoint]:
-  return [*reach(obj), *grasp(obj), *lift(obj), *place(target, place_z)]
+def pick_and_place(obj: str, target: str, place_z: float,
+                   dxy: tuple[float, float] = (0.0, 0.0)) -> list[Waypoint]:
+  return [*reach(obj), *grasp(obj), *lift(obj), *place(target, place_z, dxy=dxy)]
 
 
 def press(site: str, depth: float) -> list[Waypoint]:

@@ -102,6 +102,11 @@ class BackboneConfig:
     rope_theta: float = 1e6
     rms_eps: float = 1e-6
     tied_embeddings: bool = True  # informational: no LM head is instantiated (no LM loss)
+    # LoRA on the attention / MLP projections (model/lora.py; OpenVLA-OFT used rank 32,
+    # alpha min(rank, 16)). 0 = off. Left out of `config_to_dict` at their defaults, so configs
+    # and golden manifests written before these options existed are unchanged.
+    lora_rank: int = dataclasses.field(default=0, metadata={"omit_if_default": True})
+    lora_alpha: float = dataclasses.field(default=16.0, metadata={"omit_if_default": True})
 
     @property
     def head_dim(self) -> int:
@@ -312,8 +317,25 @@ def with_ablations(cfg: TrainConfig, disabled: tuple[str, ...] | list[str]) -> T
 
 
 def config_to_dict(cfg: Any) -> dict:
-    """Nested plain dict (tuples -> lists) of a config dataclass, ready for `json.dump`."""
-    return dataclasses.asdict(cfg)
+    """Nested plain dict of a config dataclass, ready for `json.dump` (`dataclasses.asdict`,
+    except that fields marked `omit_if_default` are left out while at their default)."""
+    return _to_dict(cfg)
+
+
+def _to_dict(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {}
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if f.metadata.get("omit_if_default") and v == f.default:
+                continue
+            out[f.name] = _to_dict(v)
+        return out
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_dict(v) for v in obj)
+    if isinstance(obj, dict):
+        return {k: _to_dict(v) for k, v in obj.items()}
+    return obj
 
 
 def _tower(d: dict) -> VisionTowerConfig:

@@ -1,10 +1,12 @@
-"""Tests of the MJX scenes, tasks, experts and env API (issue 3, SPEC §4, §9).
+"""Tests of the MJX scenes, tasks, experts and env API (issues 3 and 4, SPEC §4, §9).
 
 Compile time dominates (one `mjx.step` graph costs ~1 min on this CPU), so every physics check
-shares ONE compiled rollout: all ten tasks x 2 initial states in a single vmapped batch of 20
-(the tasks differ only in `TaskParams` arrays), run twice: batch A (plain experts) and batch B
-(the same episodes in another order next to rows with NaN / out-of-range actions and a poisoned
-state). Independent references: native MuJoCo (model load, open-loop replay, IK), NumPy.
+of a scene shares ONE compiled rollout. Goal scene: all ten tasks x 2 initial states in a single
+vmapped batch of 20 (the tasks differ only in `TaskParams` arrays), run twice: batch A (plain
+experts) and batch B (the same episodes in another order next to rows with NaN / out-of-range
+actions and a poisoned state). Clutter scene (spatial, object, long suites): all 30 tasks x 1
+initial state in one vmapped batch, a compiled 50-step segment called until every expert is done.
+Independent references: native MuJoCo (model load, open-loop replay, IK), NumPy (predicates).
 """
 
 
@@ -18,6 +20,9 @@ import envs
 from envs import batching, ik, robot, scene, tasks
 
 TASKS = envs.SUITES["goal"]
+NEW_SUITES = ("spatial", "object", "long")
+CLUTTER_TASKS = [t for s in NEW_SUITES for t in envs.SUITES[s]]
+GOAL_MJCF_MD5 = "f738992160b19ddf4ba74d4d445272da"  # the goal scene is frozen (datasets, tests)
 T = 110  # control steps per test rollout (expert episodes in the test sample end by step ~95)
 N_KEYS = 2
 
@@ -110,6 +115,16 @@ def batch_b(rollout_fn, all_params):
 # ---------------------------------------------------------------------------------------------
 def test_suites_and_make_errors():
   assert len(TASKS) == 10 and len(set(TASKS)) == 10
+  assert list(envs.SUITES) == ["spatial", "object", "goal", "long"]
+  names = [t for ts in envs.SUITES.values() for t in ts]
+  assert len(names) == 40 and len(set(names)) == 40
+  assert all(len(envs.SUITES[s]) == 10 for s in envs.SUITES)
+  assert envs.SUITE_SCENES == {"spatial": "clutter", "object": "clutter", "goal": "goal", "long": "clutter"}
+  instr = [tasks.TASKS[n].instruction for n in names]
+  assert len(set(instr)) == 40 and all(i and i == i.strip() for i in instr)
+  assert all(tasks.TASKS[n].scene == envs.SUITE_SCENES[s] for s in envs.SUITES for n in envs.SUITES[s])
+  with pytest.raises(ValueError, match="unknown scene"):
+    scene.build_mjcf("nope")
   with pytest.raises(ValueError, match="valid tasks: .*open_the_drawer"):
     envs.make("no_such_task")
   e = envs.make("press_the_button", render=False)
@@ -119,8 +134,20 @@ def test_suites_and_make_errors():
     envs.make("press_the_button", image_size=0)
 
 
-def test_mjcf_native_load_and_pruning():
-  xml = scene.build_mjcf()
+_COLLIDING = {
+    "goal": {"table", "plate", "basket_wall0", "basket_wall1", "basket_wall2", "basket_wall3",
+             "red_block", "green_block", "bowl", "pad_r", "pad_l", "handle", "button"},
+    "clutter": {"table", "plate", "basket_wall0", "basket_wall1", "basket_wall2", "basket_wall3",
+                "drawer_bottom", *scene.CLUTTER_OBJECTS, "pad_r", "pad_l", "handle", "button"},
+}
+
+
+@pytest.mark.parametrize("name", scene.SCENES)
+def test_mjcf_native_load_and_pruning(name):
+  xml = scene.build_mjcf(name)
+  if name == "goal":
+    import hashlib
+    assert xml == scene.build_mjcf() and hashlib.md5(xml.encode()).hexdigest() == GOAL_MJCF_MD5
   m = mujoco.MjModel.from_xml_string(xml)
   assert m.nmat >= 1
   assert not np.any(m.geom_type == mujoco.mjtGeom.mjGEOM_CYLINDER)
@@ -130,18 +157,25 @@ def test_mjcf_native_load_and_pruning():
   assert np.all(m.dof_damping[arm_dof] == 40) and np.all(m.actuator_biasprm[:, 2] == 0)
   assert m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
   assert m.opt.solver == mujoco.mjtSolver.mjSOL_CG and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
+  # same solver settings in every scene (new tasks are data, not new mechanisms)
+  g = scene.load_model("goal")
+  assert (m.opt.iterations, m.opt.ls_iterations, m.nu) == (g.opt.iterations, g.opt.ls_iterations, g.nu)
   for n in ("agentview", "eye_in_hand"):
     assert scene.name2id(m, "camera", n) >= 0
   colliding = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
                for g in range(m.ngeom) if m.geom_contype[g] or m.geom_conaffinity[g]}
-  assert colliding == {"table", "plate", "basket_wall0", "basket_wall1", "basket_wall2",
-                       "basket_wall3", "red_block", "green_block", "bowl", "pad_r", "pad_l",
-                       "handle", "button"}
+  assert colliding == _COLLIDING[name]
   body = m.geom_bodyid
   arm = [scene.name2id(m, "body", b) for b in ("shoulder", "upper_arm", "forearm", "wrist1",
                                                 "wrist2", "hand", "finger_r", "finger_l")]
   assert np.all(m.body_gravcomp[arm] == 1)
   assert {int(m.geom_group[g]) for g in range(m.ngeom) if body[g] in arm} <= {1, 2}
+  # the robot is the same in every scene: the goal scene's home pose puts the tool at HOME
+  d = mujoco.MjData(m)
+  ids = robot.RobotIds.from_model(m)
+  d.qpos[ids.arm_qpos] = robot.home_qpos()
+  mujoco.mj_kinematics(m, d)
+  np.testing.assert_allclose(d.site_xpos[ids.tool_site], robot.HOME_TOOL_POS, atol=1e-4)
 
 
 def test_reset_determinism_and_ranges(env, batch_a, batch_b):
@@ -334,6 +368,34 @@ def test_rotation_log_map_matches_mujoco():
   assert np.linalg.norm(np.asarray(ik.log_map(jnp.diag(jnp.array([1.0, -1.0, -1.0]))))) == pytest.approx(np.pi, abs=1e-5)
 
 
+def test_proprio_orientation_is_continuous_through_the_half_turn():
+  """Tool-down orientations tilted either way: log_map's vector flips sign, the proprio's
+  canonical vector does not, and both are the same rotation (MuJoCo's quaternion maths)."""
+  down = np.zeros(4)
+  mujoco.mju_axisAngle2Quat(down, np.array([1.0, 0.0, 0.0]), np.pi)
+  got, raw = [], []
+  for tilt in np.linspace(-0.05, 0.05, 11):  # small rotations about x, y, z on top of "down"
+    for axis in ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]):
+      dq, q = np.zeros(4), np.zeros(4)
+      mujoco.mju_axisAngle2Quat(dq, np.array(axis), tilt)
+      mujoco.mju_mulQuat(q, down, dq)
+      mat = np.zeros(9)
+      mujoco.mju_quat2Mat(mat, q)
+      w = ik.log_map(jnp.asarray(mat.reshape(3, 3), jnp.float32))
+      c = np.asarray(robot.canonical_rotvec(w))
+      raw.append(np.asarray(w))
+      got.append(c)
+      back = np.zeros(4)
+      mujoco.mju_axisAngle2Quat(back, c / np.linalg.norm(c), np.linalg.norm(c))
+      assert abs(abs(np.dot(back, q)) - 1.0) < 1e-5  # same rotation (q and -q are equal)
+  got, raw = np.array(got), np.array(raw)
+  assert (raw[:, 0] > 3.0).any() and (raw[:, 0] < -3.0).any()  # the raw vector does flip
+  assert (got[:, 0] > 3.0).all() and np.abs(got[:, 1:]).max() < 0.1  # the canonical one does not
+  assert np.abs(np.diff(got[::3, 0])).max() < 0.06  # and varies smoothly with the x tilt
+  small = jnp.asarray([0.0, 0.3, -0.2])  # small rotations are left alone
+  np.testing.assert_array_equal(np.asarray(robot.canonical_rotvec(small)), np.asarray(small))
+
+
 def test_ik_converges_like_native(env):
   m = env.mj_model
   ids = env.ids
@@ -371,22 +433,301 @@ def test_chunked_vmap_matches_vmap():
     batching.chunked_vmap(f, 256)
 
 
-def test_rendered_observation():
-  e = envs.make(TASKS[3], image_size=16)
+# One task of every suite; the three clutter tasks share one compiled reset + render.
+RENDER_TASKS = {"goal": [TASKS[3]], "clutter": [envs.SUITES[s][0] for s in NEW_SUITES]}
 
-  def f(key):
-    s = e.reset(key)
+
+@pytest.mark.parametrize("scene_name", scene.SCENES)
+def test_rendered_observation(scene_name):
+  names = RENDER_TASKS[scene_name]
+  e = envs.make(names[0], image_size=16)
+
+  def f(p, key):
+    s = e.reset_with(p, key)
     return s.obs, e.render(s.data, "eye_in_hand"), e.render(s.data, "agentview")
 
-  obs, (_, _, gid_w), (_, depth_a, gid_a) = jax.jit(f)(jax.random.PRNGKey(0))
-  for cam in ("agentview", "eye_in_hand"):
-    img = np.asarray(obs[f"{cam}_rgb"])
-    assert img.shape == (16, 16, 3) and img.dtype == np.uint8
-    assert img.std() > 5  # not a blank picture
-  # the wrist camera sits in the palm (group 2), which its geomgroup mask hides
+  fj = jax.jit(f)
   m = e.mj_model
-  assert not np.any(np.asarray(gid_w) == scene.name2id(m, "geom", "palm"))
-  assert np.mean(np.asarray(gid_w) == scene.name2id(m, "geom", "table")) > 0.3
-  # third person: the table fills a good part of the view; the bowl's hull (group 3) is hidden
-  assert np.mean(np.asarray(gid_a) == scene.name2id(m, "geom", "table")) > 0.2
-  assert not np.any(np.asarray(gid_a) == scene.name2id(m, "geom", "bowl"))
+  gid = lambda n: scene.name2id(m, "geom", n)
+  hulls = [n for n in ("bowl", "black_bowl_a", "black_bowl_b") if n in _COLLIDING[scene_name]]
+  for n in names:
+    spec = tasks.TASKS[n]
+    obs, (_, _, gid_w), (_, depth_a, gid_a) = fj(envs.make(n, render=False).params, jax.random.PRNGKey(0))
+    for cam in ("agentview", "eye_in_hand"):
+      img = np.asarray(obs[f"{cam}_rgb"])
+      assert img.shape == (16, 16, 3) and img.dtype == np.uint8
+      assert img.std() > 5  # not a blank picture
+    # the wrist camera sits in the palm (group 2), which its geomgroup mask hides
+    assert not np.any(np.asarray(gid_w) == gid("palm"))
+    assert np.mean(np.asarray(gid_w) == gid("table")) > 0.3
+    # third person: the table fills a good part of the view; the bowls' hulls (group 3) are hidden
+    gid_a = np.asarray(gid_a)
+    assert np.mean(gid_a == gid("table")) > 0.2
+    assert not np.isin(gid_a, [gid(h) for h in hulls]).any()
+    if scene_name == "clutter":
+      # objects the task leaves in the parking row are outside the third-person view
+      ranges = spec.init_ranges()
+      parked = [o for o in scene.CLUTTER_OBJECTS if ranges[o] == tasks.CLUTTER_INIT[o]]
+      assert parked or spec in tasks.OBJECT_TASKS
+      assert not np.isin(gid_a, [gid(o) for o in parked]).any()
+
+
+# ---------------------------------------------------------------------------------------------
+# The clutter scene: spatial, object and long suites (issue 4).
+SEG = 50  # steps per compiled segment
+MAX_SEGS = 5  # 250 steps cap (the longest expert episode in the bench is < 200 steps)
+SPATIAL, OBJECT, LONG = (tasks.SPATIAL_TASKS, tasks.OBJECT_TASKS, tasks.LONG_TASKS)
+NATIVE_CHECK = [envs.SUITES[s][0] for s in NEW_SUITES]  # one task per new suite
+
+
+@pytest.fixture(scope="module")
+def cenv():
+  return envs.make(CLUTTER_TASKS[0], render=False)
+
+
+@pytest.fixture(scope="module")
+def clutter_params():
+  return [envs.make(n, render=False).params for n in CLUTTER_TASKS]
+
+
+@pytest.fixture(scope="module")
+def clutter_q0(cenv, clutter_params):
+  """Initial qpos [30, nq] of every clutter task at key 0 (the sampler alone, no physics)."""
+  f = jax.jit(jax.vmap(cenv.init_qpos))
+  return np.asarray(f(tasks.stack_params(clutter_params),
+                      jnp.stack([jax.random.PRNGKey(0)] * len(CLUTTER_TASKS))))
+
+
+@pytest.fixture(scope="module")
+def clutter_run(cenv, clutter_params):
+  """All 30 clutter tasks x initial state key 0 in one vmapped batch; one compiled SEG-step
+  segment called until every expert succeeded (at most MAX_SEGS times). Trajectories [B, T, ...]."""
+  e = cenv
+
+  def seg(p, s, key):
+    def body(s, k):
+      s = e.step_with(p, s, e.expert_action_with(p, s, k))
+      return s, {"qpos": s.data.qpos, "ctrl": s.data.ctrl, "success": s.info["success"],
+                 "done": s.done, "diverged": s.info["diverged"], "tool": s.obs["proprio"][:3]}
+    return jax.lax.scan(body, s, jax.random.split(key, SEG))
+
+  p = tasks.stack_params(clutter_params)
+  keys = jnp.stack([jax.random.PRNGKey(0)] * len(CLUTTER_TASKS))
+  state = jax.jit(jax.vmap(e.reset_with))(p, keys)
+  qpos0 = np.asarray(state.data.qpos)
+  segj = jax.jit(jax.vmap(seg))
+  parts = []
+  for i in range(MAX_SEGS):
+    state, tr = segj(p, state, jax.vmap(lambda k: jax.random.fold_in(k, i))(keys))
+    parts.append(jax.tree_util.tree_map(np.asarray, tr))
+    if np.asarray(state.info["success"]).all():
+      break
+  out = {k: np.concatenate([x[k] for x in parts], axis=1) for k in parts[0]}
+  out["qpos0"] = qpos0
+  return out
+
+
+def test_clutter_experts_solve_every_task(clutter_run):
+  """Small sample (1 initial state per task, all 30 in one batch); the full 100-state figures
+  are bench/experts.py's (docs/ENVS.md)."""
+  out = clutter_run
+  succ = out["success"][:, -1]
+  failed = [n for n, ok in zip(CLUTTER_TASKS, succ) if not ok]
+  assert not failed, f"expert failed on {failed}"
+  assert not out["diverged"].any()
+  first = out["success"].argmax(axis=1)
+  for r, n in enumerate(CLUTTER_TASKS):
+    assert out["success"][r, first[r]:].all() and out["done"][r, first[r]:].all()
+    assert not out["done"][r, :first[r]].any()
+    assert first[r] + 1 <= tasks.TASKS[n].max_steps, n  # within the task's horizon
+  # two-step tasks take longer than one pick-and-place
+  n_sp = len(SPATIAL) + len(OBJECT)
+  assert np.median(first[n_sp:]) > np.median(first[:n_sp])
+
+
+def _obj_adr(m, o):
+  return m.jnt_qposadr[scene.name2id(m, "joint", f"{o}_jnt")]
+
+
+def test_clutter_reset_ranges(cenv, clutter_run, clutter_q0, clutter_params):
+  """Initial states: inside each task's ranges (x, y, rest height + dz), parked objects exactly
+  at their parking spots, at the home pose; the same key in a fresh call gives the same state."""
+  m = cenv.mj_model
+  q0 = clutter_run["qpos0"]
+  for r, n in enumerate(CLUTTER_TASKS):
+    ranges = tasks.TASKS[n].init_ranges()
+    for o, od in scene.CLUTTER_OBJECTS.items():
+      a = _obj_adr(m, o)
+      (xl, xh), (yl, yh), (zl, zh) = ranges[o]
+      z = q0[r, a + 2] - od.half[2] - 0.0005
+      assert xl - 1e-6 <= q0[r, a] <= xh + 1e-6 and yl - 1e-6 <= q0[r, a + 1] <= yh + 1e-6, (n, o)
+      assert zl - 1e-6 <= z <= zh + 1e-6, (n, o)
+      np.testing.assert_array_equal(q0[r, a + 3:a + 7], [1, 0, 0, 0])
+    lo, hi = ranges["drawer"]
+    assert lo <= q0[r, cenv._qadr("drawer")] <= hi
+    np.testing.assert_allclose(q0[r, cenv.ids.arm_qpos], robot.home_qpos(), atol=1e-6)
+  np.testing.assert_array_equal(q0, clutter_q0)  # reset_with in the rollout == the sampler
+  sp = CLUTTER_TASKS.index("pick_up_the_black_bowl_on_the_plate_and_place_it_in_the_basket")
+  assert q0[sp, _obj_adr(m, "black_bowl_a") + 2] > 0.03  # starts on the plate
+  again = np.asarray(jax.jit(cenv.init_qpos)(clutter_params[5], jax.random.PRNGKey(0)))
+  np.testing.assert_array_equal(again, q0[5])
+  other = np.asarray(jax.jit(cenv.init_qpos)(clutter_params[5], jax.random.PRNGKey(1)))
+  assert not np.allclose(other, q0[5])
+  # the object suite's target visits a different grid slot in every task
+  slots = {t.init_ranges()[o][:2] for t, o in zip(OBJECT, tasks.OBJECT_DESCRIPTIONS)}
+  assert len(slots) == 10
+
+
+def _np_success(spec, m, d) -> bool:
+  """NumPy/native reference of the task predicate (tasks.Condition semantics) on native data."""
+  ok = True
+  for c in spec.success:
+    if c.kind in ("in_box", "not_in_box"):
+      pa = d.site_xpos[scene.name2id(m, "site", c.a)]
+      pb = d.site_xpos[scene.name2id(m, "site", c.b)]
+      inside = (abs(pa[0] - pb[0]) <= c.half[0] and abs(pa[1] - pb[1]) <= c.half[1]
+                and c.z_lo <= pa[2] - pb[2] <= c.z_hi)
+      ok &= inside if c.kind == "in_box" else not inside
+    else:
+      q = d.qpos[m.jnt_qposadr[scene.name2id(m, "joint", c.a)]]
+      ok &= (q < c.value) if c.kind == "joint_lt" else (q > c.value)
+  return bool(ok)
+
+
+def _clutter_states(cenv, q_init):
+  """Hand-built (qpos, task index, expected) triples: per task one state with every step done
+  (True) and one per missing/wrong step (False); the spatial tasks also with the identical
+  distractor bowl placed on the target instead of the right one (False) and both there (False)."""
+  m = cenv.mj_model
+  d = mujoco.MjData(m)
+  px, py = scene.PLATE_POS
+  ptop = 2 * scene.PLATE_HALF[2]
+  bx, by = scene.BASKET_POS
+  hz = lambda o: scene.CLUTTER_OBJECTS[o].half[2]
+
+  def put(q, o, xyz):
+    q = q.copy()
+    a = _obj_adr(m, o)
+    q[a:a + 3], q[a + 3:a + 7] = xyz, [1, 0, 0, 0]
+    return q
+
+  def joint(q, n, v):
+    q = q.copy()
+    q[cenv._qadr(n)] = v
+    return q
+
+  def drawer_floor(q):  # world position of the open drawer's exposed floor centre (native FK)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    return d.site_xpos[scene.name2id(m, "site", "drawer_inside")].copy()
+
+  on_plate = lambda q, o, dx=0.0: put(q, o, (px + dx, py + 0.01, ptop + hz(o)))
+  in_basket = lambda q, o, dy=0.0: put(q, o, (bx + 0.01, by + dy, hz(o)))
+  out = []
+  for r, n in enumerate(CLUTTER_TASKS):
+    q0 = q_init[r]
+    spec = tasks.TASKS[n]
+    if spec in SPATIAL:
+      tgt = on_plate if n.endswith("place_it_on_the_plate") else in_basket
+      good = tgt(q0, "black_bowl_a")
+      out += [(good, r, True), (tgt(q0, "black_bowl_b"), r, False),
+              (tgt(tgt(q0, "black_bowl_a", -0.03), "black_bowl_b", 0.03), r, False)]
+    elif spec in OBJECT:
+      obj = list(tasks.OBJECT_DESCRIPTIONS)[OBJECT.index(spec)]
+      other = list(tasks.OBJECT_DESCRIPTIONS)[(OBJECT.index(spec) + 1) % 10]
+      out += [(in_basket(q0, obj), r, True), (in_basket(q0, other), r, False),
+              (put(q0, obj, (bx, by, hz(obj) + 0.08)), r, False)]  # held above, not in
+    out.append((q0, r, False))  # no task starts solved
+  L = {t.name: i for i, t in enumerate(LONG)}
+  base = len(SPATIAL) + len(OBJECT)
+  qd = lambda name: q_init[base + L[name]]
+  opened = lambda q: joint(q, "drawer", 0.14)
+  pressed = lambda q: joint(q, "button", -0.013)
+  def in_drawer(q, o):
+    f = drawer_floor(q)
+    return put(q, o, (f[0], f[1], f[2] + hz(o)))
+  stack = lambda q: put(q, "red_block", (*q[_obj_adr(m, "green_block"):_obj_adr(m, "green_block") + 2],
+                                         q[_obj_adr(m, "green_block") + 2] + 2 * scene.BLOCK_HALF))
+  cases = {  # name -> (all steps done, [each with one step missing])
+      "open_the_drawer_and_put_the_red_block_inside":
+          lambda q: (in_drawer(opened(q), "red_block"), [opened(q), joint(in_drawer(opened(q), "red_block"), "drawer", 0.05)]),
+      "put_the_bowl_on_the_plate_and_press_the_button":
+          lambda q: (pressed(on_plate(q, "bowl")), [on_plate(q, "bowl"), pressed(q)]),
+      "put_both_the_red_block_and_the_green_block_in_the_basket":
+          lambda q: (in_basket(in_basket(q, "red_block", -0.03), "green_block", 0.03),
+                     [in_basket(q, "red_block"), in_basket(q, "green_block")]),
+      "put_the_red_block_on_the_plate_and_the_green_block_in_the_basket":
+          lambda q: (in_basket(on_plate(q, "red_block"), "green_block"),
+                     [on_plate(q, "red_block"), in_basket(on_plate(q, "green_block"), "red_block")]),
+      "open_the_drawer_and_press_the_button":
+          lambda q: (pressed(opened(q)), [opened(q), pressed(q)]),
+      "put_the_red_block_in_the_basket_and_press_the_button":
+          lambda q: (pressed(in_basket(q, "red_block")), [in_basket(q, "red_block"), pressed(q)]),
+      "put_the_green_block_in_the_drawer_and_close_it":
+          lambda q: (in_drawer(joint(q, "drawer", 0.0), "green_block"),
+                     [in_drawer(q, "green_block"), joint(q, "drawer", 0.0)]),
+      "put_the_bowl_on_the_plate_and_the_red_block_in_the_basket":
+          lambda q: (in_basket(on_plate(q, "bowl"), "red_block"), [on_plate(q, "bowl"), in_basket(q, "red_block")]),
+      "stack_the_red_block_on_the_green_block_and_put_the_bowl_in_the_basket":
+          lambda q: (in_basket(stack(q), "bowl"), [stack(q), in_basket(q, "bowl")]),
+      "close_the_drawer_and_put_the_red_block_on_the_plate":
+          lambda q: (on_plate(joint(q, "drawer", 0.0), "red_block"), [joint(q, "drawer", 0.0), on_plate(q, "red_block")]),
+  }
+  assert set(cases) == {t.name for t in LONG}
+  for name, f in cases.items():
+    good, bads = f(qd(name))
+    out += [(good, base + L[name], True)] + [(b, base + L[name], False) for b in bads]
+  return out
+
+
+def test_clutter_predicates_on_constructed_states(cenv, clutter_q0, clutter_params):
+  """The jitted predicate vs the NumPy/native reference and the intended answer, incl. the
+  spatial suite's identical distractor: placing it instead of the target bowl fails."""
+  cases = _clutter_states(cenv, clutter_q0)
+  qs = np.stack([q for q, _, _ in cases]).astype(np.float32)
+  p = tasks.stack_params([clutter_params[r] for _, r, _ in cases])
+  f = jax.jit(jax.vmap(lambda p, q: tasks.success(p, cenv.data_from_qpos(q))))
+  got = np.asarray(f(p, jnp.asarray(qs))).tolist()
+  want = [w for _, _, w in cases]
+  m = cenv.mj_model
+  d = mujoco.MjData(m)
+  ref = []
+  for q, r, _ in cases:
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    ref.append(_np_success(tasks.TASKS[CLUTTER_TASKS[r]], m, d))
+  bad = [(CLUTTER_TASKS[r], w, g) for (_, r, w), g in zip(cases, got) if w != g]
+  assert not bad, bad
+  assert ref == want
+  n_distractor = sum(1 for _, r, w in cases if not w and tasks.TASKS[CLUTTER_TASKS[r]] in SPATIAL)
+  assert n_distractor >= 30  # 10 tasks x (distractor placed, both placed, initial state)
+
+
+@pytest.mark.parametrize("task", NATIVE_CHECK)
+def test_clutter_native_mujoco_replay_agrees(cenv, clutter_run, task):
+  """Open-loop replay of the MJX servo targets in native MuJoCo (float64, its own broad phase)
+  for one task per new suite: the moved objects follow the same path (SPEC §9 reports ~3 mm for
+  one grasp) and the NumPy predicate holds natively at the end."""
+  out = clutter_run
+  r = CLUTTER_TASKS.index(task)
+  spec = tasks.TASKS[task]
+  m = cenv.mj_model
+  d = mujoco.MjData(m)
+  d.qpos[:] = out["qpos0"][r]
+  mujoco.mj_forward(m, d)
+  moved = [c.a for c in spec.success if c.kind == "in_box"]
+  adr = [_obj_adr(m, o) for o in moved]
+  t_end = min(int(out["success"][r].argmax()) + 11, out["ctrl"].shape[1])  # a bit past success
+  native, tool = [], []
+  for t in range(t_end):
+    d.ctrl[:] = out["ctrl"][r, t]
+    for _ in range(scene.N_SUBSTEPS):
+      mujoco.mj_step(m, d)
+    mujoco.mj_kinematics(m, d)
+    native.append(np.concatenate([d.qpos[a:a + 3] for a in adr]))
+    tool.append(d.site_xpos[cenv.ids.tool_site].copy())
+  native, tool = np.array(native), np.array(tool)
+  mjx_pos = np.concatenate([out["qpos"][r][:t_end, a:a + 3] for a in adr], axis=1)
+  assert np.abs(native - mjx_pos).max() < 0.015
+  assert np.abs(tool - out["tool"][r][:t_end]).max() < 0.015
+  assert _np_success(spec, m, d)

@@ -28,6 +28,34 @@ def encode(text: str, max_len: int) -> tuple[np.ndarray, np.ndarray]:
     return ids, mask
 
 
+class ByteTokenizer:
+    """`encode` / `ids` / `max_len` as an object, the interface the pretrained backbones'
+    `HFTokenizer` (leevla_jax/model/pretrained/tokenizer.py) shares, so the policy and the
+    evaluator take either."""
+
+    vocab_size = VOCAB_SIZE
+
+    def ids(self, text: str) -> list[int]:
+        if not isinstance(text, str):
+            raise TypeError(f"instruction must be str, got {type(text).__name__}")
+        return [b + 1 for b in text.encode("utf-8")]
+
+    def encode(self, text: str, max_len: int) -> tuple[np.ndarray, np.ndarray]:
+        return encode(text, max_len)
+
+    def max_len(self, texts) -> int:
+        return max(len(self.ids(t)) for t in texts)
+
+
+def padded_table(tok, texts, multiple: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """All `texts` with one padded length, the longest rounded up to a multiple of `multiple`
+    (limits recompilations; the backbone's outputs do not depend on the amount of padding).
+    Returns (ids i32[len(texts), M], mask bool[len(texts), M])."""
+    m = max(multiple, -(-tok.max_len(texts) // multiple) * multiple)
+    pairs = [tok.encode(t, m) for t in texts]
+    return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+
+
 def decode(ids: np.ndarray) -> str:
     """Inverse of `encode` (padding dropped)."""
     ids = np.asarray(ids)

@@ -21,11 +21,12 @@ class LoadedRun:
     target_params: dict  # EMA target encoder (DGDP diagnostics)
     step: int
     data: dict  # config.json's "data" entry (where the demonstrations are)
+    tokenizer_file: str | None = None  # the run's tokenizer.json (pretrained backbone) or None
 
     def policy(self):
         from leevla_jax.model.policy import policy_for
         crop = self.train_cfg.crop_area if self.train_cfg.augment else None
-        return policy_for(self.model_cfg, crop)
+        return policy_for(self.model_cfg, crop, self.tokenizer_file)
 
     def controller_factory(self):
         from leevla_jax.evaluation.rollout import policy_controller
@@ -60,5 +61,7 @@ def load_run(path: str, step: int | None = None) -> LoadedRun:
                 f"(scale {raw.get('scale')!r}): {e}") from e
     finally:
         ckpt.close()
+    tok = os.path.join(path, run_dir.TOKENIZER)
     return LoadedRun(path, raw.get("scale", "?"), model_cfg, train_cfg, stats, state.params,
-                     state.target_params, int(state.step), raw.get("data", {}))
+                     state.target_params, int(state.step), raw.get("data", {}),
+                     tok if os.path.isfile(tok) else None)

@@ -52,5 +52,9 @@ def write_run_heatmaps(run: LoadedRun, out_dir: str, frames: int) -> list[str]:
                             stats=run.stats)
     pick = np.random.default_rng(0).choice(dataset.num_frames, size=min(frames, dataset.num_frames),
                                            replace=False)
-    batch = dataset.get_batch(np.sort(pick))
+    pick = np.sort(pick)
+    batch = dataset.get_batch(pick)
+    if run.tokenizer_file:  # the dataset holds byte tokens; the run's backbone has its own
+        texts = [dataset.instructions[dataset.demo_file[dataset.frame_demo[f]]] for f in pick]
+        batch["tokens"], batch["token_mask"] = run.policy().token_table(texts)
     return write_heatmaps(out_dir, run.model_cfg, run.train_cfg, run.params, run.target_params, batch)

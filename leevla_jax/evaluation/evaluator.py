@@ -49,12 +49,12 @@ def _scene_signature(env):
     return (m.nq, m.nv, m.nu, m.nbody, m.ngeom, m.nsite, m.ncam)
 
 
-def token_table(instructions: list[str]):
-    """Encode all instructions with one padded length (a multiple of 16, ≥ 16)."""
-    longest = max(len(s.encode("utf-8")) for s in instructions)
-    max_len = max(16, -(-longest // 16) * 16)
-    pairs = [tokenizer.encode(s, max_len) for s in instructions]
-    return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+def token_table(instructions: list[str], controller: Controller | None = None):
+    """Encode all instructions with one padded length (a multiple of 16, ≥ 16), with the
+    controller's tokenizer (byte-level when it has none)."""
+    if controller is not None and controller.tokenize is not None:
+        return controller.tokenize(instructions)
+    return tokenizer.padded_table(tokenizer.ByteTokenizer(), instructions)
 
 
 def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
@@ -65,7 +65,6 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
     envs_list = envs_list or make_suite_envs(suite, image_size)
     tasks = [e.name for e in envs_list]
     instructions = [e.instruction for e in envs_list]
-    tokens, token_mask = token_table(instructions)
     n_seeds, n_eps = len(protocol.seeds), protocol.episodes
     success = np.zeros((len(tasks), n_seeds, n_eps), bool)
     success_step = np.full((len(tasks), n_seeds, n_eps), -1, np.int32)
@@ -80,6 +79,7 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
     for task_ids in groups.values():
         env = envs_list[task_ids[0]]
         controller = make_controller(env)
+        tokens, token_mask = token_table(instructions, controller)
         horizon = protocol.wait_steps + max(envs_list[i].max_steps for i in task_ids)
         # The episode table: (task, seed, episode) for every task of this scene.
         table = [(i, s, e) for i in task_ids for s in range(n_seeds) for e in range(n_eps)]
@@ -131,14 +131,13 @@ def _batch_runner(env, controller, envs_list, keys, tokens, token_mask, protocol
 def evaluate_python_loop(suite_envs, make_controller, protocol: EvalProtocol,
                          episodes: list[tuple[int, int, int]]) -> list[dict]:
     """The plain Python-loop evaluator on chosen (task index, seed index, episode) triples."""
-    tokens, token_mask = token_table([e.instruction for e in suite_envs])
     horizon = protocol.wait_steps + max(e.max_steps for e in suite_envs)
-    controllers = {}
+    base = suite_envs[0]  # one scene: the first env's functions serve every task
+    controller = make_controller(base)
+    tokens, token_mask = token_table([e.instruction for e in suite_envs], controller)
     results = []
     for i, s, e in episodes:
         env = suite_envs[i]
-        base = suite_envs[0]  # one scene: the first env's functions serve every task
-        controller = controllers.setdefault(id(base), make_controller(base))
         key = initial_state_keys(env.name, protocol.seeds[s], protocol.episodes)[e]
         results.append(rollout_python_loop(
             base, controller, env.params, key, tokens[i], token_mask[i],

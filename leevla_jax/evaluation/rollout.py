@@ -32,6 +32,9 @@ class Controller:
     chunk: int
     act: Callable[..., jax.Array]
     name: str = "controller"
+    # instructions -> (tokens i32[B, M], mask bool[B, M]); None: byte-level (the expert ignores
+    # them). A policy passes its own tokenizer's (a pretrained backbone's tokenizer.json).
+    tokenize: Callable | None = None
 
 
 def render_views(env, data):
@@ -51,7 +54,7 @@ def policy_controller(env, policy, params, stats: NormStats) -> Controller:
         actions = policy.apply_tokens(params, agentview, wrist, proprio, tokens, token_mask)
         return unnormalize_actions(actions, stats)
 
-    return Controller(policy.cfg.chunk, act, "policy")
+    return Controller(policy.cfg.chunk, act, "policy", policy.token_table)
 
 
 def expert_controller(env) -> Controller:

@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 import flax.linen as nn
 
+from leevla_jax.model import lora
+
 _DENSE_INIT = nn.initializers.normal(stddev=0.02)
 _NEG_INF = -1e30  # finite: a fully masked row gives a uniform softmax, never NaN
 
@@ -77,6 +79,8 @@ class GQAttention(nn.Module):
     kv_heads: int
     qkv_bias: bool = True
     o_bias: bool = False  # ViT towers have an output-projection bias, Qwen/Llama do not
+    lora_rank: int = 0    # > 0: LoRA adapters on q/k/v/o (model/lora.py)
+    lora_alpha: float = 16.0
 
     @nn.compact
     def __call__(self, x, bias, rope=None):
@@ -84,8 +88,9 @@ class GQAttention(nn.Module):
         if d % self.heads or self.heads % self.kv_heads:
             raise ValueError(f"width {d} / heads {self.heads} / kv_heads {self.kv_heads} mismatch")
         dh = d // self.heads
-        dense = lambda n, name, bias_: nn.Dense(n, use_bias=bias_, kernel_init=_DENSE_INIT,
-                                               name=name)
+        dense = lambda n, name, bias_: lora.dense(n, use_bias=bias_, kernel_init=_DENSE_INIT,
+                                                 name=name, lora_rank=self.lora_rank,
+                                                 lora_alpha=self.lora_alpha)
         q = flat(dense(self.heads * dh, "q_proj", self.qkv_bias), x).reshape(b, s, self.heads, dh)
         k = flat(dense(self.kv_heads * dh, "k_proj", self.qkv_bias), x).reshape(
             b, s, self.kv_heads, dh)
@@ -109,15 +114,18 @@ class SwiGLU(nn.Module):
     """down(silu(gate(x)) * up(x)).   x: [..., D] -> [..., D]"""
 
     ffn: int
+    lora_rank: int = 0  # > 0: LoRA adapters on gate/up/down (model/lora.py)
+    lora_alpha: float = 16.0
 
     @nn.compact
     def __call__(self, x):
         shape = x.shape
         x = x.reshape(-1, shape[-1])
-        gate = nn.Dense(self.ffn, use_bias=False, kernel_init=_DENSE_INIT, name="gate_proj")(x)
-        up = nn.Dense(self.ffn, use_bias=False, kernel_init=_DENSE_INIT, name="up_proj")(x)
-        y = nn.Dense(shape[-1], use_bias=False, kernel_init=_DENSE_INIT, name="down_proj")(
-            jax.nn.silu(gate) * up)
+        dense = lambda n, name: lora.dense(n, use_bias=False, kernel_init=_DENSE_INIT, name=name,
+                                           lora_rank=self.lora_rank, lora_alpha=self.lora_alpha)
+        gate = dense(self.ffn, "gate_proj")(x)
+        up = dense(self.ffn, "up_proj")(x)
+        y = dense(shape[-1], "down_proj")(jax.nn.silu(gate) * up)
         return y.reshape(shape)
 
 
@@ -129,10 +137,13 @@ class QwenBlock(nn.Module):
     ffn: int
     qkv_bias: bool = True
     eps: float = 1e-6
+    lora_rank: int = 0
+    lora_alpha: float = 16.0
 
     @nn.compact
     def __call__(self, x, bias, rope=None):
         h = RMSNorm(self.eps, name="input_norm")(x)
-        x = x + GQAttention(self.heads, self.kv_heads, self.qkv_bias, name="attn")(h, bias, rope)
+        x = x + GQAttention(self.heads, self.kv_heads, self.qkv_bias, lora_rank=self.lora_rank,
+                            lora_alpha=self.lora_alpha, name="attn")(h, bias, rope)
         h = RMSNorm(self.eps, name="post_attn_norm")(x)
-        return x + SwiGLU(self.ffn, name="mlp")(h)
+        return x + SwiGLU(self.ffn, self.lora_rank, self.lora_alpha, name="mlp")(h)

@@ -88,12 +88,23 @@ class Policy:
 
     crop_area: None, or the training crop area (TrainConfig.crop_area when TrainConfig.augment):
     as in OFT, a policy trained on random 0.9-area crops sees the CENTER crop at test time.
+    tokenizer_file: None (byte-level tokens, the from-scratch scales) or the `tokenizer.json`
+    of a pretrained backbone (a run trained with --backbone keeps a copy in its folder).
     """
 
     def __init__(self, cfg: ModelConfig, crop_area: float | None = None,
-                 compiler_options: dict | None = None):
+                 compiler_options: dict | None = None, tokenizer_file: str | None = None):
         self.cfg = cfg
         self.crop_area = crop_area
+        if tokenizer_file is None:
+            self.tokenizer = tokenizer.ByteTokenizer()
+        else:
+            from leevla_jax.model.pretrained.tokenizer import HFTokenizer
+            self.tokenizer = HFTokenizer(tokenizer_file, vocab_limit=cfg.backbone.vocab)
+        if self.tokenizer.vocab_size > cfg.backbone.vocab:
+            raise ValueError(f"the tokenizer has {self.tokenizer.vocab_size} ids but the "
+                             f"backbone's embedding table {cfg.backbone.vocab} rows: a "
+                             "pretrained run needs its tokenizer_file")
         self.model = LEEVLA(cfg)
         self._jit_apply = jax.jit(self.apply_tokens, compiler_options=compiler_options)
 
@@ -111,8 +122,12 @@ class Policy:
     def tokenize(self, instruction: str):
         """-> (i32[M], bool[M]); M rounded up to a multiple of 16 to limit recompilations (the
         backbone's outputs do not depend on the amount of padding)."""
-        n = len(instruction.encode("utf-8"))
-        return tokenizer.encode(instruction, max(16, -(-n // 16) * 16))
+        ids, mask = self.token_table([instruction])
+        return ids[0], mask[0]
+
+    def token_table(self, instructions):
+        """-> (i32[B, M], bool[B, M]) with one padded length (tokenizer.padded_table)."""
+        return tokenizer.padded_table(self.tokenizer, list(instructions))
 
     def apply(self, params, obs, instruction: str):
         """obs: {"agentview_rgb": u8[(B,)H,W,3], "eye_in_hand_rgb": ..., "proprio": f32[(B,)8]}
@@ -132,5 +147,6 @@ class Policy:
 
 
 @functools.lru_cache(maxsize=None)
-def policy_for(cfg: ModelConfig, crop_area: float | None = None) -> Policy:
-    return Policy(cfg, crop_area)
+def policy_for(cfg: ModelConfig, crop_area: float | None = None,
+               tokenizer_file: str | None = None) -> Policy:
+    return Policy(cfg, crop_area, tokenizer_file=tokenizer_file)

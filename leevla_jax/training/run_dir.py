@@ -22,6 +22,7 @@ from leevla_jax.config import (ModelConfig, TrainConfig, config_to_dict, model_c
 
 CONFIG = "config.json"
 NORM_STATS = "norm_stats.json"
+TOKENIZER = "tokenizer.json"  # a pretrained backbone's tokenizer (absent: byte-level)
 METRICS = "metrics.jsonl"
 CHECKPOINTS = "checkpoints"
 

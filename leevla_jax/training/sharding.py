@@ -1,6 +1,10 @@
 """Data parallelism over all JAX devices (SPEC §6): a 1-D mesh with axis "data", the batch split
 along it, parameters / optimizer state / keys replicated. XLA inserts the gradient all-reduce.
 
+FSDP for the paper scales (large-paper: ~8 B parameters, ~128 GB of f32 params + AdamW state,
+more than any one accelerator holds): `make_fsdp_mesh`, `fsdp_spec` (the rule),
+`fsdp_shardings`, `shard_state_fsdp`, `shard_batch_fsdp`, `shard_train_step_fsdp` (below).
+
 Multi-host: call `jax.distributed.initialize(...)` first (train.py does); `jax.devices()` then
 spans every process and `shard_batch` assembles the global batch from each process's local
 slice with `jax.make_array_from_process_local_data`.
@@ -54,3 +58,72 @@ def shard_train_step(train_step, mesh: Mesh, compiler_options: dict | None = Non
     rep, bat = replicated(mesh), batch_sharding(mesh)
     return jax.jit(train_step, in_shardings=(rep, bat, rep), out_shardings=(rep, rep),
                    compiler_options=compiler_options)
+
+
+# ---- FSDP (large-paper) -------------------------------------------------------------------------
+#
+# A 2-D mesh ("data", "fsdp"): the batch is split over both axes (every device sees its own
+# samples), each large parameter (and its AdamW moments, and the EMA target) is split along ONE
+# axis over "fsdp", small arrays are replicated. XLA's SPMD partitioner inserts the all-gathers
+# of the weights before use and the reduce-scatters of their gradients (ZeRO-3 / FSDP).
+
+FSDP_AXIS = "fsdp"
+FSDP_MIN_SIZE = 2**18  # elements (1 MiB in f32): norms, biases, LayerScale stay replicated
+
+
+def make_fsdp_mesh(fsdp: int | None = None, devices=None) -> Mesh:
+    """Mesh of shape (data, fsdp) = (n / fsdp, fsdp); fsdp defaults to all devices."""
+    devices = np.asarray(jax.devices() if devices is None else devices)
+    n = devices.size
+    fsdp = n if fsdp is None else fsdp
+    if fsdp < 1 or n % fsdp:
+        raise ValueError(f"fsdp={fsdp} must divide the number of devices ({n})")
+    return Mesh(devices.reshape(n // fsdp, fsdp), (DATA_AXIS, FSDP_AXIS))
+
+
+def fsdp_spec(shape, fsdp_size: int, min_size: int = FSDP_MIN_SIZE) -> P:
+    """The rule: arrays with fewer than `min_size` elements are replicated; otherwise the
+    largest axis divisible by `fsdp_size` (the first of equal ones) is split over "fsdp";
+    replicated when no axis divides."""
+    shape = tuple(shape)
+    if int(np.prod(shape, dtype=np.int64)) < min_size or fsdp_size == 1:
+        return P()
+    candidates = [i for i, s in enumerate(shape) if s % fsdp_size == 0]
+    if not candidates:
+        return P()
+    axis = max(candidates, key=lambda i: (shape[i], -i))
+    return P(*[FSDP_AXIS if i == axis else None for i in range(len(shape))])
+
+
+def fsdp_shardings(tree, mesh: Mesh, min_size: int = FSDP_MIN_SIZE):
+    """NamedSharding per leaf of `tree` (arrays or ShapeDtypeStructs, e.g. a TrainState or its
+    `jax.eval_shape`)."""
+    size = mesh.shape[FSDP_AXIS]
+    return jax.tree_util.tree_map(
+        lambda x: NamedSharding(mesh, fsdp_spec(np.shape(x), size, min_size)), tree)
+
+
+def fsdp_batch_sharding(mesh: Mesh) -> NamedSharding:
+    """Batch axis split over ("data", "fsdp") together."""
+    return NamedSharding(mesh, P((DATA_AXIS, FSDP_AXIS)))
+
+
+def shard_batch_fsdp(batch: dict, mesh: Mesh) -> dict:
+    sh = fsdp_batch_sharding(mesh)
+    return {k: jax.make_array_from_process_local_data(sh, np.asarray(v)) for k, v in batch.items()}
+
+
+def shard_state_fsdp(state, mesh: Mesh, min_size: int = FSDP_MIN_SIZE):
+    """Place a train state (or any pytree) by the FSDP rule."""
+    return jax.device_put(state, fsdp_shardings(state, mesh, min_size))
+
+
+def shard_train_step_fsdp(train_step, mesh: Mesh, abstract_state, min_size: int = FSDP_MIN_SIZE,
+                          compiler_options: dict | None = None):
+    """jit an UNjitted train_step(state, batch, key) with the state sharded by the FSDP rule
+    (in and out: the step keeps parameters where they live), the batch split over both mesh
+    axes, key and metrics replicated. abstract_state: e.g. training.abstract_train_state(...)."""
+    st = fsdp_shardings(abstract_state, mesh, min_size)
+    rep = replicated(mesh)
+    return jax.jit(train_step, in_shardings=(st, fsdp_batch_sharding(mesh), rep),
+                   out_shardings=(st, rep), compiler_options=compiler_options)

@@ -1,0 +1,71 @@
+"""`python -m bench --quick` machinery (bench/run_all.py): cheap sections only, no timed asserts.
+
+The loss-curve summary is checked against NumPy on a synthetic metrics.jsonl; the loader section
+must produce its table; the document must carry the machine facts and the command."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bench")
+    run = tmp / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"scale": "mini"}))
+    rng = np.random.default_rng(0)
+    steps = np.arange(0, 300, 10)
+    rows = [{"step": int(s), "loss": float(5 - s / 100 + rng.normal(0, 0.1)),
+             "action": float(3 - s / 200), "p2p": float(1.5 - s / 400), "mc": 4.0} for s in steps]
+    with open(run / "metrics.jsonl", "w") as fh:
+        for r in rows:
+            fh.write(json.dumps(r) + "\n")
+    doc = tmp / "BENCHMARKS.md"
+    out = tmp / "results"
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench", "--quick", "--only", "loader,curves", "--metrics",
+         str(run / "metrics.jsonl"), "--doc", str(doc), "--out-dir", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return rows, doc.read_text(), json.loads((out / "results.json").read_text()), out
+
+
+def test_curves_summary_matches_numpy(quick_run):
+    rows, _, raw, _ = quick_run
+    cur = raw["results"]["curves"]
+    assert cur["points"] == len(rows) and cur["steps"] == rows[-1]["step"]
+    for k in ("loss", "action", "p2p", "mc"):
+        assert cur["first"][k] == pytest.approx(rows[0][k])
+        assert cur["last10_mean"][k] == pytest.approx(np.mean([r[k] for r in rows[-10:]]))
+
+
+def test_document_has_tables_and_machine(quick_run):
+    _, text, raw, out = quick_run
+    assert "python -m bench --quick --only loader,curves" in text
+    assert f"{os.cpu_count()} CPUs" in text and "Load average" in text
+    assert "## Data loader vs train step" in text and "| memory/prefetch=2 |" in text
+    assert "## Loss curves of a mini run" in text and "| action | 3.000 |" in text
+    assert "Quick mode" in text and "**Failed**" not in text
+    loader = raw["results"]["loader"]["results"]
+    assert all(v["batches_per_s"] > 0 for v in loader.values())
+    png = out / "mini_loss_curves.png"
+    if "![loss curves]" in text:  # matplotlib installed (the `bench` extra)
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bad_metrics_path_is_reported(tmp_path):
+    sys.path.insert(0, ROOT)
+    from bench import run_all
+    with pytest.raises(FileNotFoundError, match="--metrics"):
+        run_all.find_metrics(str(tmp_path / "missing.jsonl"))
+    bad = tmp_path / "m.jsonl"
+    bad.write_text('{"step": 0}\nnot json\n')
+    with pytest.raises(ValueError, match="m.jsonl:2"):
+        run_all.read_metrics(str(bad))
