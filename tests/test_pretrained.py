@@ -417,6 +417,25 @@ def test_tokenizer_matches_transformers(dirs):
         HFTokenizer(dirs["qwen"], vocab_limit=16)
 
 
+def test_policy_and_evaluator_use_the_backbone_tokenizer(dirs, loaded):
+    """A pretrained run is evaluated with its tokenizer.json, never with byte tokens."""
+    from leevla_jax.evaluation.evaluator import token_table
+    from leevla_jax.evaluation.rollout import policy_controller
+    from leevla_jax.model.policy import Policy
+    cfg = loaded[0]
+    file = os.path.join(dirs["qwen"], "tokenizer.json")
+    fast = transformers.PreTrainedTokenizerFast(tokenizer_file=file)
+    texts = ["put the red cup on top of the plate", "open the drawer"]
+    policy = Policy(cfg, tokenizer_file=file)
+    ids, mask = token_table(texts, policy_controller(None, policy, None, None))
+    assert ids.shape == (2, 16)  # padded to a multiple of 16
+    for row, m, text in zip(ids, mask, texts):
+        ref = fast(text)["input_ids"]
+        assert row[:len(ref)].tolist() == ref and m.sum() == len(ref)
+    with pytest.raises(ValueError, match="pass the pretrained backbone's tokenizer_file"):
+        Policy(cfg)  # a non-byte vocabulary without its tokenizer
+
+
 # ---- LoRA and fine-tuning ----------------------------------------------------------------------
 
 def test_lora_starts_at_the_pretrained_function_and_merges(dirs, loaded):

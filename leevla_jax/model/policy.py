@@ -97,14 +97,14 @@ class Policy:
         self.cfg = cfg
         self.crop_area = crop_area
         if tokenizer_file is None:
+            if cfg.backbone.vocab != tokenizer.VOCAB_SIZE:
+                raise ValueError(f"the backbone's vocabulary has {cfg.backbone.vocab} entries, not "
+                                 f"the byte-level {tokenizer.VOCAB_SIZE}: pass the pretrained "
+                                 "backbone's tokenizer_file (tokenizer.json)")
             self.tokenizer = tokenizer.ByteTokenizer()
         else:
             from leevla_jax.model.pretrained.tokenizer import HFTokenizer
             self.tokenizer = HFTokenizer(tokenizer_file, vocab_limit=cfg.backbone.vocab)
-        if self.tokenizer.vocab_size > cfg.backbone.vocab:
-            raise ValueError(f"the tokenizer has {self.tokenizer.vocab_size} ids but the "
-                             f"backbone's embedding table {cfg.backbone.vocab} rows: a "
-                             "pretrained run needs its tokenizer_file")
         self.model = LEEVLA(cfg)
         self._jit_apply = jax.jit(self.apply_tokens, compiler_options=compiler_options)
 
