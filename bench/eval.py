@@ -32,7 +32,6 @@ Ratios are taken in the same run (the machine is shared: SPEC §9).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -50,6 +49,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from leevla_jax.evaluation import evaluator, rollout  # noqa: E402
+from leevla_jax import fileio  # noqa: E402
 from leevla_jax.evaluation.protocol import EvalProtocol, MAX_BATCH, initial_state_keys  # noqa: E402
 
 
@@ -239,8 +239,7 @@ def main(argv=None):
                      py_episodes=a.py_episodes, py_steps=a.py_steps, full_suite=a.full_suite)
     print(markdown(res))
     if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(res, fh, indent=1)
+        fileio.write_json(a.json, res, sort_keys=False)
     return res
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import os
 import sys
 import time
@@ -24,7 +23,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.common import compiled_peak_bytes, machine, time_call  # noqa: E402
-from leevla_jax import losses  # noqa: E402
+from leevla_jax import fileio, losses  # noqa: E402
 
 SHAPES = {
     # batch 8, N = 2×256 patches, d0 = 2176 (DINOv2-L + SigLIP), d = 896 (Qwen2.5-0.5B), M = 32
@@ -140,8 +139,7 @@ def main(argv=None):
     print(f"machine: {machine()}")
     print(markdown(results))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
+        fileio.write_json(args.json, results, sort_keys=False)
     return results
 
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.util
-import json
 import math
 import os
 import pathlib
@@ -48,6 +47,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.bench_train_step import make_batch, time_jax_train_step  # noqa: E402
+from leevla_jax import fileio  # noqa: E402
 from leevla_jax.config import TRAIN_DEFAULTS, config_to_dict, get_scale, with_ablations  # noqa: E402
 from leevla_jax.model import param_counts  # noqa: E402
 from leevla_jax.reference.golden_model import flatten  # noqa: E402
@@ -241,8 +241,7 @@ def main(argv=None):
                              if a.torch_threads else None)
     print(markdown(res))
     if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(res, fh, indent=1)
+        fileio.write_json(a.json, res, sort_keys=False)
     return res
 
 
