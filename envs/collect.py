@@ -468,6 +468,19 @@ def _demo_from_record(rec: dict) -> dict:
     }
 
 
+# Bumped when what the demos contain changes, so that a cached file of an older collection is
+# recollected instead of reused. 2: noise on the position dims only, canonical proprio
+# orientation (envs/robot.py).
+COLLECTION_VERSION = 2
+
+
+def _collection_version(info) -> int | None:
+    try:
+        return json.loads(info.attrs["env_args"])["env_kwargs"].get("collection_version")
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+
+
 def _is_complete(path: str, episodes: int, image_size: int, instruction: str) -> bool:
     if not os.path.exists(path):
         return False
@@ -476,7 +489,8 @@ def _is_complete(path: str, episodes: int, image_size: int, instruction: str) ->
     except (DatasetError, OSError):
         return False
     return (len(info.demos) >= episodes and info.language_instruction == instruction
-            and all(d.image_hw == (image_size, image_size) for d in info.demos))
+            and all(d.image_hw == (image_size, image_size) for d in info.demos)
+            and _collection_version(info) == COLLECTION_VERSION)
 
 
 def default_batch(episodes: int, shared: bool) -> int:
@@ -538,7 +552,8 @@ def collect_tasks(jobs: list[_TaskJob], cfg: CollectConfig, *, progress=None, ph
                             language_instruction=j.env.instruction, env_name=j.name,
                             problem_name=j.name,
                             env_args={"image_size": cfg.image_size, "max_steps": int(j.env.max_steps),
-                                      "action_noise": cfg.action_noise, "seed": cfg.seed},
+                                      "action_noise": cfg.action_noise, "seed": cfg.seed,
+                                      "collection_version": COLLECTION_VERSION},
                             demo_attrs=[{"seed": cfg.seed, "attempt": a, "action_noise": cfg.action_noise}
                                         for a in keep],
                             compression=cfg.compression)

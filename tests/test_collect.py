@@ -6,6 +6,7 @@ scenes are exercised by `test_collect_real_env_round_trip` once `envs.SUITES` ex
 
 from __future__ import annotations
 
+import json
 import os
 
 import h5py
@@ -222,6 +223,15 @@ def test_rerun_skips_complete_tasks(collected):
     more = collect.collect_suite("toy", 6, str(out), seed=1, image_size=6, batch=8, tasks=["reach_a"],
                                  make_env=make, suites=SUITES, progress=False)
     assert not more.tasks[0].skipped and len(inspect_task_file(more.tasks[0].path).demos) == 6
+    # A file of an older collection (other noise / proprio semantics) is not reused.
+    import h5py
+    path = more.tasks[0].path
+    assert collect._is_complete(path, 6, 6, inspect_task_file(path).language_instruction)
+    with h5py.File(path, "r+") as f:
+        args = json.loads(f["data"].attrs["env_args"])
+        args["env_kwargs"]["collection_version"] = collect.COLLECTION_VERSION - 1
+        f["data"].attrs["env_args"] = json.dumps(args)
+    assert not collect._is_complete(path, 6, 6, inspect_task_file(path).language_instruction)
 
 
 def test_bounded_attempts_and_errors(tmp_path):
