@@ -293,7 +293,7 @@ TRAIN_DEFAULTS: dict[str, TrainConfig] = {
     # ~0.7 s per step at B=16 on a quiet 2-core machine (48.6 GFLOP, bench/bench_train_step.py):
     # 2,400 steps ~ 28 min, so that collection (~7-10 min) + training + the final evaluation
     # (~3 min) aim at the 45-minute budget (estimate; the shared machine is ~2x slower). Success
-    # rises steeply with steps at this scale (docs/RESULTS.md: 4 % at 1,000, 20 % at 2,000).
+    # rises steeply with steps at this scale (docs/RESULTS.md: 4, 20, 34 % at 1k, 2k, 3k steps).
     "mini": TrainConfig(batch_size=16, steps=2400, warmup_steps=50, lr=5e-4, save_every=400),
     "mini-paper": TrainConfig(lr=2e-5, steps=20000, batch_size=64, ema_decay=1.0),
     "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
