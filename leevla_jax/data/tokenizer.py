@@ -13,19 +13,24 @@ PAD_ID = 0
 VOCAB_SIZE = 257
 
 
+def pad_ids(ids, max_len: int, text: str, unit: str = "tokens") -> tuple[np.ndarray, np.ndarray]:
+    """Token ids of `text` -> (ids int32[max_len] zero-padded, mask bool[max_len]); an
+    instruction longer than max_len is rejected, never truncated."""
+    if len(ids) > max_len:
+        raise ValueError(f"instruction {text!r} is {len(ids)} {unit}, longer than max_len={max_len}")
+    out = np.zeros(max_len, np.int32)
+    out[:len(ids)] = ids
+    mask = np.zeros(max_len, bool)
+    mask[:len(ids)] = True
+    return out, mask
+
+
 def encode(text: str, max_len: int) -> tuple[np.ndarray, np.ndarray]:
     """Encode one instruction. Returns (ids int32[max_len], mask bool[max_len])."""
     if not isinstance(text, str):
         raise TypeError(f"instruction must be str, got {type(text).__name__}")
     raw = text.encode("utf-8")
-    if len(raw) > max_len:
-        raise ValueError(
-            f"instruction {text!r} is {len(raw)} bytes, longer than max_len={max_len}")
-    ids = np.zeros(max_len, np.int32)
-    ids[: len(raw)] = np.frombuffer(raw, np.uint8).astype(np.int32) + 1
-    mask = np.zeros(max_len, bool)
-    mask[: len(raw)] = True
-    return ids, mask
+    return pad_ids(np.frombuffer(raw, np.uint8).astype(np.int32) + 1, max_len, text, "bytes")
 
 
 class ByteTokenizer:

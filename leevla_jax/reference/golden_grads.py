@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from leevla_jax import losses
+from leevla_jax import fileio
 from leevla_jax.reference import io
 
 FORMAT = "leevla-golden-grads"
@@ -111,7 +112,7 @@ def export(directory: str) -> dict:
         if case.cotangent is not None:
             arrays["cotangent.out"] = case.cotangent
         file = case.name.replace("/", "__") + ".npz"
-        io.write_atomic(os.path.join(sub, file), lambda f: np.savez(f, **arrays))
+        fileio.write_atomic(os.path.join(sub, file), lambda f: np.savez(f, **arrays))
         entries.append({
             "name": case.name, "function": case.function, "file": file,
             "inputs": io.describe(case.inputs), "params": case.params, "wrt": list(case.wrt),
@@ -119,5 +120,5 @@ def export(directory: str) -> dict:
         })
     manifest = {"format": FORMAT, "version": VERSION, "jax_version": jax.__version__,
                 "cases": entries}
-    io.write_json(os.path.join(sub, "manifest.json"), manifest)
+    fileio.write_json(os.path.join(sub, "manifest.json"), manifest)
     return manifest

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from leevla_jax import losses
-from leevla_jax.reference import io
+from leevla_jax import fileio
 
 FORMAT = "leevla-golden"
 VERSION = 1
@@ -199,7 +199,7 @@ def export(directory: str) -> dict:
         arrays = {f"in.{k}": np.asarray(v) for k, v in case.inputs.items()}
         arrays.update({f"out.{k}": v for k, v in outputs.items()})
         file = _case_file(case.name)
-        io.write_atomic(os.path.join(directory, file), lambda f: np.savez(f, **arrays))
+        fileio.write_atomic(os.path.join(directory, file), lambda f: np.savez(f, **arrays))
         entries.append({
             "name": case.name, "function": case.function, "file": file,
             "inputs": {k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))}
@@ -210,7 +210,7 @@ def export(directory: str) -> dict:
         })
     manifest = {"format": FORMAT, "version": VERSION, "jax_version": jax.__version__,
                 "cases": entries}
-    io.write_json(os.path.join(directory, "manifest.json"), manifest)
+    fileio.write_json(os.path.join(directory, "manifest.json"), manifest)
     return manifest
 
 

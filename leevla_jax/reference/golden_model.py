@@ -33,6 +33,7 @@ from leevla_jax import losses
 from leevla_jax.config import (SCALES, TRAIN_DEFAULTS, VisionConfig, VisionTowerConfig,
                                config_to_dict)
 from leevla_jax.model import LEEVLA, abstract_params
+from leevla_jax import fileio
 from leevla_jax.reference import io
 
 FORMAT = "leevla-golden-model"
@@ -332,12 +333,12 @@ def export(directory: str) -> dict:
     os.makedirs(sub, exist_ok=True)
     result = compute_items()
     cfg, flat, items = result["cfg"], result["params"], result["items"]
-    io.write_atomic(os.path.join(sub, "params.safetensors"),
+    fileio.write_atomic(os.path.join(sub, "params.safetensors"),
                     lambda f: f.write(safetensors.numpy.save(flat)))
     extra = {}
     for name, (mcfg, mflat) in result["models"].items():
         file = f"params.{name}.safetensors"
-        io.write_atomic(os.path.join(sub, file), lambda f: f.write(safetensors.numpy.save(mflat)))
+        fileio.write_atomic(os.path.join(sub, file), lambda f: f.write(safetensors.numpy.save(mflat)))
         extra[name] = {"config": config_to_dict(mcfg),
                        "params": {"file": file, "keys": io.describe(mflat)}}
     train_cfg = golden_train_config()
@@ -351,7 +352,7 @@ def export(directory: str) -> dict:
         arrays = {f"in.{k}": np.array(v, order="C") for k, v in inputs.items()}
         arrays.update({f"out.{k}": np.array(v, order="C") for k, v in outputs.items()})
         file = f"{name}.safetensors"
-        io.write_atomic(os.path.join(sub, file), lambda f: f.write(safetensors.numpy.save(arrays)))
+        fileio.write_atomic(os.path.join(sub, file), lambda f: f.write(safetensors.numpy.save(arrays)))
         described = io.describe(outputs)
         for k, v in outputs.items():
             described[k].update(_tolerance(v))
@@ -369,5 +370,5 @@ def export(directory: str) -> dict:
         "extra_models": extra,
         "items": entries,
     }
-    io.write_json(os.path.join(sub, "manifest.json"), manifest)
+    fileio.write_json(os.path.join(sub, "manifest.json"), manifest)
     return manifest

@@ -1,10 +1,8 @@
-"""Small file helpers shared by the golden-vector writers (no pickle anywhere)."""
+"""Manifest helpers of the golden-vector writers (files are written with leevla_jax.fileio)."""
 
 from __future__ import annotations
 
 import numpy as np
-
-from leevla_jax.fileio import write_atomic, write_json  # noqa: F401  (the writers' API)
 
 
 def describe(arrays: dict) -> dict:

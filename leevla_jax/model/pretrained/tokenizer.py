@@ -12,6 +12,7 @@ import os
 
 import numpy as np
 
+from leevla_jax.data.tokenizer import pad_ids
 from leevla_jax.model.pretrained.hf_dir import TOKENIZER
 
 
@@ -39,15 +40,7 @@ class HFTokenizer:
         return self.tok.encode(text).ids
 
     def encode(self, text: str, max_len: int) -> tuple[np.ndarray, np.ndarray]:
-        ids = self.ids(text)
-        if len(ids) > max_len:
-            raise ValueError(f"instruction {text!r} is {len(ids)} tokens, longer than "
-                             f"max_len={max_len}")
-        out = np.zeros(max_len, np.int32)
-        out[:len(ids)] = ids
-        mask = np.zeros(max_len, bool)
-        mask[:len(ids)] = True
-        return out, mask
+        return pad_ids(self.ids(text), max_len, text)
 
     def max_len(self, texts) -> int:
         return max(len(self.ids(t)) for t in texts)
