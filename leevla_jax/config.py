@@ -290,11 +290,11 @@ class TrainConfig:
 TRAIN_DEFAULTS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(steps=20, batch_size=4, warmup_steps=2, num_clusters=4, k=3, m=2,
                         kmeans_iters=3, save_every=5, log_every=1),
-    # ~0.7 s per step at B=16 on a quiet 2-core machine (48.6 GFLOP, bench/bench_train_step.py):
-    # 2,400 steps ~ 28 min, so that collection (~7-10 min) + training + the final evaluation
-    # (~3 min) aim at the 45-minute budget (estimate; the shared machine is ~2x slower). Success
-    # rises steeply with steps at this scale (docs/RESULTS.md: 4, 20, 34 % at 1k, 2k, 3k steps).
-    "mini": TrainConfig(batch_size=16, steps=2400, warmup_steps=50, lr=5e-4, save_every=400),
+    # Measured on the quiet 2-core machine (docs/RESULTS.md): 0.78 s per step at B=16 inside
+    # train.py, so 2,200 steps ~ 29 min; with collection (~8 min) and the final evaluation
+    # (~6 min) the default run takes ~42 min of the 45-minute budget (2,400 steps took 45:03).
+    # Success rises steeply with steps at this scale (docs/RESULTS.md).
+    "mini": TrainConfig(batch_size=16, steps=2200, warmup_steps=50, lr=5e-4, save_every=400),
     "mini-paper": TrainConfig(lr=2e-5, steps=20000, batch_size=64, ema_decay=1.0),
     "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
 }

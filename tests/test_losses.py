@@ -306,6 +306,22 @@ def test_mutual_neighbors_with_ties_and_small_n():
     assert losses.mutual_neighbors(np.ones((1, 1), np.float32)).shape == (1, 1)
 
 
+def test_neighbour_ranking_with_ties_inf_and_nan():
+    """The selection passes rank like a stable descending sort (ties -> lower index), NaN as
+    -inf, and never pick an index twice even when a row is mostly -inf/NaN."""
+    from leevla_jax.losses.contrastive import _top_neighbors
+    sim = np.round(rand(19, 12, 12), 1).astype(np.float32)  # many exact ties
+    sim[0, 3:] = -np.inf
+    sim[1, 2:] = np.nan
+    sim[2, :] = sim[2, 5]
+    got = np.asarray(jax.jit(_top_neighbors, static_argnums=1)(sim, 11))
+    want_rows = np.where(np.isnan(sim), -np.inf, sim)
+    for i in range(12):
+        assert list(got[i]) == np_topk(want_rows[i], 11, i), i
+    np.testing.assert_array_equal(np.asarray(losses.mutual_neighbors(sim, 3, 2)),
+                                  np_mutual_neighbors(want_rows, 3, 2))
+
+
 @pytest.mark.parametrize("logits", ["pred", "pred_target"])
 def test_mc_loss_matches_loop(logits):
     pred, target = rand(17, N, D), rand(18, N, D)

@@ -10,10 +10,25 @@ from leevla_jax.losses.similarity import cosine_matrix
 
 
 def _top_neighbors(sim, count: int):
-    """Indices [N, count] of the `count` largest sim[i, ℓ≠i]; ties go to the lower index."""
+    """Indices [N, count] of the `count` largest sim[i, ℓ≠i], best first; ties go to the lower
+    index (the order of a stable descending sort); NaN ranks as −inf. Needs count ≤ N − 1.
+
+    `count` selection passes over the [N, N] matrix (row max over the untaken entries, the
+    lowest index attaining it) instead of `lax.top_k`, which XLA:CPU lowers to a full stable
+    sort of every row: ~10× faster at the paper shape, N = 512, count = 10 (docs/LOSSES.md).
+    """
     n = sim.shape[0]
-    off_diagonal = jnp.where(jnp.eye(n, dtype=bool), -jnp.inf, sim)
-    return jax.lax.top_k(off_diagonal, count)[1]
+    col = jnp.arange(n)
+    vals = jnp.where(jnp.isnan(sim), -jnp.inf, sim)
+
+    def select_best(taken, _):
+        candidates = jnp.where(taken, -jnp.inf, vals)
+        best = jnp.max(candidates, axis=-1, keepdims=True)
+        j = jnp.min(jnp.where((candidates == best) & ~taken, col, n), axis=-1)  # [N]
+        return taken | (col == j[:, None]), j
+
+    _, ranked = jax.lax.scan(select_best, jnp.eye(n, dtype=bool), None, length=count)
+    return ranked.T  # [N, count]
 
 
 def mutual_neighbors(sim, k: int = 10, m: int = 5):
