@@ -255,31 +255,6 @@ def test_normalization_stats_round_trip_constant_and_gripper(tmp_path):
         NormStats.load(tmp_path / "bad.json")
 
 
-def test_narrow_rotation_dims_are_collapsed_to_their_median():
-    """Sub-0.05 q01..q99 ranges on the rotation dims (3-5) become constants (their median):
-    normalized to 0, unnormalized to the median; wider dims and position dims keep q01/q99."""
-    rng = np.random.default_rng(5)
-    a = rng.normal(size=(400, 7)) * [0.01, 0.01, 0.01, 0.004, 0.3, 0.004, 1]
-    p = rng.normal(size=(400, 8)) * [0.01, 1, 1, 0.005, 0.005, 0.5, 0.01, 0.01]
-    p[:, 3] += np.pi
-    s = compute_stats(a, p)
-    for j, narrow in enumerate([False, False, False, True, False, True, False]):
-        lo, hi = _manual_quantile(a[:, j], 0.01), _manual_quantile(a[:, j], 0.99)
-        want = (np.median(a[:, j]),) * 2 if narrow else (lo, hi)
-        assert (s.action_q01[j], s.action_q99[j]) == pytest.approx(want, abs=1e-12), j
-    for j, narrow in enumerate([False, False, False, True, True, False, False, False]):
-        lo, hi = _manual_quantile(p[:, j], 0.01), _manual_quantile(p[:, j], 0.99)
-        want = (np.median(p[:, j]),) * 2 if narrow else (lo, hi)
-        assert (s.proprio_q01[j], s.proprio_q99[j]) == pytest.approx(want, abs=1e-12), j
-    np.testing.assert_array_equal(normalize_proprio(p, s)[:, 3:5], 0.0)
-    np.testing.assert_allclose(unnormalize_actions(normalize_actions(a, s), s)[:, 3],
-                               np.median(a[:, 3]), atol=1e-7)
-    plain = compute_stats(a, p, action_min_range=[0] * 7, proprio_min_range=[0] * 8)
-    assert plain.action_q01[3] == pytest.approx(_manual_quantile(a[:, 3], 0.01), abs=1e-12)
-    with pytest.raises(ValueError, match="action_min_range"):
-        compute_stats(a, p, action_min_range=[0.1] * 6)
-
-
 def test_unnormalize_under_jit_matches_numpy():
     import jax
     import jax.numpy as jnp

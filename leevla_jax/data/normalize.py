@@ -30,14 +30,6 @@ import numpy as np
 from leevla_jax import fileio
 
 CONSTANT_EPS = 1e-8
-# Rotation dims whose q01..q99 range is below these floors are collapsed to their median (made
-# constant, so normalized to 0) by `compute_stats`: action dims 3-5 in action units (0.05 = 0.025
-# rad per step), proprio dims 3-5 in radians (0.05 ≈ 3°). In demos that never rotate on purpose
-# (our experts hold the tool down) that range is sub-degree contact wobble; stretched to [-1, 1]
-# it carried no task information but dominated the L1 loss and the orientation input
-# (docs/DATA.md, docs/RESULTS.md). Real LIBERO demos rotate by far more and are unaffected.
-ACTION_MIN_RANGE = (0.0, 0.0, 0.0, 0.05, 0.05, 0.05, 0.0)
-PROPRIO_MIN_RANGE = (0.0, 0.0, 0.0, 0.05, 0.05, 0.05, 0.0, 0.0)
 GRIPPER_DIM = 6
 FORMAT_VERSION = 1
 
@@ -96,13 +88,8 @@ class NormStats:
 
 
 def compute_stats(actions: Sequence[np.ndarray] | np.ndarray,
-                  proprio: Sequence[np.ndarray] | np.ndarray, *,
-                  action_min_range: Sequence[float] = ACTION_MIN_RANGE,
-                  proprio_min_range: Sequence[float] = PROPRIO_MIN_RANGE) -> NormStats:
-    """actions: [N,7] or a list of [T_i,7]; proprio: [N,8] or a list of [T_i,8] -> NormStats.
-
-    Dims whose q99 − q01 is below `*_min_range` get q01 = q99 = their median (constant dims);
-    pass zeros to keep plain q01/q99 everywhere."""
+                  proprio: Sequence[np.ndarray] | np.ndarray) -> NormStats:
+    """actions: [N,7] or a list of [T_i,7]; proprio: [N,8] or a list of [T_i,8] -> NormStats."""
     a = np.concatenate([np.asarray(x, np.float64).reshape(-1, 7) for x in actions]) \
         if not isinstance(actions, np.ndarray) else np.asarray(actions, np.float64)
     p = np.concatenate([np.asarray(x, np.float64).reshape(-1, 8) for x in proprio]) \
@@ -113,19 +100,9 @@ def compute_stats(actions: Sequence[np.ndarray] | np.ndarray,
         raise ValueError(f"proprio must be [N>0, 8], got {p.shape}")
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(p))):
         raise ValueError("actions/proprio contain non-finite values")
-    aq = _collapse_narrow(a, np.quantile(a, [0.01, 0.99], axis=0), action_min_range, "action")
-    pq = _collapse_narrow(p, np.quantile(p, [0.01, 0.99], axis=0), proprio_min_range, "proprio")
+    aq = np.quantile(a, [0.01, 0.99], axis=0)
+    pq = np.quantile(p, [0.01, 0.99], axis=0)
     return NormStats(aq[0], aq[1], pq[0], pq[1], num_frames=int(a.shape[0]))
-
-
-def _collapse_narrow(x, q, min_range, name):
-    """q: [2, D] (q01, q99) -> the same with dims narrower than min_range set to their median."""
-    floor = np.asarray(min_range, np.float64)
-    if floor.shape != (x.shape[1],) or np.any(floor < 0):
-        raise ValueError(f"{name}_min_range must be {x.shape[1]} numbers >= 0, got {min_range!r}")
-    narrow = (q[1] - q[0]) < floor
-    med = np.median(x, axis=0)
-    return np.where(narrow, med, q)
 
 
 def _xp(x):
