@@ -470,9 +470,9 @@ def _demo_from_record(rec: dict) -> dict:
 
 # Bumped when what the demos contain changes, so that a cached file of an older collection is
 # recollected instead of reused. 2: noise on the position dims only, canonical proprio
-# orientation (envs/robot.py). 3: the expert leaves sub-degree tilts uncorrected
-# (envs/env.py EXPERT_TILT_DEADBAND), so the rotation labels are exactly 0 almost everywhere.
-COLLECTION_VERSION = 3
+# orientation (envs/robot.py). (3 was the withdrawn tilt-deadband expert of session 3: its
+# files do not match 2 and are recollected.)
+COLLECTION_VERSION = 2
 
 
 def _collection_version(info) -> int | None:

@@ -35,7 +35,6 @@ CAMERAS = ("agentview", "eye_in_hand")
 # Geom groups drawn per camera (scene.py): the wrist camera sits inside the palm (group 2).
 GEOMGROUPS = {"agentview": (1, 1, 1, 0, 0, 0), "eye_in_hand": (1, 1, 0, 0, 0, 0)}
 MAX_QVEL = 1e3
-EXPERT_TILT_DEADBAND = 0.03  # rad (1.7°): the expert corrects larger tool tilts only
 
 
 @struct.dataclass
@@ -148,11 +147,7 @@ class Env:
     delta = (self.expert_target_with(params, state) - p) / ik.POS_SCALE
     n = jnp.linalg.norm(delta)
     a_pos = delta * jnp.minimum(1.0, params.wp_speed[phase] / jnp.maximum(n, 1e-9))
-    rot_err = ik.log_map(jnp.asarray(robot.R_DOWN, jnp.float32) @ r.T)  # [3] back to tool-down
-    # Sub-degree contact tilts are left alone: correcting them emits actions of ~1e-2, which the
-    # q01/q99 normalization stretches to [-1, 1] labels the policy must spend its L1 loss on.
-    rot_err = jnp.where(jnp.linalg.norm(rot_err) > EXPERT_TILT_DEADBAND, rot_err, 0.0)
-    a_rot = jnp.clip(rot_err / ik.ROT_SCALE, -1, 1)
+    a_rot = jnp.clip(ik.log_map(jnp.asarray(robot.R_DOWN, jnp.float32) @ r.T) / ik.ROT_SCALE, -1, 1)
     a = jnp.concatenate([a_pos, a_rot, params.wp_grip[phase][None]])
     noise = self.expert_noise if noise is None else noise
     eps = noise * jax.random.normal(key, (6,))
