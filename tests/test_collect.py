@@ -224,7 +224,6 @@ def test_rerun_skips_complete_tasks(collected):
                                  make_env=make, suites=SUITES, progress=False)
     assert not more.tasks[0].skipped and len(inspect_task_file(more.tasks[0].path).demos) == 6
     # A file of an older collection (other noise / proprio semantics) is not reused.
-    import h5py
     path = more.tasks[0].path
     assert collect._is_complete(path, 6, 6, inspect_task_file(path).language_instruction)
     with h5py.File(path, "r+") as f:

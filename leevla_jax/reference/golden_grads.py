@@ -16,8 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from leevla_jax import losses
-from leevla_jax import fileio
+from leevla_jax import fileio, losses
 from leevla_jax.reference import io
 
 FORMAT = "leevla-golden-grads"

@@ -334,7 +334,7 @@ def export(directory: str) -> dict:
     result = compute_items()
     cfg, flat, items = result["cfg"], result["params"], result["items"]
     fileio.write_atomic(os.path.join(sub, "params.safetensors"),
-                    lambda f: f.write(safetensors.numpy.save(flat)))
+                        lambda f: f.write(safetensors.numpy.save(flat)))
     extra = {}
     for name, (mcfg, mflat) in result["models"].items():
         file = f"params.{name}.safetensors"
