@@ -4,11 +4,14 @@ Compile time dominates (one `mjx.step` graph costs ~1 min on this CPU), so every
 of a scene shares ONE compiled rollout. Goal scene: all ten tasks x 2 initial states in a single
 vmapped batch of 20 (the tasks differ only in `TaskParams` arrays), run twice: batch A (plain
 experts) and batch B (the same episodes in another order next to rows with NaN / out-of-range
-actions and a poisoned state). Clutter scene (spatial, object, long suites): all 30 tasks x 1
-initial state in one vmapped batch, a compiled 50-step segment called until every expert is done.
+actions and a poisoned state). Clutter scene (spatial, object, long suites): 12 of the 30 tasks
+(all 30 with LEEVLA_SLOW_TESTS=1) x 1 initial state in one vmapped batch, a compiled 50-step
+segment called until every expert is done; resets and predicates cover all 30.
 Independent references: native MuJoCo (model load, open-loop replay, IK), NumPy (predicates).
 """
 
+
+import os
 
 import jax
 import jax.numpy as jnp
@@ -478,6 +481,11 @@ SEG = 50  # steps per compiled segment
 MAX_SEGS = 5  # 250 steps cap (the longest expert episode in the bench is < 200 steps)
 SPATIAL, OBJECT, LONG = (tasks.SPATIAL_TASKS, tasks.OBJECT_TASKS, tasks.LONG_TASKS)
 NATIVE_CHECK = [envs.SUITES[s][0] for s in NEW_SUITES]  # one task per new suite
+# The expert rollout runs 4 tasks per new suite (every third, the first included): 12 of 30 keep
+# the suite near its 10-minute aim. LEEVLA_SLOW_TESTS=1 rolls out all 30; bench/experts.py
+# measures every task on 100 initial states (docs/ENVS.md).
+ROLLOUT_TASKS = (CLUTTER_TASKS if os.environ.get("LEEVLA_SLOW_TESTS") else
+                 [t for s in NEW_SUITES for t in envs.SUITES[s][::3]])
 
 
 @pytest.fixture(scope="module")
@@ -500,8 +508,9 @@ def clutter_q0(cenv, clutter_params):
 
 @pytest.fixture(scope="module")
 def clutter_run(cenv, clutter_params):
-  """All 30 clutter tasks x initial state key 0 in one vmapped batch; one compiled SEG-step
-  segment called until every expert succeeded (at most MAX_SEGS times). Trajectories [B, T, ...]."""
+  """ROLLOUT_TASKS x initial state key 0 in one vmapped batch; one compiled SEG-step segment
+  called until every expert succeeded (at most MAX_SEGS times). Trajectories [B, T, ...], rows
+  in ROLLOUT_TASKS order."""
   e = cenv
 
   def seg(p, s, key):
@@ -511,8 +520,8 @@ def clutter_run(cenv, clutter_params):
                  "done": s.done, "diverged": s.info["diverged"], "tool": s.obs["proprio"][:3]}
     return jax.lax.scan(body, s, jax.random.split(key, SEG))
 
-  p = tasks.stack_params(clutter_params)
-  keys = jnp.stack([jax.random.PRNGKey(0)] * len(CLUTTER_TASKS))
+  p = tasks.stack_params([clutter_params[CLUTTER_TASKS.index(n)] for n in ROLLOUT_TASKS])
+  keys = jnp.stack([jax.random.PRNGKey(0)] * len(ROLLOUT_TASKS))
   state = jax.jit(jax.vmap(e.reset_with))(p, keys)
   qpos0 = np.asarray(state.data.qpos)
   segj = jax.jit(jax.vmap(seg))
@@ -528,21 +537,21 @@ def clutter_run(cenv, clutter_params):
 
 
 def test_clutter_experts_solve_every_task(clutter_run):
-  """Small sample (1 initial state per task, all 30 in one batch); the full 100-state figures
-  are bench/experts.py's (docs/ENVS.md)."""
+  """Small sample (1 initial state of each of ROLLOUT_TASKS, one batch); the full 100-state
+  figures are bench/experts.py's (docs/ENVS.md)."""
   out = clutter_run
   succ = out["success"][:, -1]
-  failed = [n for n, ok in zip(CLUTTER_TASKS, succ) if not ok]
+  failed = [n for n, ok in zip(ROLLOUT_TASKS, succ) if not ok]
   assert not failed, f"expert failed on {failed}"
   assert not out["diverged"].any()
   first = out["success"].argmax(axis=1)
-  for r, n in enumerate(CLUTTER_TASKS):
+  for r, n in enumerate(ROLLOUT_TASKS):
     assert out["success"][r, first[r]:].all() and out["done"][r, first[r]:].all()
     assert not out["done"][r, :first[r]].any()
     assert first[r] + 1 <= tasks.TASKS[n].max_steps, n  # within the task's horizon
   # two-step tasks take longer than one pick-and-place
-  n_sp = len(SPATIAL) + len(OBJECT)
-  assert np.median(first[n_sp:]) > np.median(first[:n_sp])
+  is_long = np.array([tasks.TASKS[n] in LONG for n in ROLLOUT_TASKS])
+  assert np.median(first[is_long]) > np.median(first[~is_long])
 
 
 def _obj_adr(m, o):
@@ -553,7 +562,7 @@ def test_clutter_reset_ranges(cenv, clutter_run, clutter_q0, clutter_params):
   """Initial states: inside each task's ranges (x, y, rest height + dz), parked objects exactly
   at their parking spots, at the home pose; the same key in a fresh call gives the same state."""
   m = cenv.mj_model
-  q0 = clutter_run["qpos0"]
+  q0 = clutter_q0
   for r, n in enumerate(CLUTTER_TASKS):
     ranges = tasks.TASKS[n].init_ranges()
     for o, od in scene.CLUTTER_OBJECTS.items():
@@ -566,7 +575,8 @@ def test_clutter_reset_ranges(cenv, clutter_run, clutter_q0, clutter_params):
     lo, hi = ranges["drawer"]
     assert lo <= q0[r, cenv._qadr("drawer")] <= hi
     np.testing.assert_allclose(q0[r, cenv.ids.arm_qpos], robot.home_qpos(), atol=1e-6)
-  np.testing.assert_array_equal(q0, clutter_q0)  # reset_with in the rollout == the sampler
+  rows = [CLUTTER_TASKS.index(n) for n in ROLLOUT_TASKS]
+  np.testing.assert_array_equal(clutter_run["qpos0"], q0[rows])  # reset_with == the sampler
   sp = CLUTTER_TASKS.index("pick_up_the_black_bowl_on_the_plate_and_place_it_in_the_basket")
   assert q0[sp, _obj_adr(m, "black_bowl_a") + 2] > 0.03  # starts on the plate
   again = np.asarray(jax.jit(cenv.init_qpos)(clutter_params[5], jax.random.PRNGKey(0)))
@@ -709,7 +719,7 @@ def test_clutter_native_mujoco_replay_agrees(cenv, clutter_run, task):
   for one task per new suite: the moved objects follow the same path (SPEC §9 reports ~3 mm for
   one grasp) and the NumPy predicate holds natively at the end."""
   out = clutter_run
-  r = CLUTTER_TASKS.index(task)
+  r = ROLLOUT_TASKS.index(task)
   spec = tasks.TASKS[task]
   m = cenv.mj_model
   d = mujoco.MjData(m)
