@@ -29,6 +29,7 @@ import numpy as np  # noqa: E402
 
 import envs  # noqa: E402
 from envs import tasks  # noqa: E402
+from leevla_jax import fileio  # noqa: E402
 
 try:
   from bench.common import machine
@@ -144,9 +145,7 @@ def main(argv=None) -> int:
   summary = {s: {n: summarize(per_key[n]) for n in envs.SUITES[s] if n in per_key}
              for s in envs.SUITES if any(n in per_key for n in envs.SUITES[s])}
   res = {"summary": summary, "per_key": per_key, "runs": runs}
-  os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
-  with open(a.out, "w") as f:
-    json.dump(res, f, indent=1)
+  fileio.write_json(a.out, res, sort_keys=False)  # atomic: a crash keeps the previous file
   for s, ts in summary.items():
     for n, v in ts.items():
       print(f"{s:8s} {n:90s} {v['successes']:3d}/{v['episodes']:3d} longest {v['longest']} "

@@ -290,11 +290,11 @@ class TrainConfig:
 TRAIN_DEFAULTS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(steps=20, batch_size=4, warmup_steps=2, num_clusters=4, k=3, m=2,
                         kmeans_iters=3, save_every=5, log_every=1),
-    # Measured on the quiet 2-core machine (docs/RESULTS.md): 0.78 s per step at B=16 inside
-    # train.py, so 2,200 steps ~ 29 min; with collection (~8 min) and the final evaluation
-    # (~6 min) the default run takes ~42 min of the 45-minute budget (2,400 steps took 45:03).
+    # Measured on the quiet 2-core machine (docs/RESULTS.md, session 4): 0.673 s per step at
+    # B=16 inside train.py; collection (7.4 min), the final evaluation (5.3 min) and start-up
+    # take 12.7 min, so 2,600 steps (29 min) fill the 45-minute budget with a 3-minute margin.
     # Success rises steeply with steps at this scale (docs/RESULTS.md).
-    "mini": TrainConfig(batch_size=16, steps=2200, warmup_steps=50, lr=5e-4, save_every=400),
+    "mini": TrainConfig(batch_size=16, steps=2600, warmup_steps=50, lr=5e-4, save_every=400),
     "mini-paper": TrainConfig(lr=2e-5, steps=20000, batch_size=64, ema_decay=1.0),
     "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
 }
