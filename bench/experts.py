@@ -5,11 +5,12 @@
 
 Every task's episodes start from initial states `fold_in(PRNGKey(seed), k)` for k in
 [start, start + episodes) (independent of the sample size, so runs with other `--start` values
-extend one another: results are merged per task and key into `--out`). All episodes of a scene
-run in batches of `--batch` (<= 128, SPEC §9) vmapped envs, one jitted `--segment`-step scan
-called repeatedly (one compile per scene and batch size); a batch stops when every episode
-in it has succeeded or diverged, or after min(`--horizon`, its tasks' max_steps) steps. Per task: success rate, longest /
-median first-success step (the step after which the predicate first held), which sets the
+extend one another: results are merged per task and key into `--out`; chunks run in parallel
+processes write separate files and `--merge A.json B.json ... --out OUT` combines them). All
+episodes of a scene run in batches of `--batch` (<= 128, SPEC §9) vmapped envs, one jitted
+`--segment`-step scan called repeatedly (one compile per scene and batch size); a batch stops
+when every episode in it has succeeded or diverged, or after min(`--horizon`, its tasks'
+max_steps) steps. Per task: success rate, longest / median first-success step (the step after which the predicate first held), which sets the
 task's `max_steps` (docs/ENVS.md).
 """
 
@@ -116,7 +117,13 @@ def main(argv=None) -> int:
   ap.add_argument("--segment", type=int, default=40)
   ap.add_argument("--horizon", type=int, default=300, help="step cap per batch")
   ap.add_argument("--out", default="docs/experts_bench.json")
+  ap.add_argument("--merge", nargs="+", metavar="JSON", default=None,
+                  help="run nothing: merge these result files (e.g. of chunks run in parallel "
+                       "processes with different --start) into --out; a (task, key) measured "
+                       "twice must agree")
   a = ap.parse_args(argv)
+  if a.merge:
+    return merge(a.merge, a.out)
   if not 1 <= a.batch <= 128:
     raise SystemExit(f"--batch must be in [1, 128] (SPEC §9), got {a.batch}")
   suites = a.suites.split(",")
@@ -142,15 +149,35 @@ def main(argv=None) -> int:
     runs.append({"scene": scene_name, "keys": [a.start, a.start + a.episodes], "seed": a.seed,
                  "batch": a.batch, "segment": a.segment, "horizon": a.horizon,
                  "machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M"), **tm})
+  write_results(a.out, per_key, runs)
+  return 0
+
+
+def merge(files: list[str], out: str) -> int:
+  per_key, runs = {}, []
+  for path in files:
+    with open(path) as f:
+      res = json.load(f)
+    for n, recs in res["per_key"].items():
+      for k, v in recs.items():
+        old = per_key.setdefault(n, {}).get(k)
+        if old is not None and old != v:
+          raise SystemExit(f"{path}: task {n} key {k} is {v} here but {old} in an earlier file")
+        per_key[n][k] = v
+    runs.extend(res["runs"])
+  write_results(out, per_key, runs)
+  return 0
+
+
+def write_results(out: str, per_key: dict, runs: list) -> None:
   summary = {s: {n: summarize(per_key[n]) for n in envs.SUITES[s] if n in per_key}
              for s in envs.SUITES if any(n in per_key for n in envs.SUITES[s])}
   res = {"summary": summary, "per_key": per_key, "runs": runs}
-  fileio.write_json(a.out, res, sort_keys=False)  # atomic: a crash keeps the previous file
+  fileio.write_json(out, res, sort_keys=False)  # atomic: a crash keeps the previous file
   for s, ts in summary.items():
     for n, v in ts.items():
       print(f"{s:8s} {n:90s} {v['successes']:3d}/{v['episodes']:3d} longest {v['longest']} "
             f"median {v['median']} max_steps {tasks.TASKS[n].max_steps}")
-  return 0
 
 
 if __name__ == "__main__":
