@@ -478,7 +478,7 @@ def test_rendered_observation(scene_name):
 # ---------------------------------------------------------------------------------------------
 # The clutter scene: spatial, object and long suites (issue 4).
 SEG = 50  # steps per compiled segment
-MAX_SEGS = 5  # 250 steps cap (the longest expert episode in the bench is < 200 steps)
+MAX_SEGS = 5  # 250 steps cap (the longest of the bench's 3,000 expert episodes is 219 steps)
 SPATIAL, OBJECT, LONG = (tasks.SPATIAL_TASKS, tasks.OBJECT_TASKS, tasks.LONG_TASKS)
 NATIVE_CHECK = [envs.SUITES[s][0] for s in NEW_SUITES]  # one task per new suite
 # The expert rollout runs 4 tasks per new suite (every third, the first included): 12 of 30 keep
