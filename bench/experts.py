@@ -10,8 +10,8 @@ processes write separate files and `--merge A.json B.json ... --out OUT` combine
 episodes of a scene run in batches of `--batch` (<= 128, SPEC §9) vmapped envs, one jitted
 `--segment`-step scan called repeatedly (one compile per scene and batch size); a batch stops
 when every episode in it has succeeded or diverged, or after min(`--horizon`, its tasks'
-max_steps) steps. Per task: success rate, longest / median first-success step (the step after which the predicate first held), which sets the
-task's `max_steps` (docs/ENVS.md).
+max_steps) steps. Per task: success rate, longest / median first-success step (the step
+after which the predicate first held), which sets the task's `max_steps` (docs/ENVS.md).
 """
 
 from __future__ import annotations

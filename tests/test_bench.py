@@ -72,25 +72,25 @@ def test_bad_metrics_path_is_reported(tmp_path):
 
 
 def test_expert_bench_merge(tmp_path):
-  """`bench.experts --merge`: chunks of keys combine into one summary (counted by hand here);
-  a (task, key) reported twice with different outcomes is refused."""
-  from bench import experts
-  import envs
+    """`bench.experts --merge`: chunks of keys combine into one summary (counted by hand here);
+    a (task, key) reported twice with different outcomes is refused."""
+    from bench import experts
+    import envs
 
-  task = envs.SUITES["long"][0]
-  a = {"per_key": {task: {"0": [True, 150, False], "1": [False, -1, False]}}, "runs": [{"r": 0}]}
-  b = {"per_key": {task: {"2": [True, 140, False], "1": [False, -1, False]}}, "runs": [{"r": 1}]}
-  for name, res in (("a", a), ("b", b)):
-    (tmp_path / f"{name}.json").write_text(json.dumps(res))
-  out = tmp_path / "out.json"
-  assert experts.main(["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
-                       "--out", str(out)]) == 0
-  res = json.loads(out.read_text())
-  s = res["summary"]["long"][task]
-  assert (s["episodes"], s["successes"], s["longest"], s["median"]) == (3, 2, 150, 145)
-  assert s["failed_keys"] == [1] and len(res["runs"]) == 2
-  b["per_key"][task]["0"] = [False, -1, False]
-  (tmp_path / "b.json").write_text(json.dumps(b))
-  with pytest.raises(SystemExit, match="key 0"):
-    experts.main(["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
-                  "--out", str(out)])
+    task = envs.SUITES["long"][0]
+    a = {"per_key": {task: {"0": [True, 150, False], "1": [False, -1, False]}}, "runs": [{"r": 0}]}
+    b = {"per_key": {task: {"2": [True, 140, False], "1": [False, -1, False]}}, "runs": [{"r": 1}]}
+    for name, res in (("a", a), ("b", b)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(res))
+    out = tmp_path / "out.json"
+    assert experts.main(["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
+                         "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    s = res["summary"]["long"][task]
+    assert (s["episodes"], s["successes"], s["longest"], s["median"]) == (3, 2, 150, 145)
+    assert s["failed_keys"] == [1] and len(res["runs"]) == 2
+    b["per_key"][task]["0"] = [False, -1, False]
+    (tmp_path / "b.json").write_text(json.dumps(b))
+    with pytest.raises(SystemExit, match="key 0"):
+        experts.main(["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
+                      "--out", str(out)])

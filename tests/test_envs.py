@@ -486,6 +486,7 @@ NATIVE_CHECK = [envs.SUITES[s][0] for s in NEW_SUITES]  # one task per new suite
 # measures every task on 100 initial states (docs/ENVS.md).
 ROLLOUT_TASKS = (CLUTTER_TASKS if os.environ.get("LEEVLA_SLOW_TESTS") else
                  [t for s in NEW_SUITES for t in envs.SUITES[s][::3]])
+ROLLOUT_ROWS = [CLUTTER_TASKS.index(n) for n in ROLLOUT_TASKS]  # their rows in CLUTTER_TASKS
 
 
 @pytest.fixture(scope="module")
@@ -520,7 +521,7 @@ def clutter_run(cenv, clutter_params):
                  "done": s.done, "diverged": s.info["diverged"], "tool": s.obs["proprio"][:3]}
     return jax.lax.scan(body, s, jax.random.split(key, SEG))
 
-  p = tasks.stack_params([clutter_params[CLUTTER_TASKS.index(n)] for n in ROLLOUT_TASKS])
+  p = tasks.stack_params([clutter_params[r] for r in ROLLOUT_ROWS])
   keys = jnp.stack([jax.random.PRNGKey(0)] * len(ROLLOUT_TASKS))
   state = jax.jit(jax.vmap(e.reset_with))(p, keys)
   qpos0 = np.asarray(state.data.qpos)
@@ -575,8 +576,7 @@ def test_clutter_reset_ranges(cenv, clutter_run, clutter_q0, clutter_params):
     lo, hi = ranges["drawer"]
     assert lo <= q0[r, cenv._qadr("drawer")] <= hi
     np.testing.assert_allclose(q0[r, cenv.ids.arm_qpos], robot.home_qpos(), atol=1e-6)
-  rows = [CLUTTER_TASKS.index(n) for n in ROLLOUT_TASKS]
-  np.testing.assert_array_equal(clutter_run["qpos0"], q0[rows])  # reset_with == the sampler
+  np.testing.assert_array_equal(clutter_run["qpos0"], q0[ROLLOUT_ROWS])  # reset_with == sampler
   sp = CLUTTER_TASKS.index("pick_up_the_black_bowl_on_the_plate_and_place_it_in_the_basket")
   assert q0[sp, _obj_adr(m, "black_bowl_a") + 2] > 0.03  # starts on the plate
   again = np.asarray(jax.jit(cenv.init_qpos)(clutter_params[5], jax.random.PRNGKey(0)))
