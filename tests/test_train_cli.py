@@ -108,3 +108,42 @@ def test_sigkill_then_resume_continues(tiny_run, tmp_path):
     if last in before:  # the killed run had taken this step after saving: same loss
         assert resumed[0]["loss"] == before[last]
     assert all(np.isfinite(r["loss"]) for r in resumed)
+
+
+def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):
+    """evaluation.heldout (batched, padded) = a loop of one-observation policy calls with the
+    chunk target and mask built by hand from the demo's normalized actions."""
+    import glob
+
+    from leevla_jax.data import LiberoDataset, LoaderConfig
+    from leevla_jax.evaluation import heldout
+    from leevla_jax.evaluation.checkpoint import load_run
+    out, data = tiny_run
+    (task_file,) = glob.glob(str(data / "**" / "*.hdf5"), recursive=True)
+    path = tmp_path / "heldout.json"
+    assert heldout.main(["--checkpoint", str(out), "--data", task_file, "--out", str(path)]) == 0
+    result = json.loads(path.read_text())
+
+    run = load_run(str(out))
+    policy = run.policy()
+    chunk = run.model_cfg.chunk
+    ds = LiberoDataset(task_file, LoaderConfig(chunk=chunk, image_size=run.model_cfg.image_size,
+                                               prefetch=0), stats=run.stats)
+    instruction = ds.instructions[0]
+    errors = []
+    for i in range(ds.num_frames):
+        d = ds.frame_demo[i]
+        start, length, t = ds.demo_start[d], ds.demo_len[d], ds.frame_t[i]
+        frame = ds.get_batch(np.array([i]))
+        obs = {k: frame[k][0] for k in ("agentview_rgb", "eye_in_hand_rgb", "proprio")}
+        pred = np.asarray(policy.apply(run.params, obs, instruction))
+        per_step = [np.abs(pred[j] - ds.actions[start + min(t + j, length - 1)]).sum()
+                    for j in range(chunk)]
+        valid = [t + j < length for j in range(chunk)]
+        errors.append(sum(e for e, v in zip(per_step, valid) if v) / sum(valid))
+    assert result["frames"] == ds.num_frames and result["step"] == run.step
+    np.testing.assert_allclose(result["l1"], np.mean(errors), rtol=1e-5)
+    np.testing.assert_allclose(result["tasks"][instruction]["l1"], np.mean(errors), rtol=1e-5)
+
+    assert heldout.main(["--checkpoint", str(tmp_path / "nope"), "--data", task_file]) == 2
+    assert "nope" in capsys.readouterr().err
