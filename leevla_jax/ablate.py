@@ -134,8 +134,12 @@ def update_study(out: str, change) -> None:
 
 
 def record_time(out: str, run: str, step: str, seconds: float) -> None:
-    update_study(out, lambda st: st["runs"].setdefault(run, {}).update(
-        {f"{step}_s": round(seconds, 1)}))
+    """Adds to the step's seconds: over all invocations the study's record is the time it cost
+    (a resumed training, a collection that only found its files complete)."""
+    def add(study):
+        times = study["runs"].setdefault(run, {})
+        times[f"{step}_s"] = round(times.get(f"{step}_s", 0.0) + seconds, 1)
+    update_study(out, add)
 
 
 def run_step(name: str, step: str, cmd: list[str], args, log) -> None:
@@ -250,7 +254,7 @@ def l1_noise_floor(a: dict, b: dict, seed_std: float) -> float:
 def ablation_markdown(rows: dict[str, dict], meta: dict) -> str:
     lines = ["# Ablation study (paper Tables 4–6) at `%s` scale, suite `%s`" % (meta["scale"],
                                                                                 meta["suite"]), ""]
-    lines += [f"Command: `{meta['command']}`", "",
+    lines += [f"Commands (every invocation of the study, in order): {meta['command']}", "",
               f"Schedule: {meta['schedule']}", "",
               "Success in %, mean ± std over training seeds (each run evaluated on "
               f"{meta['episodes']} episodes per task, one evaluation seed). The paper's numbers are "
@@ -332,8 +336,8 @@ def study_meta(args, found: dict[str, list[dict]], study: dict) -> dict:
                         f"training steps per run: {', '.join(map(str, sorted(steps))) or '?'}",
             "heldout": f"{args.heldout_demos} demos per task collected with seed {HELDOUT_SEED} "
                        f"into {heldout_dir(args)}",
-            "budget": f"{seconds / 60:.1f} min of recorded step time (collection of the held-out "
-                      "demos, training, evaluation and held-out L1 of every run; "
+            "budget": f"{seconds / 60:.1f} min of step time spent over all invocations (collection "
+                      "of the held-out demos, training, evaluation and held-out L1 of every run; "
                       f"`{os.path.join(args.out, STUDY)}`)" if seconds else ""}
 
 

@@ -115,3 +115,32 @@ def test_heldout_noise_unknown_without_a_second_seed(tmp_path):
     assert ablate.main(["--table-only", "--out", str(out), "--doc", str(doc)]) == 0
     full_row = next(l for l in doc.read_text().splitlines() if l.startswith("| full (+SDG) |"))
     assert "| -0.1000 | ? |" in full_row
+
+
+def test_rerun_skips_finished_steps_and_adds_up_their_time(tmp_path, monkeypatch):
+    """A run with results.json only gets its held-out L1; a finished run nothing; the study's
+    seconds add up over invocations."""
+    out = tmp_path / "runs"
+    _write(out, "full", 0, [0.5] * 10)               # trained + evaluated, no held-out L1
+    _write(out, "baseline", 0, [0.5] * 10, l1=0.5)   # finished
+    calls = []
+
+    def fake_call(cmd, **kw):
+        calls.append(cmd)
+        if "leevla_jax.evaluation.heldout" in cmd:
+            target = cmd[cmd.index("--out") + 1]
+            with open(target, "w") as fh:
+                json.dump({"l1": 0.4, "l1_se": 0.01, "frames": 10}, fh)
+        return 0
+
+    monkeypatch.setattr(ablate.subprocess, "call", fake_call)
+    argv = ["--rows", "baseline,full", "--out", str(out), "--doc", str(tmp_path / "A.md")]
+    assert ablate.main(argv) == 0
+    assert ["envs.collect" in c for c in calls] == [True, False]
+    assert "full-s0" in " ".join(calls[1]) and "leevla_jax.evaluation.heldout" in calls[1]
+    assert ablate.main(argv) == 0                    # nothing left but the collection check
+    assert len(calls) == 3 and "envs.collect" in calls[2]
+    study = json.loads((out / "study.json").read_text())
+    assert len(study["invocations"]) == 2 and set(study["runs"]) == {"heldout-demos", "full-s0"}
+    assert study["runs"]["heldout-demos"]["collect_s"] >= 0
+    assert "| 0.4000 |" in (tmp_path / "A.md").read_text()
