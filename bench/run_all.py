@@ -2,7 +2,10 @@
 
     python -m bench [--quick] [--only losses,physics,...] [--checkpoint RUN_DIR]
                     [--metrics PATH/metrics.jsonl] [--doc docs/BENCHMARKS.md]
-                    [--out-dir bench/results]
+                    [--out-dir bench/results] [--merge]
+
+`--merge` re-measures only the `--only` sections into the earlier run's results.json (the other
+sections keep their figures; each section's line in the document says which run measured it).
 
 Sections, in the order they run (each reuses the function of its own bench script):
 
@@ -433,6 +436,11 @@ def markdown(report) -> str:
         f"- XLA_FLAGS: `{m['xla_flags']}` (SPEC §9; train.py and eval.py run with the same flag)",
         "- Versions: " + ", ".join(f"{k} {val}" for k, val in v.items()),
     ]
+    if report.get("merged_into"):
+        out += [f"- Merged (`--merge`): this run re-measured {', '.join(report['remeasured'])} "
+                f"into the run of {report['merged_into']}; each section's line says which run "
+                "measured it. Headline ratios that combine two sections (loader / train step) "
+                "are only same-run where both sections were."]
     if report["mode"] == "quick":
         out += ["", "> **Quick mode**: tiny shapes and few repeats, a smoke test of the benchmark "
                 "machinery. Do not quote these numbers."]
@@ -451,7 +459,11 @@ def markdown(report) -> str:
                 "|---|---|---|"] + summary
     for sec in report["sections"]:
         wall = report["section_s"].get(sec)
-        out += ["", f"## {titles[sec]}", ""] + ([f"Section wall time: {wall:.0f} s.", ""] if wall is not None else [])
+        who = report.get("section_runs", {}).get(sec) if report.get("merged_into") else None
+        when = (f" Measured {who['started']} UTC by `{who['command']}`, load before "
+                f"{who['load_before'][0]:.2f}." if who else "")
+        out += ["", f"## {titles[sec]}", ""] + ([f"Section wall time: {wall:.0f} s.{when}", ""]
+                                                 if wall is not None else [])
         r = res.get(sec)
         if r is None:
             out.append("Not run (yet).")
@@ -570,9 +582,15 @@ def run(args) -> dict:
     report = {"mode": mode, "command": args.command, "sections": sections,
               "started": started.strftime("%Y-%m-%d %H:%M:%S"), "load_before": os.getloadavg(),
               "machine": machine_facts(), "results": {}, "section_s": {}, "plots": {}}
-    report["sections"] = [s for s in SECTIONS if s in sections]
+    if args.merge:
+        report = merged_report(report, os.path.join(args.out_dir, "results.json"))
+    else:
+        report["sections"] = [s for s in SECTIONS if s in sections]
     for sec in sorted(sections, key=RUN_ORDER.index):
         print(f"[bench] {sec} ...", flush=True)
+        report.setdefault("section_runs", {})[sec] = {
+            "command": args.command, "started": report["started"],
+            "load_before": list(os.getloadavg())}
         t0 = time.perf_counter()
         try:
             report["results"][sec] = RUNNERS[sec](plan.get(sec, {}), args)
@@ -584,6 +602,27 @@ def run(args) -> dict:
         write_outputs(report, args, final=False)
     write_outputs(report, args, final=True)
     return report
+
+
+def merged_report(new: dict, path: str) -> dict:
+    """--merge: an earlier run's report (results.json) whose sections this run re-measures; the
+    other sections keep their figures, and every section keeps who measured it and when
+    (`section_runs`, shown in its heading line)."""
+    if not os.path.isfile(path):
+        raise SystemExit(f"--merge: no earlier results at {path}")
+    with open(path) as fh:
+        old = json.load(fh)
+    if old.get("mode") != new["mode"]:
+        raise SystemExit(f"--merge: {path} is a {old.get('mode')} run, this one is {new['mode']}")
+    runs = old.get("section_runs") or {}
+    for sec in old["sections"]:
+        runs.setdefault(sec, {"command": old["command"], "started": old["started"],
+                              "load_before": old["load_before"]})
+    merged = dict(old, section_runs=runs, command=new["command"], machine=new["machine"],
+                  merged_into=old.get("merged_into", old["started"]), remeasured=new["sections"])
+    merged["sections"] = [s for s in SECTIONS if s in old["sections"] or s in new["sections"]]
+    merged["started"], merged["load_before"] = new["started"], new["load_before"]
+    return merged
 
 
 def write_outputs(report, args, final: bool, stamp: bool = True):
@@ -630,6 +669,8 @@ def main(argv=None):
     ap.add_argument("--metrics", default=None, help="metrics.jsonl of a mini run (loss curves)")
     ap.add_argument("--doc", default=os.path.join(ROOT, "docs", "BENCHMARKS.md"))
     ap.add_argument("--out-dir", default=os.path.join(ROOT, "bench", "results"))
+    ap.add_argument("--merge", action="store_true",
+                    help="re-measure --only's sections into the existing --out-dir/results.json")
     ap.add_argument("--from-json", default=None, metavar="RESULTS_JSON",
                     help="only rewrite --doc from the raw results of an earlier run")
     args = ap.parse_args(argv)

@@ -94,3 +94,33 @@ def test_expert_bench_merge(tmp_path):
     with pytest.raises(SystemExit, match="key 0"):
         experts.main(["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
                       "--out", str(out)])
+
+
+def test_merge_remeasures_only_the_named_sections(quick_run, tmp_path):
+    """`--merge --only curves`: the curves come from the new metrics, the loader figures stay
+    those of the first run, and each section says which run measured it."""
+    import shutil
+    rows, _, first, out = quick_run
+    results = tmp_path / "results"
+    shutil.copytree(out, results)
+    metrics = tmp_path / "metrics.jsonl"
+    metrics.write_text("".join(json.dumps(dict(r, action=1.0)) + "\n" for r in rows))
+    doc = tmp_path / "BENCHMARKS.md"
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench", "--quick", "--only", "curves", "--merge", "--metrics",
+         str(metrics), "--doc", str(doc), "--out-dir", str(results)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    raw = json.loads((results / "results.json").read_text())
+    assert raw["results"]["loader"] == first["results"]["loader"]
+    assert raw["results"]["curves"]["first"]["action"] == 1.0
+    assert raw["sections"] == first["sections"]
+    text = doc.read_text()
+    assert "this run re-measured curves into the run of " + first["started"] in text
+    assert f"Measured {first['started']} UTC by `{first['command']}`" in text
+    assert text.count("Measured ") == 2
+    # A full-mode merge into quick results is refused.
+    proc = subprocess.run([sys.executable, "-m", "bench", "--only", "curves", "--merge",
+                           "--metrics", str(metrics), "--doc", str(doc), "--out-dir", str(results)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "quick run" in proc.stderr
