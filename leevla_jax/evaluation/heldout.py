@@ -40,7 +40,8 @@ def _frame_errors_fn(policy):
 
 def heldout_errors(run, dataset, batch_size: int = BATCH) -> np.ndarray:
     """f32[num_frames]: the action L1 of `run` (evaluation.checkpoint.LoadedRun) on every frame
-    of `dataset` (a LiberoDataset built with the run's stats and chunk)."""
+    of `dataset` (a LiberoDataset built with the run's stats and chunk). The dataset's
+    instruction tokens are replaced in place by the run's tokenizer's."""
     if dataset.config.chunk != run.model_cfg.chunk:
         raise ValueError(f"held-out dataset chunk {dataset.config.chunk} != the run's chunk "
                          f"{run.model_cfg.chunk}")
