@@ -271,6 +271,8 @@ def ablation_markdown(rows: dict[str, dict], meta: dict) -> str:
               "\"?\" where no row has two seeds.", ""]
     if meta.get("budget"):
         lines += [f"Budget: {meta['budget']}", ""]
+    lines += ["This file is written by the driver; what the figures mean is discussed in "
+              "docs/RESULTS.md (\"The ablation study\").", ""]
     any_row = next(iter(rows.values()), None)
     if any_row is None:
         return "\n".join(lines + ["No run has finished yet."]) + "\n"
