@@ -38,7 +38,6 @@ import argparse
 import json
 import math
 import os
-import statistics
 import subprocess
 import sys
 import time
@@ -213,7 +212,7 @@ def aggregate(entries: list[dict]) -> dict:
     }
     if all("heldout" in e for e in entries):
         l1 = [e["heldout"]["l1"] for e in entries]
-        row.update(l1=mean(l1), l1_values=l1)
+        row.update(l1=mean(l1), l1_std=std(l1), l1_values=l1)
     return row
 
 
@@ -303,8 +302,7 @@ def ablation_markdown(rows: dict[str, dict], meta: dict) -> str:
                 noise = "yes" if abs(d) < noise_floor(r, rows[ref]) else "no"
             l1, l1_delta, l1_noise = "", "", ""
             if "l1" in r:
-                spread = ("" if len(r["l1_values"]) < 2 else
-                          f" ± {statistics.pstdev(r['l1_values']):.4f}")
+                spread = "" if r["seeds"] < 2 else f" ± {r['l1_std']:.4f}"
                 l1 = f"{r['l1']:.4f}{spread}"
                 if name != ref and "l1" in rows.get(ref, {}):
                     d = r["l1"] - rows[ref]["l1"]
