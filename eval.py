@@ -7,12 +7,13 @@ Writes DIR/results.json, DIR/results.md (the paper's table layout) and DIR/video
 
 from __future__ import annotations
 
+import argparse
 import os
+import sys
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")  # SPEC §9, before JAX
+from envs.xla import set_mjx_flag
 
-import argparse  # noqa: E402
-import sys  # noqa: E402
+set_mjx_flag()  # SPEC §9: MJX on CPU; before anything initializes JAX
 
 
 def main(argv=None) -> int:
@@ -20,10 +21,19 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", required=True, help="a run folder written by train.py")
     p.add_argument("--suite", default="goal", choices=["spatial", "object", "goal", "long", "all"])
     p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1")
+    p.add_argument("--seeds", type=int, default=3, help="seeds FIRST..FIRST+N-1")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="first evaluation seed (design searches use 100+, the headline 0..2)")
+    p.add_argument("--tasks", nargs="*", default=None, help="only these tasks of the suite")
     p.add_argument("--videos", type=int, default=2, help="videos per task")
     p.add_argument("--out", default=None, help="default RUN_DIR/eval-<suite>")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--replan-every", type=int, default=None, metavar="K",
+                   help="re-query the policy every K steps, 1 <= K <= chunk T (default: execute "
+                        "the whole chunk, the LIBERO protocol; 1 with --temporal-ensemble)")
+    p.add_argument("--temporal-ensemble", type=float, default=None, metavar="M",
+                   help="ACT temporal ensembling of overlapping chunks, weights exp(-M*i), i = 0 "
+                        "for the oldest prediction (M >= 0; default: off)")
     args = p.parse_args(argv)
 
     import envs
@@ -42,8 +52,10 @@ def main(argv=None) -> int:
         print(f"eval.py: {e}", file=sys.stderr)
         return 2
     out = args.out or os.path.join(args.checkpoint, f"eval-{args.suite}")
-    run_evaluation(run, suites, episodes=args.episodes, seeds=tuple(range(args.seeds)), out_dir=out,
-                   videos_per_task=args.videos, progress=not args.no_progress)
+    seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
+    run_evaluation(run, suites, episodes=args.episodes, seeds=seeds, out_dir=out, tasks=args.tasks,
+                   videos_per_task=args.videos, progress=not args.no_progress,
+                   replan_every=args.replan_every, temporal_ensemble=args.temporal_ensemble)
     print(open(os.path.join(out, "results.md")).read())
     print(f"results: {out}/results.json")
     return 0

@@ -4,25 +4,27 @@ On a fresh machine this one command collects the demonstrations it needs (cached
 computes normalization statistics, trains with a progress bar, writes the run folder
 (training/run_dir.py: config, stats, metrics, TensorBoard, orbax checkpoints) and finishes with
 a short batched closed-loop evaluation whose success table it prints.
+
+Collection and the final evaluation step MJX physics, which needs an XLA CPU flag that slows
+dense training (envs/xla.py, SPEC §9): they run as subprocesses (`python -m envs.collect`,
+`eval.py`) with the flag, and this process trains without it.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
+import json
 import os
-
-# MJX (collection, evaluation) is 5-60x faster on CPU without XLA's fusion emitters (SPEC §9);
-# the flag must be set before JAX starts. It costs the transformer step ~20%, still a net win
-# for the default run, which spends most of its time in physics. Set XLA_FLAGS to override.
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
-
-import argparse  # noqa: E402
-import dataclasses  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
+import subprocess
+import sys
+import tempfile
+import time
 
 # Demonstrations and the final evaluation per scale: (demos per task, eval episodes per task).
 COLLECT_BATCH = 64
 DATA_DEFAULTS = {"tiny": (2, 1), "mini": (50, 10), "mini-paper": (50, 10), "large-paper": (50, 10)}
+HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def parse_args(argv=None):
@@ -37,6 +39,10 @@ def parse_args(argv=None):
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate")
+    p.add_argument("--model-config", default=None,
+                   help="JSON file of a ModelConfig (e.g. the 'model' entry of a run's "
+                        "config.json) replacing the scale's model (design searches)")
     p.add_argument("--save-every", type=int, default=None)
     p.add_argument("--demos", type=int, default=None, help="demonstrations per task to collect")
     p.add_argument("--eval-episodes", type=int, default=None, help="0 skips the final evaluation")
@@ -69,30 +75,52 @@ def init_distributed(args) -> None:
 
 def build_configs(args):
     from leevla_jax.config import ABLATION_FLAGS, TRAIN_DEFAULTS, get_scale, with_ablations
+    from leevla_jax.config import model_config_from_dict
     model_cfg = get_scale(args.scale)
+    if args.model_config:
+        try:
+            with open(args.model_config) as f:
+                raw = json.load(f)
+            model_cfg = model_config_from_dict(raw.get("model", raw))
+        except (OSError, json.JSONDecodeError, ValueError) as e:
+            raise SystemExit(f"train.py: --model-config {args.model_config}: {e}")
     train_cfg = TRAIN_DEFAULTS[args.scale]
     overrides = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size),
-                                   ("seed", args.seed), ("save_every", args.save_every)) if v is not None}
+                                   ("seed", args.seed), ("save_every", args.save_every),
+                                   ("lr", args.lr)) if v is not None}
     train_cfg = dataclasses.replace(train_cfg, **overrides)
     train_cfg = with_ablations(train_cfg, [n for n in ABLATION_FLAGS if getattr(args, f"no_{n}")])
     return model_cfg, train_cfg
 
 
-def collect_data(args, image_size: int, demos: int) -> str:
-    from envs.collect import collect_suite, format_summary
-    folder = os.path.join(args.data, f"{image_size}px")
-    # 64 envs per vmapped call: a 128-env collection hung here in JAX's batched LAPACK kernels
-    # (the SPEC §9 deadlock), 64 has not.
+def run_mjx_subprocess(cmd: list[str]) -> int:
+    """Run a physics phase (collection, evaluation) in its own process, with the MJX flag."""
+    from envs.xla import with_mjx_flag
+    return subprocess.run([sys.executable, *cmd], env=with_mjx_flag(os.environ), cwd=HERE).returncode
+
+
+def collect_data(args, image_size: int, demos: int):
+    """`python -m envs.collect` into DATA/<size>px/<suite>/ (complete task files are reused);
+    -> the suite folder, or the task files with --tasks."""
+    folder = os.path.abspath(os.path.join(args.data, f"{image_size}px"))
     tasks = args.tasks.split(",") if args.tasks else None
-    summary = collect_suite(args.suite, demos, folder, seed=0, image_size=image_size,
-                            batch=COLLECT_BATCH, tasks=tasks, progress=not args.no_progress)
-    print(format_summary(summary), flush=True)
-    incomplete = [t.task for t in summary.tasks if not t.complete]
-    if incomplete:
+    with tempfile.TemporaryDirectory() as tmp:
+        summary_path = os.path.join(tmp, "summary.json")
+        # 64 envs per vmapped call: a 128-env collection hung here in JAX's batched LAPACK
+        # kernels (the SPEC §9 deadlock), 64 has not.
+        cmd = ["-m", "envs.collect", "--suite", args.suite, "--episodes", str(demos), "--out",
+               folder, "--seed", "0", "--image-size", str(image_size), "--batch",
+               str(COLLECT_BATCH), "--summary-json", summary_path] + (["--tasks", *tasks] if tasks else [])
+        rc = run_mjx_subprocess(cmd)
+        if not os.path.isfile(summary_path):
+            raise SystemExit(f"train.py: collection failed (exit code {rc}); see its output above")
+        with open(summary_path) as f:
+            summary = json.load(f)
+    if summary["incomplete"]:
         raise SystemExit(f"train.py: collection fell short of {demos} successful demos for "
-                         f"{incomplete}; not training on a partial suite")
+                         f"{summary['incomplete']}; not training on a partial suite")
     if tasks:
-        return [t.path for t in summary.tasks]
+        return [t["path"] for t in summary["tasks"]]
     return os.path.join(folder, args.suite) if args.suite != "all" else folder
 
 
@@ -210,16 +238,17 @@ def main(argv=None) -> int:
           flush=True)
 
     if eval_episodes > 0 and jax.process_index() == 0:
-        from leevla_jax.evaluation.checkpoint import load_run
-        from leevla_jax.evaluation.cli import run_evaluation
         t0 = time.perf_counter()
-        run_evaluation(load_run(out), [args.suite] if args.suite != "all" else None,
-                                 tasks=args.tasks.split(",") if args.tasks else None,
-                                 episodes=eval_episodes, seeds=(0,),
-                                 out_dir=os.path.join(out, "eval"), videos_per_task=1,
-                                 progress=not args.no_progress)
+        eval_dir = os.path.join(out, "eval")
+        suite = ["--suite", args.suite] + (["--tasks", *args.tasks.split(",")] if args.tasks else [])
+        rc = run_mjx_subprocess([os.path.join(HERE, "eval.py"), "--checkpoint", out, *suite,
+                                 "--episodes", str(eval_episodes), "--seeds", "1", "--videos", "1",
+                                 "--out", eval_dir] + (["--no-progress"] if args.no_progress else []))
+        if rc != 0:
+            print(f"train.py: the final evaluation failed (exit code {rc}); the trained run is in "
+                  f"{out}", file=sys.stderr)
+            return rc
         phases["eval_s"] = time.perf_counter() - t0
-        print(open(os.path.join(out, "eval", "results.md")).read())
     print("phases: " + ", ".join(f"{k} {v:.0f}" for k, v in phases.items()), flush=True)
     print(f"run folder: {out}")
     return 0

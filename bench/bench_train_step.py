@@ -2,6 +2,8 @@
 
     python bench/bench_train_step.py --scale mini --batch-size 32 --tokens 48 --repeats 5
     python bench/bench_train_step.py --scale mini --ablate p2p mc   # decoder/target/k-means off
+    python bench/bench_train_step.py --model-config RUN/config.json --json OUT.json
+    ... --mjx-flag   # under the MJX XLA flag (train.py trains without it: envs/xla.py)
 
 Prints one JSON line: compile_s, step_ms (median), samples_per_s, peak_rss_mb, params.
 Random uint8 images and actions (the step's cost does not depend on the data).
@@ -15,15 +17,17 @@ import resource
 import sys
 import time
 
-if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + " --xla_cpu_use_fusion_emitters=false").strip()
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+if "--mjx-flag" in sys.argv:  # before JAX initializes (envs/xla.py)
+    from envs.xla import set_mjx_flag
+    set_mjx_flag()
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from leevla_jax.config import TRAIN_DEFAULTS, get_scale, with_ablations  # noqa: E402
+from leevla_jax import fileio  # noqa: E402
+from leevla_jax.config import (TRAIN_DEFAULTS, get_scale, model_config_from_dict,  # noqa: E402
+                               with_ablations)
 from leevla_jax.model import param_counts  # noqa: E402
 from leevla_jax.training import create_train_state, make_train_step  # noqa: E402
 
@@ -68,8 +72,9 @@ def time_jax_train_step(mc, tc, batch, repeats: int, seed: int = 0, state=None) 
             "gflop_per_step": float((cost or {}).get("flops", 0.0)) / 1e9, "state": state}
 
 
-def bench_train_step(scale="mini", batch_size=32, tokens=48, repeats=5, ablate=()) -> dict:
-    mc = get_scale(scale)
+def bench_train_step(scale="mini", batch_size=32, tokens=48, repeats=5, ablate=(),
+                     model_cfg=None) -> dict:
+    mc = get_scale(scale) if model_cfg is None else model_cfg
     tc = with_ablations(TRAIN_DEFAULTS.get(scale, TRAIN_DEFAULTS["mini"]), list(ablate))
     r = time_jax_train_step(mc, tc, make_batch(mc, batch_size, tokens), repeats)
     times = r["times_s"]
@@ -81,6 +86,7 @@ def bench_train_step(scale="mini", batch_size=32, tokens=48, repeats=5, ablate=(
             "gflop_per_step": round(r["gflop_per_step"], 2),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024,
             "params": param_counts(mc)["total"],
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "load_avg_1m": os.getloadavg()[0]}
 
 
@@ -91,8 +97,19 @@ def main():
     ap.add_argument("--tokens", type=int, default=48)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--ablate", nargs="*", default=[])
+    ap.add_argument("--model-config", default=None, help="ModelConfig JSON (a run's config.json)")
+    ap.add_argument("--mjx-flag", action="store_true", help="time under the MJX XLA flag")
+    ap.add_argument("--json", default=None, help="also write the result here")
     a = ap.parse_args()
-    print(json.dumps(bench_train_step(a.scale, a.batch_size, a.tokens, a.repeats, a.ablate)))
+    mc = None
+    if a.model_config:
+        with open(a.model_config) as f:
+            raw = json.load(f)
+        mc = model_config_from_dict(raw.get("model", raw))
+    result = bench_train_step(a.scale, a.batch_size, a.tokens, a.repeats, a.ablate, mc)
+    print(json.dumps(result))
+    if a.json:
+        fileio.write_json(a.json, result)
 
 
 if __name__ == "__main__":

@@ -36,12 +36,11 @@ import statistics
 import sys
 import time
 
-if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):  # as training (SPEC §9)
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + " --xla_cpu_use_fusion_emitters=false").strip()
-
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+if "--mjx-flag" in sys.argv:  # train.py trains without it (envs/xla.py); before JAX initializes
+    from envs.xla import set_mjx_flag
+    set_mjx_flag()
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -194,7 +193,7 @@ def bench_variant(variant: str, scale: str = "mini", batch_size: int = 16, token
             # the full loss differs a little (k-means seeding uniforms are drawn differently).
             "first_step_loss": {"jax": jr["first_metrics"]["loss"], "torch": first_loss},
             "torch_threads": best, "torch_default_threads": default_threads,
-            "torch_version": torch.__version__}
+            "torch_version": torch.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def bench_torch_vs_jax(variants=("full", "action-only"), **kw) -> dict:
@@ -230,6 +229,7 @@ def main(argv=None):
     ap.add_argument("--torch-threads", default=None,
                     help="comma-separated intra-op thread counts (default: 1 and torch's default)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--mjx-flag", action="store_true", help="JAX under the MJX XLA flag")
     a = ap.parse_args(argv)
     variants = a.variants.split(",")
     unknown = [v for v in variants if v not in VARIANTS]

@@ -692,9 +692,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-        # SPEC §9: 5-60x faster MJX on CPU; only effective before JAX initializes (i.e. when run
-        # as a script; a library caller must set it itself, as tests/conftest.py does).
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                                   " --xla_cpu_use_fusion_emitters=false").strip()
+    # Only effective before JAX initializes, i.e. when run as a script; a library caller sets it
+    # itself (tests/conftest.py).
+    from envs.xla import set_mjx_flag
+    set_mjx_flag()
     sys.exit(main())

@@ -64,10 +64,44 @@ class VisionTowerConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class ConvTowerConfig:
+    """A small from-scratch ConvNet (GroupNorm, ReLU) whose final feature-map cells are the
+    "patches": a stride-1 stem, one stride-2 3x3 conv per entry of `channels`, `blocks` residual
+    blocks at the final resolution, a 1x1 conv to `width` (d0), a learned position embedding and
+    a final LayerNorm. 64 px with three stages -> an 8x8 map = 64 tokens per view, as the ViT
+    with patch 8 (docs/MODEL.md). DPP, SDG, k-means, P2P and MC act on these cells unchanged.
+    """
+
+    width: int
+    channels: tuple[int, ...]
+    image_size: int
+    stem: int = 16
+    blocks: int = 1
+    groups: int = 8
+    kind: str = "conv"  # JSON tag (ViT towers have none)
+
+    def __post_init__(self):
+        if self.image_size % (2 ** len(self.channels)):
+            raise ValueError(f"image_size {self.image_size} is not divisible by 2^{len(self.channels)} "
+                             "(one halving per conv stage)")
+        for c in (self.stem, *self.channels, self.width):
+            if c % self.groups:
+                raise ValueError(f"conv channels {c} are not a multiple of groups={self.groups}")
+
+    @property
+    def grid(self) -> int:
+        return self.image_size // 2 ** len(self.channels)
+
+    @property
+    def num_patches(self) -> int:
+        return self.grid * self.grid
+
+
+@dataclasses.dataclass(frozen=True)
 class VisionConfig:
     """E_v: one or more towers applied to the same image, features concatenated channel-wise."""
 
-    towers: tuple[VisionTowerConfig, ...]
+    towers: tuple[VisionTowerConfig | ConvTowerConfig, ...]
 
     @property
     def d0(self) -> int:
@@ -133,6 +167,23 @@ class ModelConfig:
     action_dim: int = 7   # F
     proprio_dim: int = 8
     head_blocks: int = 2  # residual blocks of the OFT action head
+    # Action tokens per chunk step: None = F (OFT's T*F empty tokens); 1 = one token per step, its
+    # hidden state decoded into all F dims by the action head (a `mini` choice, docs/MODEL.md).
+    action_tokens_per_step: int | None = dataclasses.field(default=None,
+                                                           metadata={"omit_if_default": True})
+    # Language bytes per backbone token: g consecutive token embeddings are concatenated and
+    # projected back to d ("lang_proj"), so the backbone sees ceil(M/g) language tokens. 1 = off.
+    lang_group: int = dataclasses.field(default=1, metadata={"omit_if_default": True})
+
+    def __post_init__(self):
+        if self.lang_group not in (1, 2, 4, 8, 16):
+            # The byte tokenizer pads to a multiple of 16: groups that divide 16 keep the model's
+            # output independent of the amount of padding.
+            raise ValueError(f"lang_group must be 1, 2, 4, 8 or 16, got {self.lang_group}")
+        if self.action_tokens_per_step is not None and not (
+                1 <= self.action_tokens_per_step <= self.action_dim):
+            raise ValueError(f"action_tokens_per_step must be in [1, {self.action_dim}] or None, "
+                             f"got {self.action_tokens_per_step}")
 
     @property
     def num_vision_tokens(self) -> int:
@@ -140,16 +191,24 @@ class ModelConfig:
         return 2 * self.vision.num_patches
 
     @property
+    def tokens_per_step(self) -> int:
+        return self.action_dim if self.action_tokens_per_step is None else self.action_tokens_per_step
+
+    @property
     def num_action_tokens(self) -> int:
-        return self.chunk * self.action_dim
+        return self.chunk * self.tokens_per_step
+
+    def num_lang_tokens(self, num_tokens: int) -> int:
+        """Backbone language slots for M instruction tokens."""
+        return -(-num_tokens // self.lang_group)
 
     @property
     def image_size(self) -> int:
         return self.vision.image_size
 
     def seq_len(self, num_lang: int) -> int:
-        """Backbone sequence length: [vision N ; proprio 1 ; language M ; actions T*F]."""
-        return self.num_vision_tokens + 1 + num_lang + self.num_action_tokens
+        """Backbone sequence length: [vision N ; proprio 1 ; language ; action tokens]."""
+        return self.num_vision_tokens + 1 + self.num_lang_tokens(num_lang) + self.num_action_tokens
 
 
 # Published tower shapes (SPEC §3). Features = second-to-last layer, no final norm (Prismatic).
@@ -339,7 +398,9 @@ def _to_dict(obj: Any) -> Any:
     return obj
 
 
-def _tower(d: dict) -> VisionTowerConfig:
+def _tower(d: dict) -> VisionTowerConfig | ConvTowerConfig:
+    if d.get("kind") == "conv":
+        return ConvTowerConfig(**dict(d, channels=tuple(d["channels"])))
     return VisionTowerConfig(**d)
 
 
@@ -350,7 +411,8 @@ def model_config_from_dict(d: dict) -> ModelConfig:
             vision=VisionConfig(tuple(_tower(t) for t in d["vision"]["towers"])),
             backbone=BackboneConfig(**d["backbone"]),
             decoder=DecoderConfig(**d["decoder"]),
-            **{k: d[k] for k in ("chunk", "action_dim", "proprio_dim", "head_blocks") if k in d})
+            **{k: d[k] for k in ("chunk", "action_dim", "proprio_dim", "head_blocks",
+                                 "action_tokens_per_step", "lang_group") if k in d})
     except (KeyError, TypeError) as e:
         raise ValueError(f"bad model config dict: {e}") from e
 

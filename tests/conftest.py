@@ -6,6 +6,6 @@ faster on CPU. Tests run on float32 CPU with a fixed number of host devices.
 
 import os
 
-flags = os.environ.get("XLA_FLAGS", "")
-if "--xla_cpu_use_fusion_emitters" not in flags:
-    os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+from envs.xla import set_mjx_flag
+
+set_mjx_flag()

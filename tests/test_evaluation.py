@@ -1,9 +1,11 @@
 """The closed-loop evaluator: the scripted expert through the jitted evaluator, jitted vs
 Python-loop outcomes, results files and videos. Small images and few episodes keep it fast."""
 
+import functools
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -46,6 +48,111 @@ def test_python_loop_matches_jitted(goal_envs, expert_outcome):
         np.testing.assert_allclose(res["final_qpos"], outcome.final_qpos[i, s, e], atol=2e-3)
 
 
+@functools.lru_cache(maxsize=None)  # one controller per env: its compiled act is reused
+def chunked_expert(env, chunk: int = 3) -> rollout.Controller:
+    """A toy chunked policy: the expert's action at the query state, repeated over a chunk of 3
+    with the translation shrinking along the chunk (so overlapping chunks differ)."""
+    expert = rollout.expert_controller(env)
+
+    def act(task_params, state, tokens, token_mask, key):
+        a = expert.act(task_params, state, tokens, token_mask, key)  # [B, 1, 7]
+        decay = 1.0 - 0.2 * jnp.arange(chunk, dtype=jnp.float32)[None, :, None]
+        return a * jnp.where(jnp.arange(7) < 3, decay, 1.0)
+
+    return rollout.Controller(chunk, act, "chunked-expert")
+
+
+def test_python_loop_matches_jitted_chunk_execution(goal_envs):
+    """Chunk execution options (issue 17) on a chunk-3 toy policy, re-queried every 2 steps with
+    ACT ensembling: both evaluators give the same episode. One case only (each compiles its own
+    rollout): whole-chunk execution is the equality test above, the buffer logic for every k and
+    m is test_ensemble_buffer_matches_act_loop. One task, a batch of 2 and one Python-loop episode
+    keep it cheap."""
+    replan_every, temporal_ensemble = 2, 0.1
+    # Task 0: the env whose jitted reset/step the Python loop of the test above already compiled.
+    suite_envs = [goal_envs[0]]
+    proto = protocol.EvalProtocol(episodes=2, seeds=(0,), batch_size=2, replan_every=replan_every,
+                                  temporal_ensemble=temporal_ensemble)
+    outcome = evaluator.evaluate_suite("goal", chunked_expert, proto, image_size=IMAGE,
+                                       envs_list=suite_envs, progress=False)
+    (res,) = evaluator.evaluate_python_loop(suite_envs, chunked_expert, proto, [(0, 0, 1)])
+    assert res["success"] == outcome.success[0, 0, 1]
+    assert res["success_step"] == outcome.success_step[0, 0, 1]
+    np.testing.assert_allclose(res["final_qpos"], outcome.final_qpos[0, 0, 1], atol=2e-3)
+    assert outcome.success.all()  # the toy policy solves the task: success_step is meaningful
+
+
+def act_temporal_ensemble(chunks: dict, horizon: int, steps: int, m):
+    """ACT's evaluation loop (Zhao et al. 2023): all_time_actions[query step, step]; at step s
+    the populated rows (oldest first) are averaged with weights exp(-m * i), normalized."""
+    table = np.full((steps, steps + horizon, 2, 7), np.nan)
+    for q, c in chunks.items():  # c: [B, T, 7]
+        table[q, q:q + horizon] = np.swapaxes(c, 0, 1)
+    out = []
+    for s in range(steps):
+        col = table[:, s]
+        acts = col[~np.isnan(col[:, 0, 0])]  # [n, B, 7], oldest first
+        if m is None:
+            out.append(acts[-1])
+        else:
+            w = np.exp(-m * np.arange(len(acts)))
+            out.append((acts * (w / w.sum())[:, None, None]).sum(0))
+    return np.stack(out)
+
+
+def test_ensemble_buffer_matches_act_loop():
+    """The scan's fixed ring buffer (ceil(T/k) chunks) and the Python loop's list both give ACT's
+    weighted mean (or the newest chunk's action without ensembling) at every step."""
+    rng = np.random.default_rng(0)
+    T, steps = 5, 13
+    for k in range(1, T + 1):
+        chunks = {q: rng.normal(size=(2, T, 7)).astype(np.float32) for q in range(0, steps, k)}
+        for m in (None, 0.0, 0.1, 1.0):
+            want = act_temporal_ensemble(chunks, T, steps, m)
+            slots = rollout.buffer_slots(T, k, m)
+            assert slots == (1 if m is None else -(-T // k))
+            buffer = rollout.empty_buffer(2, slots, T)
+            predictions = []
+            for s in range(steps):
+                if s % k == 0:
+                    buffer = rollout.push_chunk(buffer, jnp.asarray(chunks[s]), s, k)
+                    predictions.append((s, chunks[s]))
+                np.testing.assert_allclose(np.asarray(rollout.buffer_action(buffer, s, m)),
+                                           want[s], rtol=1e-5, atol=1e-6, err_msg=f"{k=} {m=} {s=}")
+                if m is not None:  # the Python loop's list of covering predictions
+                    covering = [c[:, s - q] for q, c in predictions if s - q < T]
+                    for b in range(2):
+                        got = rollout.ensemble_reference([a[b] for a in covering], m)
+                        np.testing.assert_allclose(got, want[s, b], rtol=1e-5, atol=1e-6)
+    # by hand: T = 3, k = 1, step 2 sees the chunks of steps 0, 1, 2 (oldest first)
+    w = np.exp(-0.5 * np.arange(3))
+    acts = [np.full(7, v, np.float32) for v in (1.0, 2.0, 4.0)]
+    np.testing.assert_allclose(rollout.ensemble_reference(acts, 0.5),
+                               np.full(7, (w * [1, 2, 4]).sum() / w.sum()), rtol=1e-6)
+
+
+def test_chunk_execution_options_validated():
+    assert protocol.EvalProtocol().query_interval(8) == 8  # LIBERO default: the whole chunk
+    assert protocol.EvalProtocol(replan_every=3).query_interval(8) == 3
+    assert protocol.EvalProtocol(temporal_ensemble=0.01).query_interval(8) == 1
+    assert protocol.EvalProtocol(replan_every=4, temporal_ensemble=0.0).query_interval(8) == 4
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="replan_every"):
+            protocol.EvalProtocol(replan_every=bad)
+    with pytest.raises(ValueError, match="replan_every"):
+        protocol.EvalProtocol(replan_every=9).query_interval(8)
+    for bad in (-0.1, float("nan"), float("inf"), "x"):
+        with pytest.raises(ValueError, match="temporal_ensemble"):
+            protocol.EvalProtocol(temporal_ensemble=bad)
+    default = protocol.EvalProtocol().to_json(8)
+    assert default["chunk_executed_whole"] and default["replan_every"] is None
+    assert default["temporal_ensemble"] is None and default["query_interval"] == 8
+    ens = protocol.EvalProtocol(replan_every=2, temporal_ensemble=0.1).to_json(8)
+    assert (ens["replan_every"], ens["temporal_ensemble"], ens["query_interval"]) == (2, 0.1, 2)
+    assert not ens["chunk_executed_whole"]
+    assert protocol.EvalProtocol(replan_every=8).to_json(8)["chunk_executed_whole"]
+
+
 def test_initial_states_fixed_per_seed():
     data = lambda task, seed, n: np.asarray(jax.random.key_data(
         protocol.initial_state_keys(task, seed, n)))
@@ -68,6 +175,7 @@ def test_results_json_and_markdown(tmp_path, expert_outcome):
         assert isinstance(task["instruction"], str) and 0.0 <= task["success"] <= 1.0
     assert goal["success"] == pytest.approx(outcome.success.mean())
     assert loaded["protocol"]["wait_steps"] == 10
+    assert loaded["protocol"]["chunk_executed_whole"] and loaded["protocol"]["replan_every"] is None
     md = (tmp_path / "results.md").read_text()
     assert "| I1 |" in md and "I10" in md and "LEEVLA-mini (paper, LIBERO)" in md
 

@@ -14,7 +14,7 @@ from leevla_jax.data import tokenizer
 from leevla_jax.model import LEEVLA, Policy, init_params, inference_params, param_counts
 from leevla_jax.model import image_ops, layers
 from leevla_jax.model.decoder import FutureFeatureDecoder, gather_tokens, scatter_back
-from leevla_jax.model.heads import ActionHead
+from leevla_jax.model.heads import ActionHead, LanguageGrouper
 from leevla_jax.model.policy import published_tower_count
 
 CFG = SCALES["tiny"]
@@ -238,6 +238,68 @@ def test_action_head_structure():
         x = x + relu(y @ n[f"block_{i}_fc"]["kernel"] + n[f"block_{i}_fc"]["bias"])
     ref = ln(x, n["norm_out"]) @ n["fc_out"]["kernel"] + n["fc_out"]["bias"]
     np.testing.assert_allclose(head.apply({"params": p}, h), ref, rtol=1e-4, atol=1e-5)
+
+
+def test_action_head_one_token_per_step_vs_numpy():
+    """K = 1 token per chunk step: the head reads each step's single hidden state (LN ->
+    Linear(d, d) -> ...), checked against the same NumPy chain with K*d = d inputs."""
+    t, f, d = 3, 7, 8
+    head = ActionHead(t, f, 0, tokens_per_step=1)
+    h = np.random.default_rng(16).normal(size=(2, t, d)).astype(np.float32)
+    p = head.init(jax.random.key(0), h)["params"]
+    assert p["fc_in"]["kernel"].shape == (d, d) and p["fc_out"]["kernel"].shape == (d, f)
+    n = {k: {kk: np.asarray(v, np.float64) for kk, v in sub.items()} for k, sub in p.items()}
+    ln = lambda x, q: ((x - x.mean(-1, keepdims=True)) / np.sqrt(x.var(-1, keepdims=True) + 1e-5)
+                       * q["scale"] + q["bias"])
+    x = np.maximum(ln(h.astype(np.float64), n["norm_in"]) @ n["fc_in"]["kernel"] + n["fc_in"]["bias"], 0)
+    ref = ln(x, n["norm_out"]) @ n["fc_out"]["kernel"] + n["fc_out"]["bias"]
+    np.testing.assert_allclose(head.apply({"params": p}, h), ref, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="expected 3 action tokens"):
+        head.apply({"params": p}, np.zeros((2, t * f, d), np.float32))
+
+
+def test_language_grouper_vs_loop():
+    """g = 4: slot j = Dense(concat of tokens 4j..4j+3, padded ones zeroed); valid = any valid;
+    M = 10 is padded to 12 (3 slots). Checked against a per-slot loop."""
+    g, b, m, d = 4, 2, 10, 5
+    rng = np.random.default_rng(17)
+    x = rng.normal(size=(b, m, d)).astype(np.float32)
+    mask = np.zeros((b, m), bool)
+    mask[0, :7], mask[1, :4] = True, True
+    mod = LanguageGrouper(g)
+    p = mod.init(jax.random.key(0), x, mask)["params"]
+    y, ym = mod.apply({"params": p}, x, mask)
+    kern, bias = np.asarray(p["fc"]["kernel"], np.float64), np.asarray(p["fc"]["bias"], np.float64)
+    xp = np.concatenate([x * mask[..., None], np.zeros((b, 2, d), np.float32)], 1)
+    mp = np.concatenate([mask, np.zeros((b, 2), bool)], 1)
+    for i in range(b):
+        for j in range(3):
+            np.testing.assert_allclose(y[i, j], xp[i, g * j:g * j + g].reshape(-1) @ kern + bias,
+                                       rtol=1e-5, atol=1e-6)
+            assert bool(ym[i, j]) == bool(mp[i, g * j:g * j + g].any())
+    assert ym.tolist() == [[True, True, False], [True, False, False]]
+
+
+def test_compact_config_tokens_and_json():
+    """ConvTower cells as patches, one action token per step, grouped language: the sequence
+    length, the JSON round trip and the validation of the new fields."""
+    import dataclasses
+    from leevla_jax.config import ConvTowerConfig, VisionConfig
+    conv = ConvTowerConfig(width=16, channels=(8, 16), image_size=16, stem=8, groups=4)
+    cfg = dataclasses.replace(SCALES["tiny"], vision=VisionConfig((conv,)),
+                              action_tokens_per_step=1, lang_group=4)
+    assert conv.grid == 4 and cfg.num_vision_tokens == 32 and cfg.num_action_tokens == 2
+    assert cfg.seq_len(16) == 32 + 1 + 4 + 2
+    assert model_config_from_dict(config_to_dict(cfg)) == cfg
+    assert "lang_group" not in config_to_dict(SCALES["tiny"])  # old configs/manifests unchanged
+    with pytest.raises(ValueError, match="lang_group"):
+        dataclasses.replace(cfg, lang_group=3)
+    with pytest.raises(ValueError, match="action_tokens_per_step"):
+        dataclasses.replace(cfg, action_tokens_per_step=8)
+    with pytest.raises(ValueError, match="divisible"):
+        ConvTowerConfig(width=16, channels=(8, 16), image_size=18, stem=8, groups=4)
+    with pytest.raises(ValueError, match="groups"):
+        ConvTowerConfig(width=16, channels=(8, 12), image_size=16, stem=8, groups=8)
 
 
 # ---- future feature decoder --------------------------------------------------------------------

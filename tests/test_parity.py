@@ -321,7 +321,11 @@ def test_mirror_passes_model(mirror):
     items = {r.item.split(":")[0] for r in rows}
     assert items == {"vision_encoder", "projector", "proprio_embed", "token_embed",
                      "backbone_block", "backbone", "action_head", "future_decoder", "policy",
-                     "training_losses", "vision_encoder_fused"}
+                     "training_losses", "vision_encoder_fused", "vision_encoder_compact",
+                     "language_tokens_compact", "backbone_compact", "action_head_compact",
+                     "policy_compact"}
+    assert {r.item for r in rows if r.item.startswith("language_tokens_compact")} == {
+        "language_tokens_compact:out", "language_tokens_compact:mask"}
     losses_ = {r.item for r in rows if r.item.startswith("training_losses:")}
     assert {"training_losses:action", "training_losses:p2p", "training_losses:mc",
             "training_losses:loss"} <= losses_
@@ -371,7 +375,7 @@ def _model_perturbations(mm):
     class FeatureMajorActions(base):  # action tokens read as (F, T) instead of (T, F)
         def action_head(self, h):
             b, _, d = h.shape
-            h = h.reshape(b, self.F, self.T, d).transpose(1, 2).reshape(b, self.T * self.F, d)
+            h = h.reshape(b, self.K, self.T, d).transpose(1, 2).reshape(b, self.T * self.K, d)
             return super().action_head(h)
 
     class UnitRangeImages(base):  # pixels in [0, 1] instead of [-1, 1]
@@ -392,7 +396,40 @@ def _model_perturbations(mm):
                 return super()._tower(prefix, dict(t, **change), images)
         return Variant
 
+    class TorchConvPadding(base):  # torch's symmetric padding=1 instead of XLA's SAME
+        def _conv_tower(self, prefix, t, images):
+            orig = mm._same_pad
+            try:
+                mm._same_pad = lambda size, k, stride: (k // 2, k // 2)
+                return super()._conv_tower(prefix, t, images)
+            finally:
+                mm._same_pad = orig
+
+    class ConvOneGroup(base):  # GroupNorm over all channels (groups=1) instead of `groups`
+        def _conv_tower(self, prefix, t, images):
+            return super()._conv_tower(prefix, dict(t, groups=1), images)
+
+    class GroupsPaddedSlots(base):  # padded slots' embeddings enter the grouped projection
+        def language_tokens(self, tokens, token_mask):
+            out = super().language_tokens(tokens, torch.ones_like(token_mask, dtype=torch.bool))
+            return {"out": out["out"], "mask": super().language_tokens(tokens, token_mask)["mask"]}
+
+    class GroupMaskAll(base):  # a language group is valid only when all its tokens are
+        def language_tokens(self, tokens, token_mask):
+            out = super().language_tokens(tokens, token_mask)
+            if self.g > 1:
+                mask = F.pad(token_mask.bool(), (0, -token_mask.shape[1] % self.g))
+                out["mask"] = mask.reshape(mask.shape[0], -1, self.g).all(-1)
+            return out
+
     return {
+        "conv_torch_padding": (TorchConvPadding, {"vision_encoder_compact:out",
+                                                  "policy_compact:out"}),
+        "conv_one_group": (ConvOneGroup, {"vision_encoder_compact:out"}),
+        "lang_group_keeps_padding": (GroupsPaddedSlots, {"language_tokens_compact:out",
+                                                         "policy_compact:out"}),
+        "lang_group_mask_all": (GroupMaskAll, {"language_tokens_compact:mask",
+                                               "policy_compact:out"}),
         "ignores_layer_scale": (tower_variant(layer_scale=False), {"vision_encoder_fused:out"}),
         "ignores_prefix_tokens": (tower_variant(num_prefix_tokens=0),
                                   {"vision_encoder_fused:out"}),

@@ -13,10 +13,16 @@ from leevla_jax.evaluation.protocol import EvalProtocol
 def run_evaluation(run: LoadedRun, suites: list[str] | None, *, episodes: int = 50,
                    seeds=(0, 1, 2), out_dir: str, videos_per_task: int = 2,
                    progress: bool = True, heatmap_frames: int = 8,
-                   tasks: list[str] | None = None) -> dict:
+                   tasks: list[str] | None = None, replan_every: int | None = None,
+                   temporal_ensemble: float | None = None) -> dict:
+    """replan_every / temporal_ensemble: the chunk execution (protocol.py; None, None = the
+    LIBERO default, the whole chunk executed); checked against the run's chunk up front."""
     import envs
     suites = list(envs.SUITES) if suites is None else suites
-    protocol = EvalProtocol(episodes=episodes, seeds=tuple(seeds))
+    protocol = EvalProtocol(episodes=episodes, seeds=tuple(seeds), replan_every=replan_every,
+                            temporal_ensemble=temporal_ensemble)
+    chunk = run.model_cfg.chunk
+    protocol.query_interval(chunk)  # ValueError naming the field before any env is built
     make_controller = run.controller_factory()
     outcomes = []
     for suite in suites:
@@ -29,7 +35,7 @@ def run_evaluation(run: LoadedRun, suites: list[str] | None, *, episodes: int = 
         for task, clips in outcome.videos.items():
             for j, frames in enumerate(clips):
                 report.write_video(os.path.join(out_dir, "videos", suite, f"{task}_{j}.mp4"), frames)
-    results = report.results_json(outcomes, protocol.to_json(), {
+    results = report.results_json(outcomes, protocol.to_json(chunk), {
         "checkpoint": {"path": os.path.abspath(run.path), "scale": run.scale, "step": run.step}})
     report.write_results(out_dir, results, f"LEEVLA-JAX {run.scale} (step {run.step})")
     if heatmap_frames:

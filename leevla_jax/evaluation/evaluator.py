@@ -79,6 +79,7 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
     for task_ids in groups.values():
         env = envs_list[task_ids[0]]
         controller = make_controller(env)
+        protocol.query_interval(controller.chunk)  # replan_every <= the chunk, before any work
         tokens, token_mask = token_table(instructions, controller)
         horizon = protocol.wait_steps + max(envs_list[i].max_steps for i in task_ids)
         # The episode table: (task, seed, episode) for every task of this scene.
@@ -122,7 +123,8 @@ def _batch_runner(env, controller, envs_list, keys, tokens, token_mask, protocol
             jnp.asarray(tokens[[i for i, _, _ in rows]]),
             jnp.asarray(token_mask[[i for i, _, _ in rows]]),
             jnp.asarray([limits[i] for i, _, _ in rows], jnp.int32), act_key,
-            horizon=horizon, wait_steps=protocol.wait_steps, record=record)
+            horizon=horizon, wait_steps=protocol.wait_steps, record=record,
+            replan_every=protocol.replan_every, temporal_ensemble=protocol.temporal_ensemble)
         return jax.device_get(out)
 
     return run
@@ -142,5 +144,6 @@ def evaluate_python_loop(suite_envs, make_controller, protocol: EvalProtocol,
         results.append(rollout_python_loop(
             base, controller, env.params, key, tokens[i], token_mask[i],
             protocol.wait_steps + env.max_steps, jax.random.key(17), horizon=horizon,
-            wait_steps=protocol.wait_steps))
+            wait_steps=protocol.wait_steps, replan_every=protocol.replan_every,
+            temporal_ensemble=protocol.temporal_ensemble))
     return results

@@ -8,6 +8,14 @@ cameras) when the chunk is used up, picks the chunk's action and steps the physi
 over up to 128 episodes (SPEC §9) that may belong to different tasks of the same scene (task
 parameters are a per-episode pytree). Python loop: one episode at a time, one jitted controller
 call per chunk and one jitted env step per control step, as LIBERO's client does.
+
+Chunk execution (protocol.py): by default the whole chunk of T actions is executed before the
+next query. `replan_every = k` queries every k <= T steps and executes the newest chunk's
+actions; `temporal_ensemble = m` executes ACT's temporal ensemble: at policy step s the action is
+sum_i w_i a_i[s] / sum_i w_i over the chunks a_i predicted so far that cover s, ordered oldest
+first, w_i = exp(-m i). The scan keeps a fixed ring buffer of the last ceil(T / k) chunks and the
+step each was predicted at (older chunks no longer cover the current step); the Python loop keeps
+a plain list of (step, chunk) predictions, as ACT's client does.
 """
 
 from __future__ import annotations
@@ -21,13 +29,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from leevla_jax.data.normalize import NormStats, normalize_proprio, unnormalize_actions
-from leevla_jax.evaluation.protocol import DUMMY_ACTION
+from leevla_jax.evaluation.protocol import DUMMY_ACTION, query_interval
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Controller:
     """act(task_params[B], state[B], tokens i32[B, M], token_mask bool[B, M], key) -> raw env
-    actions f32[B, chunk, 7]; batched, jittable. The whole chunk is executed before the next call."""
+    actions f32[B, chunk, 7]; batched, jittable. By default the whole chunk is executed before the
+    next call (see the module docstring for re-querying and temporal ensembling)."""
 
     chunk: int
     act: Callable[..., jax.Array]
@@ -69,43 +78,83 @@ def expert_controller(env) -> Controller:
     return Controller(1, act, "expert")
 
 
-def _step_action(t, wait_steps, queue, chunk):
-    index = jnp.maximum(t - wait_steps, 0) % chunk
-    return jnp.where(t < wait_steps, jnp.asarray(DUMMY_ACTION), queue[:, index])
+def buffer_slots(chunk: int, replan_every: int | None = None,
+                 temporal_ensemble: float | None = None) -> int:
+    """Chunks the rollout keeps: 1 (the newest) without ensembling, else ceil(T / k): a chunk
+    predicted k·ceil(T/k) >= T steps ago no longer covers the current step."""
+    k = query_interval(chunk, replan_every, temporal_ensemble)
+    return 1 if temporal_ensemble is None else -(-chunk // k)
 
 
-@functools.partial(jax.jit, static_argnames=("env", "controller", "horizon", "wait_steps", "record"))
+def empty_buffer(batch: int, slots: int, chunk: int):
+    """(chunks f32[B, n, T, 7], starts i32[n]): no chunk yet (a start of -T covers no step >= 0)."""
+    return (jnp.zeros((batch, slots, chunk, 7), jnp.float32),
+            jnp.full((slots,), -chunk, jnp.int32))
+
+
+def push_chunk(buffer, new, step, replan_every: int):
+    """Store the chunk f32[B, T, 7] predicted at policy step `step` (a multiple of k) in slot
+    (step // k) % n, over the oldest one."""
+    chunks, starts = buffer
+    slot = (step // replan_every) % starts.shape[0]
+    return chunks.at[:, slot].set(new.astype(jnp.float32)), starts.at[slot].set(step)
+
+
+def buffer_action(buffer, step, temporal_ensemble: float | None = None):
+    """The action f32[B, 7] executed at policy step `step` (>= the newest start): the newest
+    chunk's, or ACT's exp(-m·i)-weighted mean (i = 0 oldest) over the chunks covering `step`."""
+    chunks, starts = buffer
+    length = chunks.shape[2]  # T
+    age = step - starts                                         # [n]
+    picked = jnp.take_along_axis(
+        chunks, jnp.clip(age, 0, length - 1)[None, :, None, None], axis=2)[:, :, 0]  # [B, n, 7]
+    if temporal_ensemble is None:
+        return picked[:, jnp.argmax(starts)]
+    covers = (age >= 0) & (age < length)
+    rank = jnp.sum(covers[None, :] & (starts[None, :] < starts[:, None]), axis=1)  # older ones
+    w = jnp.where(covers, jnp.exp(-float(temporal_ensemble) * rank.astype(jnp.float32)), 0.0)
+    return jnp.einsum("n,bnd->bd", w / jnp.sum(w), picked)
+
+
+@functools.partial(jax.jit, static_argnames=("env", "controller", "horizon", "wait_steps", "record",
+                                             "replan_every", "temporal_ensemble"))
 def rollout_batch(env, controller: Controller, task_params, reset_keys, tokens, token_mask, limits,
-                  act_key, *, horizon: int, wait_steps: int, record: int = 0):
+                  act_key, *, horizon: int, wait_steps: int, record: int = 0,
+                  replan_every: int | None = None, temporal_ensemble: float | None = None):
     """Run B episodes in closed loop for `horizon` control steps.
 
     task_params: TaskParams pytree with leading axis B; reset_keys: [B] keys; tokens/token_mask:
     [B, M]; limits: i32[B] = wait_steps + the task's max_steps (success counts only within it).
-    Returns {"success": bool[B], "success_step": i32[B] (first step index of success, -1 if
-    none), "diverged": bool[B], "final_qpos": f32[B, nq]} and, when record > 0, "frames": u8[horizon, record, H, W, 3]
-    (agentview of the first `record` episodes after each step).
+    replan_every / temporal_ensemble: the chunk execution (module docstring; None: the whole
+    chunk). Returns {"success": bool[B], "success_step": i32[B] (first step index of success, -1
+    if none), "diverged": bool[B], "final_qpos": f32[B, nq]} and, when record > 0, "frames":
+    u8[horizon, record, H, W, 3] (agentview of the first `record` episodes after each step).
     """
     batch = reset_keys.shape[0]
+    k = query_interval(controller.chunk, replan_every, temporal_ensemble)
+    slots = buffer_slots(controller.chunk, replan_every, temporal_ensemble)
     state = jax.vmap(env.reset_with)(task_params, reset_keys)
-    queue = jnp.zeros((batch, controller.chunk, 7), jnp.float32)
+    buffer = empty_buffer(batch, slots, controller.chunk)
 
     def body(carry, t):
-        state, queue, success, success_step = carry
-        need = (t >= wait_steps) & ((t - wait_steps) % controller.chunk == 0)
-        queue = jax.lax.cond(
-            need, lambda: controller.act(task_params, state, tokens, token_mask,
-                                         jax.random.fold_in(act_key, t)).astype(jnp.float32),
-            lambda: queue)
-        action = _step_action(t, wait_steps, queue, controller.chunk)
+        state, buffer, success, success_step = carry
+        s = t - wait_steps  # policy step
+        need = (s >= 0) & (s % k == 0)
+        buffer = jax.lax.cond(
+            need, lambda: push_chunk(buffer, controller.act(
+                task_params, state, tokens, token_mask, jax.random.fold_in(act_key, t)), s, k),
+            lambda: buffer)
+        action = jnp.where(s < 0, jnp.asarray(DUMMY_ACTION),
+                           buffer_action(buffer, s, temporal_ensemble))
         state = jax.vmap(env.step_with)(task_params, state, action)
         now = state.info["success"] & (t < limits) & ~success
         success_step = jnp.where(now, t, success_step)
         success = success | now
         frames = (render_views(env, jax.tree_util.tree_map(lambda x: x[:record], state.data))[0]
                   if record else None)
-        return (state, queue, success, success_step), frames
+        return (state, buffer, success, success_step), frames
 
-    init = (state, queue, jnp.zeros(batch, bool), jnp.full(batch, -1, jnp.int32))
+    init = (state, buffer, jnp.zeros(batch, bool), jnp.full(batch, -1, jnp.int32))
     (state, _, success, success_step), frames = jax.lax.scan(body, init, jnp.arange(horizon))
     out = {"success": success, "success_step": success_step, "diverged": state.info["diverged"],
            "final_qpos": state.data.qpos}
@@ -115,23 +164,33 @@ def rollout_batch(env, controller: Controller, task_params, reset_keys, tokens, 
 
 
 def rollout_python_loop(env, controller: Controller, task_params, reset_key, tokens, token_mask,
-                        limit: int, act_key, *, horizon: int, wait_steps: int) -> dict:
+                        limit: int, act_key, *, horizon: int, wait_steps: int,
+                        replan_every: int | None = None,
+                        temporal_ensemble: float | None = None) -> dict:
     """One episode, one jitted call per control step (the LIBERO-client way). Unbatched params,
     key and tokens [M]; returns the same fields as rollout_batch for one episode."""
     jitted = _python_loop_fns(env, controller)
+    k = query_interval(controller.chunk, replan_every, temporal_ensemble)
     add = lambda x: jnp.asarray(x)[None]
     state = jitted["reset"](task_params, reset_key)
-    queue = None
+    predictions = []  # (policy step of the query, chunk [T, 7]), oldest first
     success, success_step = False, -1
     for t in range(horizon):
-        if t < wait_steps:
+        s = t - wait_steps
+        if s < 0:
             action = jnp.asarray(DUMMY_ACTION)
         else:
-            index = (t - wait_steps) % controller.chunk
-            if index == 0:
-                queue = jitted["act"](task_params, state, add(tokens), add(token_mask),
-                                      jax.random.fold_in(act_key, t))
-            action = queue[0, index]
+            if s % k == 0:
+                chunk = jitted["act"](task_params, state, add(tokens), add(token_mask),
+                                      jax.random.fold_in(act_key, t))[0]
+                predictions.append((s, chunk))
+            predictions = [(q, c) for q, c in predictions if s - q < controller.chunk]
+            if temporal_ensemble is None:
+                q, c = predictions[-1]
+                action = c[s - q]
+            else:
+                action = ensemble_reference([np.asarray(c[s - q]) for q, c in predictions],
+                                            temporal_ensemble)
         state = jitted["step"](task_params, state, action)
         if not success and t < limit and bool(state.info["success"]):
             success, success_step = True, t
@@ -139,13 +198,30 @@ def rollout_python_loop(env, controller: Controller, task_params, reset_key, tok
             "diverged": bool(state.info["diverged"]), "final_qpos": np.asarray(state.data.qpos)}
 
 
-@functools.lru_cache(maxsize=16)
+def ensemble_reference(actions: list[np.ndarray], m: float) -> np.ndarray:
+    """ACT's temporal ensemble of the actions [7] that the chunks covering a step predicted for
+    it, oldest first: weights exp(-m * i), normalized."""
+    w = np.exp(-float(m) * np.arange(len(actions)))
+    return (np.tensordot(w / w.sum(), np.stack(actions).astype(np.float64), axes=1)
+            .astype(np.float32))
+
+
 def _python_loop_fns(env, controller):
+    return {**_env_fns(env), "act": _act_fn(controller)}
+
+
+@functools.lru_cache(maxsize=16)
+def _env_fns(env):  # per env, not per controller: a new controller reuses the compiled steps
+    return {"reset": jax.jit(env.reset_with), "step": jax.jit(env.step_with)}
+
+
+@functools.lru_cache(maxsize=16)
+def _act_fn(controller):
     def act(params, state, tokens, token_mask, key):
         batched = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], (params, state))
         return controller.act(*batched, tokens, token_mask, key).astype(jnp.float32)
 
-    return {"reset": jax.jit(env.reset_with), "step": jax.jit(env.step_with), "act": jax.jit(act)}
+    return jax.jit(act)
 
 
 def stack_trees(trees: list[Any]):

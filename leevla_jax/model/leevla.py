@@ -5,12 +5,14 @@ Parameter tree (top-level keys of params):
     vision        E_v (shared by both views; the EMA target encoder is a copy of this subtree)
     projector     P
     embed         language embedding table
+    lang_proj     language grouping, g token embeddings -> one backbone token (cfg.lang_group > 1)
     proprio       E_s
     backbone      Qwen2-style bidirectional transformer
     action_head   OFT MLPResNet head
     decoder       Future Feature Decoder D (training only)
 
-Backbone sequence: [vision N ; proprio 1 ; language M (padded, masked) ; T*F zero action tokens],
+Backbone sequence: [vision N ; proprio 1 ; language M (padded, masked; M/g groups when
+cfg.lang_group = g > 1) ; T*K zero action tokens (K = F in OFT, cfg.tokens_per_step)],
 N = 2 * N_v with the third-person view first, then the wrist view.
 """
 
@@ -22,7 +24,7 @@ import flax.linen as nn
 from leevla_jax.config import ModelConfig
 from leevla_jax.model.backbone import Backbone, TokenEmbed
 from leevla_jax.model.decoder import FutureFeatureDecoder
-from leevla_jax.model.heads import ActionHead, ProprioEmbed, Projector
+from leevla_jax.model.heads import ActionHead, LanguageGrouper, ProprioEmbed, Projector
 from leevla_jax.model.vision import VisionEncoder
 
 
@@ -37,7 +39,9 @@ class LEEVLA(nn.Module):
         self.embed = TokenEmbed(c.backbone.vocab, d)
         self.proprio = ProprioEmbed(d)
         self.backbone = Backbone(c.backbone)
-        self.action_head = ActionHead(c.chunk, c.action_dim, c.head_blocks)
+        self.action_head = ActionHead(c.chunk, c.action_dim, c.head_blocks, c.tokens_per_step)
+        if c.lang_group > 1:
+            self.lang_proj = LanguageGrouper(c.lang_group)
         self.decoder = FutureFeatureDecoder(c.decoder, c.vision.d0, c.backbone.rms_eps)
 
     # ---- stages ------------------------------------------------------------------------------
@@ -71,13 +75,15 @@ class LEEVLA(nn.Module):
                              "be [B, M]")
         x_v = self.project(f)
         x_s = self.proprio(proprio.astype(jnp.float32))[:, None]
-        x_l = self.embed_tokens(tokens)
+        x_l, l_mask = self.embed_tokens(tokens), token_mask.astype(bool)
+        if c.lang_group > 1:
+            x_l, l_mask = self.lang_proj(x_l, l_mask)
         d = x_v.shape[-1]
         ta = c.num_action_tokens
         x_a = jnp.zeros((b, ta, d), x_v.dtype)  # "empty" action-token embeddings (OFT)
         x = jnp.concatenate([x_v, x_s, x_l, x_a], axis=1)
         ones = lambda k: jnp.ones((b, k), bool)
-        key_mask = jnp.concatenate([ones(n + 1), token_mask.astype(bool), ones(ta)], axis=1)
+        key_mask = jnp.concatenate([ones(n + 1), l_mask, ones(ta)], axis=1)
         h = self.backbone(x, key_mask)
         action_h = h[:, -ta:]
         return {"actions": self.action_head(action_h), "action_hidden": action_h,

@@ -1,6 +1,7 @@
-"""Vision encoder E_v (SPEC §3, paper §3): patch ViT towers, fused channel-wise.
+"""Vision encoder E_v (SPEC §3, paper §3): patch ViT or small ConvNet towers, fused channel-wise.
 
-From-scratch scales use one small tower. The paper scales fuse DINOv2-L/14 and SigLIP-SO400M/14
+From-scratch scales use one small tower (`mini`: a ConvNet whose final feature-map cells are the
+patches, docs/MODEL.md). The paper scales fuse DINOv2-L/14 and SigLIP-SO400M/14
 as Prismatic/OpenVLA do: both towers see the same 224 px image, their second-to-last-layer patch
 features (no final norm, prefix tokens dropped) are concatenated along channels, d0 = 2176.
 """
@@ -10,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import flax.linen as nn
 
-from leevla_jax.config import VisionConfig, VisionTowerConfig
+from leevla_jax.config import ConvTowerConfig, VisionConfig, VisionTowerConfig
 from leevla_jax.model.layers import GQAttention, flat
 
 _INIT = nn.initializers.normal(stddev=0.02)
@@ -106,6 +107,45 @@ class ViTTower(nn.Module):
         return x[:, c.num_prefix_tokens:]
 
 
+class ConvTower(nn.Module):
+    """images f32[B, H, W, 3] in [-1, 1] -> cell features f32[B, grid*grid, width] (raster order).
+
+    stem conv3x3/1 -> per stage conv3x3/2 -> `blocks` x basic residual block -> conv1x1 to width,
+    each conv followed by GroupNorm + ReLU (not the 1x1), + learned position embedding -> LayerNorm.
+    """
+
+    cfg: ConvTowerConfig
+
+    @nn.compact
+    def __call__(self, images):
+        c = self.cfg
+        b, h, w, _ = images.shape
+        if h != c.image_size or w != c.image_size:
+            raise ValueError(f"images are {h}x{w}, the vision tower expects "
+                             f"{c.image_size}x{c.image_size}")
+
+        def conv_gn(x, ch, stride, name, relu=True):
+            x = nn.Conv(ch, (3, 3), strides=(stride, stride), padding="SAME", use_bias=False,
+                        name=name)(x)
+            x = nn.GroupNorm(num_groups=c.groups, epsilon=1e-5, name=name + "_gn")(x)
+            return nn.relu(x) if relu else x
+
+        x = conv_gn(images, c.stem, 1, "stem")
+        for i, ch in enumerate(c.channels):
+            x = conv_gn(x, ch, 2, f"stage_{i}")
+        for i in range(c.blocks):
+            y = conv_gn(x, x.shape[-1], 1, f"block_{i}_a")
+            x = nn.relu(x + conv_gn(y, x.shape[-1], 1, f"block_{i}_b", relu=False))
+        x = nn.Conv(c.width, (1, 1), kernel_init=_INIT, name="out_proj")(x)
+        x = x.reshape(b, c.num_patches, c.width)
+        x = x + self.param("pos_embed", _INIT, (1, c.num_patches, c.width))
+        return nn.LayerNorm(1e-6, name="final_norm")(x)
+
+
+def make_tower(cfg: VisionTowerConfig | ConvTowerConfig, name: str) -> nn.Module:
+    return ConvTower(cfg, name=name) if isinstance(cfg, ConvTowerConfig) else ViTTower(cfg, name=name)
+
+
 class VisionEncoder(nn.Module):
     """E_v: images u8[B, H, W, 3] -> f32[B, N_v, d0], towers concatenated channel-wise."""
 
@@ -114,5 +154,5 @@ class VisionEncoder(nn.Module):
     @nn.compact
     def __call__(self, images):
         x = preprocess_images(images)
-        feats = [ViTTower(t, name=f"tower_{i}")(x) for i, t in enumerate(self.cfg.towers)]
+        feats = [make_tower(t, f"tower_{i}")(x) for i, t in enumerate(self.cfg.towers)]
         return feats[0] if len(feats) == 1 else jnp.concatenate(feats, axis=-1)

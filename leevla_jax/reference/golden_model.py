@@ -6,6 +6,9 @@ per-module outputs, plus the losses of one training step. Format: docs/parity.md
                                       ("backbone.layer_0.attn.q_proj.kernel"), Flax layouts;
                                       the EMA target encoder under "target_vision."
     DIR/model/<item>.safetensors      inputs "in.<name>", outputs "out.<name>"
+    DIR/model/params.<extra>.safetensors   the extra models' parameters: "tiny-fused-vision"
+                                      (two fused ViT towers) and "tiny-compact" (a ConvNet E_v,
+                                      one action token per step, language grouped 4 to 1)
 
 Parameters are the model's own tree (shapes from `jax.eval_shape` of its init) with values
 redrawn from NumPy's seeded generator: kernels ~ N(0, 1/fan_in), biases ~ N(0, 0.1²), norm
@@ -30,8 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from leevla_jax import losses
-from leevla_jax.config import (SCALES, TRAIN_DEFAULTS, VisionConfig, VisionTowerConfig,
-                               config_to_dict)
+from leevla_jax.config import (SCALES, TRAIN_DEFAULTS, ConvTowerConfig, VisionConfig,
+                               VisionTowerConfig, config_to_dict)
 from leevla_jax.model import LEEVLA, abstract_params
 from leevla_jax import fileio
 from leevla_jax.reference import io
@@ -66,6 +69,17 @@ _FAST_COMPILE = {"xla_backend_optimization_level": 0}
 # GELU; second-to-last layer, no final norm; features concatenated channel-wise).
 FUSED = "tiny-fused-vision"
 FUSED_ITEMS = (("vision_encoder_fused", "vision_encoder", ("agentview", "wrist")),)
+# A third model, the compact token layout: `tiny` with a ConvNet E_v (feature-map cells are the
+# patches), one action token per chunk step and language tokens grouped 4 to 1 (lang_proj).
+# Items: (item name, method, positional args).
+COMPACT = "tiny-compact"
+COMPACT_ITEMS = (
+    ("vision_encoder_compact", "vision_encoder", ("agentview", "wrist")),
+    ("language_tokens_compact", "language_tokens", ("tokens", "token_mask")),
+    ("backbone_compact", "backbone", ("x", "key_mask")),
+    ("action_head_compact", "action_head", ("action_hidden",)),
+    ("policy_compact", "policy", ("agentview", "wrist", "proprio", "tokens", "token_mask")),
+)
 TRAIN_OUTPUTS = ("action", "p2p", "mc", "loss", "v_t", "v_tT", "assign", "perm", "pred",
                  "theta", "omega", "beta")
 
@@ -134,6 +148,12 @@ def fused_config():
                           final_norm=False),
     )
     return dataclasses.replace(SCALES[SCALE], name=FUSED, vision=VisionConfig(towers))
+
+
+def compact_config():
+    tower = ConvTowerConfig(width=16, channels=(8, 16), image_size=16, stem=8, blocks=1, groups=4)
+    return dataclasses.replace(SCALES[SCALE], name=COMPACT, vision=VisionConfig((tower,)),
+                               action_tokens_per_step=1, lang_group=4)
 
 
 def golden_batch(cfg, seed: int = SEED) -> dict[str, np.ndarray]:
@@ -281,12 +301,42 @@ def compute_items(seed: int = SEED, max_tries: int = 64, batch_seed: int | None 
     fused_tree.pop("target_vision")
     items["vision_encoder_fused"] = ({"agentview": av, "wrist": wr},
                                      {"out": _encode(fused_cfg, {"params": fused_tree}, av, wr)})
+    # The compact model: its own parameter draw (seed + 7), the same batch; drawn after the
+    # others so their vectors do not move.
+    compact_cfg = compact_config()
+    compact_flat = golden_params(compact_cfg, seed + 7)
+    compact_tree = unflatten({k: jnp.asarray(v) for k, v in compact_flat.items()})
+    compact_tree.pop("target_vision")
+    # Sample 1's instruction padded after 3 tokens (not 4): its first group of 4 then mixes
+    # valid and padded slots, so a port that does not zero the padded slots, or that counts a
+    # group as valid only when all its tokens are, moves the actions.
+    c_mask = token_mask.copy()
+    c_mask[1, 3:] = False
+    c_tokens = np.where(c_mask, tokens, 0).astype(np.int32)
+    c = _compact_outputs(compact_cfg, {"params": compact_tree}, av, wr, proprio, c_tokens,
+                         c_mask)
+    np.testing.assert_allclose(np_(c["action_hidden"]),
+                               np_(c["h"][:, -compact_cfg.num_action_tokens:]),
+                               rtol=1e-5, atol=1e-6)
+    items.update({
+        "vision_encoder_compact": ({"agentview": av, "wrist": wr}, {"out": c["f"]}),
+        "language_tokens_compact": ({"tokens": c_tokens, "token_mask": c_mask},
+                                    {"out": c["x_l"], "mask": c["l_mask"]}),
+        "backbone_compact": ({"x": c["x"], "key_mask": c["key_mask"]}, {"out": c["h"]}),
+        "action_head_compact": ({"action_hidden": c["action_hidden"]},
+                                {"out": c["head_actions"]}),
+        "policy_compact": ({"agentview": av, "wrist": wr, "proprio": proprio,
+                            "tokens": c_tokens, "token_mask": c_mask}, {"out": c["actions"]}),
+    })
     items = {k: ({a: np_(v) for a, v in i.items()}, {a: np_(v) for a, v in o.items()})
              for k, (i, o) in items.items()}
-    # Extra models carry only the parameters their items use (here E_v).
+    # Extra models carry only the parameters their items use (fused: E_v; compact: all but the
+    # decoder and the target encoder).
     fused_vision = {k: v for k, v in fused_flat.items() if k.startswith("vision.")}
+    compact_used = {k: v for k, v in compact_flat.items()
+                    if not k.startswith(("decoder.", "target_vision."))}
     return {"cfg": cfg, "params": flat, "items": items, "batch_seed": batch_seed,
-            "models": {FUSED: (fused_cfg, fused_vision)}}
+            "models": {FUSED: (fused_cfg, fused_vision), COMPACT: (compact_cfg, compact_used)}}
 
 
 @functools.partial(jax.jit, static_argnums=0, compiler_options=_FAST_COMPILE)
@@ -311,6 +361,27 @@ def _module_outputs(cfg, variables, av, wr, proprio, tokens, token_mask, perm):
             "action_hidden": out["action_hidden"], "vision_hidden": out["vision_hidden"],
             "head_actions": out["actions"], "perm": perm,
             "pred": run(LEEVLA.predict_future, out["action_hidden"], out["vision_hidden"], perm),
+            "actions": run(LEEVLA.__call__, av, wr, proprio, tokens, token_mask)}
+
+
+@functools.partial(jax.jit, static_argnums=0, compiler_options=_FAST_COMPILE)
+def _compact_outputs(cfg, variables, av, wr, proprio, tokens, token_mask):
+    """The compact model's module inputs and outputs (grouped language, K = 1), one call."""
+    model = LEEVLA(cfg)
+    run = lambda fn, *a: model.apply(variables, *a, method=fn)
+    f = run(LEEVLA.encode, av, wr)
+    x_v = run(LEEVLA.project, f)
+    x_s = run(lambda m, s: m.proprio(s), proprio)
+    x_l, l_mask = run(lambda m, t, k: m.lang_proj(m.embed_tokens(t), k), tokens,
+                      token_mask.astype(bool))
+    b, n = f.shape[:2]
+    ta = cfg.num_action_tokens
+    x = jnp.concatenate([x_v, x_s[:, None], x_l, jnp.zeros((b, ta, x_v.shape[-1]))], axis=1)
+    key_mask = jnp.concatenate([jnp.ones((b, n + 1), bool), l_mask, jnp.ones((b, ta), bool)], 1)
+    h = run(lambda m, x, k: m.backbone(x, k), x, key_mask)
+    out = run(LEEVLA.forward, f, proprio, tokens, token_mask)
+    return {"f": f, "x_l": x_l, "l_mask": l_mask, "x": x, "key_mask": key_mask, "h": h,
+            "action_hidden": out["action_hidden"], "head_actions": out["actions"],
             "actions": run(LEEVLA.__call__, av, wr, proprio, tokens, token_mask)}
 
 
@@ -345,7 +416,8 @@ def export(directory: str) -> dict:
     train = {k: getattr(train_cfg, k) for k in TRAIN_FIELDS} | {"tau_gain": None}
     kwargs = {"backbone_block": {"layer": 0}, "training_losses": {"train": train}}
     entries = []
-    listing = [(n, n, a, None) for n, a in ITEMS] + [(n, m, a, FUSED) for n, m, a in FUSED_ITEMS]
+    listing = ([(n, n, a, None) for n, a in ITEMS] + [(n, m, a, FUSED) for n, m, a in FUSED_ITEMS]
+               + [(n, m, a, COMPACT) for n, m, a in COMPACT_ITEMS])
     for name, method, args, model_name in listing:
         inputs, outputs = items[name]
         # np.array(order="C") keeps 0-d scalars 0-d (np.ascontiguousarray makes them [1]).

@@ -3,8 +3,11 @@
 and is used as `x @ kernel`; a torch nn.Linear would hold `kernel.T`).
 
 `build_model(params, config)` returns an object with one method per golden item:
-vision_encoder, projector, proprio_embed, token_embed, backbone_block, backbone, action_head,
-future_decoder, policy, training_losses. Written from SPEC §3, the config docs and docs/parity.md.
+vision_encoder, projector, proprio_embed, token_embed, language_tokens, backbone_block, backbone,
+action_head, future_decoder, policy, training_losses. Written from SPEC §3, the config docs and
+docs/parity.md. Vision towers are patch ViTs or small ConvNets (tower config "kind": "conv");
+`lang_group` g > 1 concatenates g token embeddings into one backbone token (lang_proj.fc);
+`action_tokens_per_step` K (absent = F) sets the T·K action tokens the head reads.
 """
 
 from __future__ import annotations
@@ -74,6 +77,22 @@ def _qwen_block(p, prefix, x, heads, kv_heads, eps, allowed, rope):
     return x + _linear(p, mlp + ".down_proj", gated)
 
 
+def _same_pad(size, k, stride):
+    """(before, after) padding of a "SAME" conv (XLA/TF rule): out = ceil(size / stride), the
+    odd pixel of the total pad goes after; unlike torch's symmetric padding=1 for stride 2."""
+    out = -(-size // stride)
+    total = max((out - 1) * stride + k - size, 0)
+    return total // 2, total - total // 2
+
+
+def _conv_same(x, kernel, stride, bias=None):
+    """x [B, C, H, W]; kernel HWIO (Flax) -> a torch conv with SAME padding."""
+    kh, kw = kernel.shape[:2]
+    ph, pw = _same_pad(x.shape[2], kh, stride), _same_pad(x.shape[3], kw, stride)
+    x = F.pad(x, (pw[0], pw[1], ph[0], ph[1]))
+    return F.conv2d(x, kernel.permute(3, 2, 0, 1), bias, stride=stride)
+
+
 class MirrorLEEVLA:
     def __init__(self, params, config):
         self.p = {k: v.float() if v.is_floating_point() else v for k, v in params.items()}
@@ -81,6 +100,8 @@ class MirrorLEEVLA:
         self.bb = config["backbone"]
         self.d = self.bb["hidden"]
         self.T, self.F = config["chunk"], config["action_dim"]
+        self.K = config.get("action_tokens_per_step") or self.F  # action tokens per chunk step
+        self.g = config.get("lang_group", 1)
 
     # ---- vision --------------------------------------------------------------------------
 
@@ -110,14 +131,37 @@ class MirrorLEEVLA:
             x = _layer_norm(p, prefix + ".final_norm", x, eps)
         return x[:, npre:]
 
+    def _conv_tower(self, prefix, t, images):
+        """ConvNet tower: images f32 [B, H, W, 3] in [-1, 1] -> [B, grid², width] (raster order
+        of the final feature map). Each 3x3 conv (no bias) -> GroupNorm(groups, eps 1e-5) ->
+        ReLU; a basic residual block's second norm feeds ReLU(x + ·); then a 1x1 conv with bias,
+        + pos_embed, LayerNorm (eps 1e-6)."""
+        p, groups = self.p, t["groups"]
+
+        def conv_gn(x, name, stride, relu=True):
+            x = _conv_same(x, p[f"{prefix}.{name}.kernel"], stride)
+            x = F.group_norm(x, groups, p[f"{prefix}.{name}_gn.scale"],
+                             p[f"{prefix}.{name}_gn.bias"], 1e-5)
+            return F.relu(x) if relu else x
+
+        x = conv_gn(images.permute(0, 3, 1, 2), "stem", 1)
+        for i in range(len(t["channels"])):
+            x = conv_gn(x, f"stage_{i}", 2)
+        for i in range(t["blocks"]):
+            y = conv_gn(x, f"block_{i}_a", 1)
+            x = F.relu(x + conv_gn(y, f"block_{i}_b", 1, relu=False))
+        x = _conv_same(x, p[prefix + ".out_proj.kernel"], 1, p[prefix + ".out_proj.bias"])
+        x = x.flatten(2).transpose(1, 2) + p[prefix + ".pos_embed"]
+        return _layer_norm(p, prefix + ".final_norm", x, 1e-6)
+
     def _encode_view(self, images, prefix="vision"):
         x = images.to(torch.float32)
         if images.dtype == torch.uint8:
             x = x / 255.0
         x = x * 2.0 - 1.0
         towers = self.cfg["vision"]["towers"]
-        return torch.cat([self._tower(f"{prefix}.tower_{i}", t, x) for i, t in enumerate(towers)],
-                         dim=-1)
+        return torch.cat([(self._conv_tower if t.get("kind") == "conv" else self._tower)(
+            f"{prefix}.tower_{i}", t, x) for i, t in enumerate(towers)], dim=-1)
 
     def vision_encoder(self, agentview, wrist, prefix="vision"):
         """-> [B, 2·N_v, d0], third-person view first."""
@@ -137,6 +181,21 @@ class MirrorLEEVLA:
 
     def token_embed(self, tokens):
         return self.p["embed.table.embedding"][tokens.long()]
+
+    def language_tokens(self, tokens, token_mask):
+        """The backbone's language slots: embeddings [B, M, d] and mask, or with lang_group g > 1
+        groups of g consecutive embeddings (padded slots zeroed, M padded to a multiple of g)
+        concatenated and projected by lang_proj.fc -> {"out": [B, ceil(M/g), d], "mask": a
+        group is valid when any of its tokens is}."""
+        x, mask = self.token_embed(tokens), token_mask.bool()
+        g = self.g
+        if g > 1:
+            b, m, d = x.shape
+            pad = -m % g
+            x = F.pad(x * mask[..., None], (0, 0, 0, pad)).reshape(b, (m + pad) // g, g * d)
+            x = _linear(self.p, "lang_proj.fc", x)
+            mask = F.pad(mask, (0, pad)).reshape(b, -1, g).any(-1)
+        return {"out": x, "mask": mask}
 
     # ---- backbone --------------------------------------------------------------------------
 
@@ -163,9 +222,9 @@ class MirrorLEEVLA:
     # ---- heads -----------------------------------------------------------------------------
 
     def action_head(self, h):
-        """h [B, T·F, d] (time-major) -> actions [B, T, F]."""
+        """h [B, T·K, d] (time-major; K = F in OFT) -> actions [B, T, F]."""
         p, b = self.p, h.shape[0]
-        x = h.reshape(b, self.T, self.F * h.shape[-1])
+        x = h.reshape(b, self.T, self.K * h.shape[-1])
         x = F.relu(_linear(p, "action_head.fc_in", _layer_norm(p, "action_head.norm_in", x, 1e-5)))
         for i in range(self.cfg["head_blocks"]):
             y = _layer_norm(p, f"action_head.block_{i}_norm", x, 1e-5)
@@ -195,10 +254,11 @@ class MirrorLEEVLA:
 
     def _forward(self, f, proprio, tokens, token_mask):
         b, n = f.shape[:2]
-        ta = self.T * self.F
+        ta = self.T * self.K
+        lang = self.language_tokens(tokens, token_mask)
         x = torch.cat([self.projector(f), self.proprio_embed(proprio)[:, None],
-                       self.token_embed(tokens), torch.zeros(b, ta, self.d)], dim=1)
-        key_mask = torch.cat([torch.ones(b, n + 1, dtype=torch.bool), token_mask.bool(),
+                       lang["out"], torch.zeros(b, ta, self.d)], dim=1)
+        key_mask = torch.cat([torch.ones(b, n + 1, dtype=torch.bool), lang["mask"],
                               torch.ones(b, ta, dtype=torch.bool)], dim=1)
         h = self.backbone(x, key_mask)
         return self.action_head(h[:, -ta:]), h[:, -ta:], h[:, :n]
