@@ -2,7 +2,7 @@
 budget, ranked by held-out action L1 and goal success.
 
     python -m bench.design_search --out runs/design --minutes 8 --episodes 10 \
-        --heldout HELDOUT/goal [--variants vit,conv,conv_compact]
+        --heldout HELDOUT/goal [--variants vit,conv_compact,conv4_compact]
 
 Per variant: the train step is timed on its own (`bench.bench_train_step`, no MJX flag, as
 train.py trains), its step count set to fill `--minutes` of training, then `train.py
@@ -22,30 +22,44 @@ import subprocess
 import sys
 
 from leevla_jax import fileio
-from leevla_jax.config import SCALES, ConvTowerConfig, VisionConfig, config_to_dict
+from leevla_jax.config import MINI_VIT, ConvTowerConfig, ModelConfig, VisionConfig, config_to_dict
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIRST_EVAL_SEED = 100
 
-_VIT = SCALES["mini"]
+_VIT = MINI_VIT  # the sessions 1-5 `mini`
 _CONV = VisionConfig((ConvTowerConfig(width=128, channels=(32, 64, 128), image_size=64, stem=16,
                                       blocks=1),))
 _CONV4 = VisionConfig((ConvTowerConfig(width=128, channels=(32, 64, 128, 128), image_size=64,
                                        stem=16, blocks=1),))
-# name -> (ModelConfig, train.py overrides, one-line description)
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    model: ModelConfig
+    description: str
+    train_args: tuple[str, ...] = ()  # extra train.py arguments
+    steps_of: str | None = None       # train as many steps as this variant (equal compute)
+
+
+def _compact(vision) -> ModelConfig:
+    return dataclasses.replace(_VIT, vision=vision, action_tokens_per_step=1, lang_group=8)
+
+
+OFT_BASELINE = ("--no-p2p", "--no-mc", "--no-dpp", "--no-sdg")
 VARIANTS = {
-    "vit": (_VIT, {}, "ViT patch 8 (64 tokens/view), OFT's T*F action tokens, 48 byte tokens"),
-    "conv": (dataclasses.replace(_VIT, name="mini", vision=_CONV), {},
-             "ConvNet 8x8 cells (64 tokens/view), OFT's T*F action tokens, 48 byte tokens"),
-    "conv_compact": (dataclasses.replace(_VIT, name="mini", vision=_CONV,
-                                         action_tokens_per_step=1, lang_group=8), {},
-                     "ConvNet 8x8 cells, 1 action token per chunk step, 8 bytes per language token"),
-    "conv4_compact": (dataclasses.replace(_VIT, name="mini", vision=_CONV4,
-                                          action_tokens_per_step=1, lang_group=8), {},
-                      "ConvNet 4x4 cells (16 tokens/view), 1 action token per step, 8 bytes/token"),
-    "conv_compact_lr1e-3": (dataclasses.replace(_VIT, name="mini", vision=_CONV,
-                                                action_tokens_per_step=1, lang_group=8),
-                            {"lr": 1e-3}, "conv_compact at peak lr 1e-3"),
+    "vit": Variant(_VIT, "ViT patch 8 (64 tokens/view), OFT's T*F action tokens, 48 byte tokens"),
+    "conv": Variant(dataclasses.replace(_VIT, vision=_CONV),
+                    "ConvNet 8x8 cells (64 tokens/view), OFT's T*F action tokens, 48 byte tokens"),
+    "conv_compact": Variant(_compact(_CONV), "ConvNet 8x8 cells, 1 action token per chunk step, "
+                                             "8 bytes per language token"),
+    "conv4_compact": Variant(_compact(_CONV4), "ConvNet 4x4 cells (16 tokens/view), 1 action "
+                                               "token per step, 8 bytes/token"),
+    # The paper's claim at this budget: the same model and steps without P2P, MC, DPP, SDG.
+    "conv4_compact_oft": Variant(_compact(_CONV4), "conv4_compact as the OFT baseline (no P2P, "
+                                 "MC, DPP, SDG; same steps)", OFT_BASELINE, "conv4_compact"),
+    "conv4_compact_lr1e-3": Variant(_compact(_CONV4), "conv4_compact at peak lr 1e-3",
+                                    ("--lr", "1e-3")),
 }
 
 
@@ -63,23 +77,24 @@ def _read(path: str):
 
 
 def run_variant(name: str, args) -> dict:
-    model_cfg, overrides, desc = VARIANTS[name]
+    v = VARIANTS[name]
     run = os.path.join(args.out, name)
     os.makedirs(args.out, exist_ok=True)
     cfg_path = os.path.join(args.out, f"{name}.model.json")
-    fileio.write_json(cfg_path, config_to_dict(model_cfg))
-    step_path = os.path.join(args.out, f"{name}.step.json")
+    fileio.write_json(cfg_path, config_to_dict(v.model))
+    timed = v.steps_of or name
+    step_path = os.path.join(args.out, f"{timed}.step.json")
     if not os.path.isfile(step_path):
         _run(["-m", "bench.bench_train_step", "--model-config", cfg_path, "--batch-size",
               str(args.batch_size), "--repeats", "5", "--json", step_path],
-             os.path.join(args.out, f"{name}.step.log"))
+             os.path.join(args.out, f"{timed}.step.log"))
     step = _read(step_path)
     steps = int(args.minutes * 60 * 1000 / step["step_ms"])
     if not os.path.isfile(os.path.join(run, "train_done.json")):
         cmd = [os.path.join(REPO, "train.py"), "--scale", "mini", "--model-config", cfg_path,
                "--data", args.data, "--out", run, "--steps", str(steps), "--save-every",
                str(steps), "--eval-episodes", "0", "--no-progress"]
-        cmd += [f"--{k.replace('_', '-')}={v}" for k, v in overrides.items()]
+        cmd += list(v.train_args)
         if os.path.isfile(os.path.join(run, "config.json")):
             cmd.append("--resume")
         _run(cmd, os.path.join(args.out, f"{name}.train.log"))
@@ -95,7 +110,8 @@ def run_variant(name: str, args) -> dict:
               "--videos", "0", "--out", os.path.join(run, "eval"), "--no-progress"],
              os.path.join(args.out, f"{name}.eval.log"))
     train_s = _train_seconds(os.path.join(args.out, f"{name}.train.log"))
-    row = {"variant": name, "description": desc, "overrides": overrides, "steps": steps,
+    row = {"variant": name, "description": v.description, "train_args": list(v.train_args),
+           "steps": steps, "steps_of": v.steps_of,
            "step_ms_bench": step["step_ms"], "samples_per_s_bench": step["samples_per_s"],
            "gflop_per_step": step["gflop_per_step"], "params": step["params"],
            "train_s": train_s, "heldout": _read(heldout)}

@@ -42,12 +42,14 @@ import sys
 import time
 import traceback
 
-if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):  # SPEC §9, before JAX
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + " --xla_cpu_use_fusion_emitters=false").strip()
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+# One process measures physics and training, so it takes the physics processes' flag (SPEC §9,
+# before JAX starts). train.py trains WITHOUT it: its train-step figures are
+# bench/bench_train_step.py and bench/torch_train_step.py, which run without it by default.
+from envs.xla import set_mjx_flag  # noqa: E402
+
+set_mjx_flag()
 
 SECTIONS = ("losses", "physics", "render", "collect", "loader", "train", "eval", "curves")
 # Run order: the headline comparisons first, so that an interrupted run still has them (the
@@ -433,7 +435,7 @@ def markdown(report) -> str:
         f"JAX devices {', '.join(m['jax_devices'])}",
         f"- Load average (1/5/15 min) before: {la0[0]:.2f} / {la0[1]:.2f} / {la0[2]:.2f}; after: "
         f"{la1[0]:.2f} / {la1[1]:.2f} / {la1[2]:.2f}",
-        f"- XLA_FLAGS: `{m['xla_flags']}` (SPEC §9; train.py and eval.py run with the same flag)",
+        f"- XLA_FLAGS: `{m['xla_flags']}` (SPEC §9; collection and eval.py run with it, train.py trains without it: envs/xla.py)",
         "- Versions: " + ", ".join(f"{k} {val}" for k, val in v.items()),
     ]
     if report.get("merged_into"):

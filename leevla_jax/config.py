@@ -6,8 +6,10 @@ JSON (no pickle anywhere).
 
 Scales:
   tiny        tests: a few thousand parameters' worth of shapes, compiles and runs in seconds.
-  mini        the default, trained from scratch on a 2-core CPU: 64x64 images, patch 8 (64 tokens
-              per view), byte-level vocabulary.
+  mini        the default, trained from scratch on a 2-core CPU: 64x64 images, a small ConvNet
+              whose 4x4 feature-map cells are the patches (16 tokens per view), one action token
+              per chunk step, byte-level vocabulary grouped 8 bytes per backbone token
+              (docs/MODEL.md; `MINI_VIT` is the earlier ViT patch-8 `mini`).
   mini-paper  LEEVLA-mini's shapes: Qwen2.5-0.5B backbone, DINOv2-L/14 + SigLIP-SO400M/14 fused
               vision (d0 = 1024 + 1152 = 2176) at 224 px (256 patches per view).
   large-paper LEEVLA-large's shapes: Llama-2-7B backbone, OpenVLA's (Prismatic) fused
@@ -244,13 +246,17 @@ SCALES: dict[str, ModelConfig] = {
         backbone=BackboneConfig(hidden=32, layers=2, heads=4, kv_heads=2, ffn=64),
         decoder=DecoderConfig(layers=1, heads=4, kv_heads=2, ffn=64),
         chunk=2, action_dim=7),
+    # The design search of docs/RESULTS.md (session 6): a ConvNet whose 4x4 cells are the
+    # patches (16 tokens per view), one action token per chunk step and 8 language bytes per
+    # token give a 47-token sequence instead of the ViT's 233 and the lowest held-out L1 at equal
+    # wall-clock. `MINI_VIT` is the session 1-5 `mini` (its "vit" row).
     "mini": ModelConfig(
         name="mini",
-        vision=VisionConfig((VisionTowerConfig(
-            width=128, layers=4, heads=4, mlp_dim=256, patch=8, image_size=64),)),
+        vision=VisionConfig((ConvTowerConfig(
+            width=128, channels=(32, 64, 128, 128), image_size=64, stem=16, blocks=1),)),
         backbone=BackboneConfig(hidden=128, layers=4, heads=4, kv_heads=2, ffn=512),
         decoder=DecoderConfig(layers=1, heads=4, kv_heads=2, ffn=256),
-        chunk=8, action_dim=7),
+        chunk=8, action_dim=7, action_tokens_per_step=1, lang_group=8),
     "mini-paper": ModelConfig(
         name="mini-paper",
         vision=VisionConfig((DINOV2_L14, SIGLIP_SO400M14)),
@@ -264,6 +270,13 @@ SCALES: dict[str, ModelConfig] = {
         decoder=DecoderConfig(layers=2, heads=32, kv_heads=32, ffn=11008),
         chunk=8, action_dim=7),
 }
+
+
+MINI_VIT = dataclasses.replace(
+    SCALES["mini"],
+    vision=VisionConfig((VisionTowerConfig(
+        width=128, layers=4, heads=4, mlp_dim=256, patch=8, image_size=64),)),
+    action_tokens_per_step=None, lang_group=1)
 
 
 def get_scale(name: str) -> ModelConfig:
@@ -349,11 +362,10 @@ class TrainConfig:
 TRAIN_DEFAULTS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(steps=20, batch_size=4, warmup_steps=2, num_clusters=4, k=3, m=2,
                         kmeans_iters=3, save_every=5, log_every=1),
-    # Measured on the quiet 2-core machine (docs/RESULTS.md, session 4): 0.673 s per step at
-    # B=16 inside train.py; collection (7.4 min), the final evaluation (5.3 min) and start-up
-    # take 12.7 min, so 2,600 steps (29 min) fill the 45-minute budget with a 3-minute margin.
-    # Success rises steeply with steps at this scale (docs/RESULTS.md).
-    "mini": TrainConfig(batch_size=16, steps=2600, warmup_steps=50, lr=5e-4, save_every=400),
+    # The 45-minute budget (docs/RESULTS.md, session 6): collection ~7 min, the final
+    # evaluation ~5 min and start-up ~1 min leave ~30 min of training; the compact `mini` trains
+    # at ~0.30 s per B=16 step inside train.py (design search), so 5,800 steps.
+    "mini": TrainConfig(batch_size=16, steps=5800, warmup_steps=50, lr=5e-4, save_every=1000),
     "mini-paper": TrainConfig(lr=2e-5, steps=20000, batch_size=64, ema_decay=1.0),
     "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
 }

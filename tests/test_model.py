@@ -420,7 +420,8 @@ def test_paper_scale_param_counts():
 def test_mini_size_and_config_json():
     counts = param_counts(SCALES["mini"])
     assert 2e6 <= counts["total"] <= 8e6
-    assert SCALES["mini"].vision.num_patches == 64 and SCALES["mini"].image_size == 64
+    assert SCALES["mini"].vision.num_patches == 16 and SCALES["mini"].image_size == 64
+    assert SCALES["mini"].seq_len(48) == 32 + 1 + 6 + 8
     for name in SCALES:
         cfg = get_scale(name)
         assert model_config_from_dict(config_to_dict(cfg)) == cfg
