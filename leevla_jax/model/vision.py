@@ -25,6 +25,14 @@ def preprocess_images(images):
     return x * 2.0 - 1.0
 
 
+def check_image_size(images, size: int) -> int:
+    """images [B, H, W, 3] must be size x size; -> B."""
+    b, h, w, _ = images.shape
+    if h != size or w != size:
+        raise ValueError(f"images are {h}x{w}, the vision tower expects {size}x{size}")
+    return b
+
+
 class ViTBlock(nn.Module):
     """Pre-LN ViT block with optional LayerScale (DINOv2).   x: [B, S, D]"""
 
@@ -85,10 +93,7 @@ class ViTTower(nn.Module):
     @nn.compact
     def __call__(self, images):
         c = self.cfg
-        b, h, w, _ = images.shape
-        if h != c.image_size or w != c.image_size:
-            raise ValueError(f"images are {h}x{w}, the vision tower expects "
-                             f"{c.image_size}x{c.image_size}")
+        b = check_image_size(images, c.image_size)
         x = nn.Conv(c.width, (c.patch, c.patch), strides=(c.patch, c.patch), padding="VALID",
                     kernel_init=_INIT, name="patch_embed")(images)
         x = x.reshape(b, c.num_patches, c.width)
@@ -119,10 +124,7 @@ class ConvTower(nn.Module):
     @nn.compact
     def __call__(self, images):
         c = self.cfg
-        b, h, w, _ = images.shape
-        if h != c.image_size or w != c.image_size:
-            raise ValueError(f"images are {h}x{w}, the vision tower expects "
-                             f"{c.image_size}x{c.image_size}")
+        b = check_image_size(images, c.image_size)
 
         def conv_gn(x, ch, stride, name, relu=True):
             x = nn.Conv(ch, (3, 3), strides=(stride, stride), padding="SAME", use_bias=False,
