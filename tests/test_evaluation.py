@@ -3,6 +3,7 @@ Python-loop outcomes, results files and videos. Small images and few episodes ke
 
 import functools
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -62,6 +63,9 @@ def chunked_expert(env, chunk: int = 3) -> rollout.Controller:
     return rollout.Controller(chunk, act, "chunked-expert")
 
 
+@pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
+                    reason="compiles another jitted rollout (~1 min on 2 cores); the buffer logic "
+                           "is test_ensemble_buffer_matches_act_loop; set LEEVLA_SLOW_TESTS=1")
 def test_python_loop_matches_jitted_chunk_execution(goal_envs):
     """Chunk execution options (issue 17) on a chunk-3 toy policy, re-queried every 2 steps with
     ACT ensembling: both evaluators give the same episode. One case only (each compiles its own

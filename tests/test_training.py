@@ -301,8 +301,12 @@ def test_sharded_step_equals_single_device(tmp_path, state0, step_fn):
                          text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     m2 = json.loads(out.stdout.strip().splitlines()[-1])
+    # The clustering-dependent terms get 1e-3: the devices' partial matmuls round differently,
+    # which on some CPUs (Intel AVX-512 here; AMD agreed to 1e-4) moves P2P by ~2e-4 relative.
+    loose = {"p2p", "mc", "loss"}
     for k, v in m1.items():
-        assert m2[k] == pytest.approx(float(v), rel=1e-4, abs=1e-6), k
+        rel = 1e-3 if k in loose else 1e-4
+        assert m2[k] == pytest.approx(float(v), rel=rel, abs=1e-6), (k, m2[k], float(v))
     with np.load(npz) as z:
         leaves2 = [z[f"arr_{i}"] for i in range(len(z.files))]
     leaves1 = jax.tree_util.tree_leaves(s1.params)
