@@ -75,14 +75,12 @@ def init_distributed(args) -> None:
 
 def build_configs(args):
     from leevla_jax.config import ABLATION_FLAGS, TRAIN_DEFAULTS, get_scale, with_ablations
-    from leevla_jax.config import model_config_from_dict
+    from leevla_jax.config import model_config_from_file
     model_cfg = get_scale(args.scale)
     if args.model_config:
         try:
-            with open(args.model_config) as f:
-                raw = json.load(f)
-            model_cfg = model_config_from_dict(raw.get("model", raw))
-        except (OSError, json.JSONDecodeError, ValueError) as e:
+            model_cfg = model_config_from_file(args.model_config)
+        except (OSError, ValueError) as e:
             raise SystemExit(f"train.py: --model-config {args.model_config}: {e}")
     train_cfg = TRAIN_DEFAULTS[args.scale]
     overrides = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size),

@@ -26,7 +26,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from leevla_jax import fileio  # noqa: E402
-from leevla_jax.config import (TRAIN_DEFAULTS, get_scale, model_config_from_dict,  # noqa: E402
+from leevla_jax.config import (TRAIN_DEFAULTS, get_scale, model_config_from_file,  # noqa: E402
                                with_ablations)
 from leevla_jax.model import param_counts  # noqa: E402
 from leevla_jax.training import create_train_state, make_train_step  # noqa: E402
@@ -101,11 +101,7 @@ def main():
     ap.add_argument("--mjx-flag", action="store_true", help="time under the MJX XLA flag")
     ap.add_argument("--json", default=None, help="also write the result here")
     a = ap.parse_args()
-    mc = None
-    if a.model_config:
-        with open(a.model_config) as f:
-            raw = json.load(f)
-        mc = model_config_from_dict(raw.get("model", raw))
+    mc = model_config_from_file(a.model_config) if a.model_config else None
     result = bench_train_step(a.scale, a.batch_size, a.tokens, a.repeats, a.ablate, mc)
     print(json.dumps(result))
     if a.json:

@@ -47,17 +47,13 @@ def main(argv=None) -> int:
 
     from bench.bench_train_step import make_batch
     from leevla_jax import losses
-    from leevla_jax.config import TRAIN_DEFAULTS, get_scale, model_config_from_dict
+    from leevla_jax.config import TRAIN_DEFAULTS, get_scale, model_config_from_file
     from leevla_jax.model import LEEVLA
     from leevla_jax.training import create_train_state, make_train_step
     from leevla_jax.training.augment import augment_batch
     from leevla_jax.training.state import ema_update, make_optimizer
 
-    mc = get_scale(args.scale)
-    if args.model_config:
-        with open(args.model_config) as f:
-            raw = json.load(f)
-        mc = model_config_from_dict(raw.get("model", raw))
+    mc = model_config_from_file(args.model_config) if args.model_config else get_scale(args.scale)
     tc = TRAIN_DEFAULTS[args.scale]
     aux = tc.aux_loss_config()
     b = args.batch_size

@@ -429,6 +429,15 @@ def model_config_from_dict(d: dict) -> ModelConfig:
         raise ValueError(f"bad model config dict: {e}") from e
 
 
+def model_config_from_file(path: str) -> ModelConfig:
+    """A ModelConfig JSON file: bare, or a run's config.json (its "model" entry). Raises
+    OSError / ValueError (json.JSONDecodeError is one) naming what is wrong."""
+    import json
+    with open(path) as f:
+        raw = json.load(f)
+    return model_config_from_dict(raw.get("model", raw))
+
+
 def train_config_from_dict(d: dict) -> TrainConfig:
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = sorted(set(d) - names)
