@@ -27,6 +27,8 @@ def main(argv=None) -> int:
     p.add_argument("--tasks", nargs="*", default=None, help="only these tasks of the suite")
     p.add_argument("--videos", type=int, default=2, help="videos per task")
     p.add_argument("--out", default=None, help="default RUN_DIR/eval-<suite>")
+    p.add_argument("--step", type=int, default=None,
+                   help="evaluate this checkpoint step of the run (default: the latest)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--replan-every", type=int, default=None, metavar="K",
                    help="re-query the policy every K steps, 1 <= K <= chunk T (default: execute "
@@ -47,11 +49,12 @@ def main(argv=None) -> int:
         print(f"eval.py: suite(s) {missing} not available; have {sorted(envs.SUITES)}", file=sys.stderr)
         return 2
     try:
-        run = load_run(args.checkpoint)
+        run = load_run(args.checkpoint, args.step)
     except RunDirError as e:
         print(f"eval.py: {e}", file=sys.stderr)
         return 2
-    out = args.out or os.path.join(args.checkpoint, f"eval-{args.suite}")
+    out = args.out or os.path.join(
+        args.checkpoint, f"eval-{args.suite}" + ("" if args.step is None else f"-step{args.step}"))
     seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
     run_evaluation(run, suites, episodes=args.episodes, seeds=seeds, out_dir=out, tasks=args.tasks,
                    videos_per_task=args.videos, progress=not args.no_progress,

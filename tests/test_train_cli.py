@@ -54,6 +54,15 @@ def test_reload_gives_same_actions(tiny_run):
     np.testing.assert_array_equal(act_a, act_b)
 
 
+def test_load_run_by_step(tiny_run):
+    from leevla_jax.evaluation.checkpoint import load_run
+    from leevla_jax.training.run_dir import RunDirError
+    out, _ = tiny_run
+    assert load_run(str(out), 4).step == 4
+    with pytest.raises(RunDirError, match=r"no checkpoint of step 3; have \[.*4\]"):
+        load_run(str(out), 3)
+
+
 def test_existing_out_refused_then_resumed(tiny_run, capsys):
     out, data = tiny_run
     assert run_train(out, data, 6) == 2

@@ -53,6 +53,9 @@ def load_run(path: str, step: int | None = None) -> LoadedRun:
     try:
         if ckpt.latest_step() is None:
             raise run_dir.RunDirError(f"{path}: no complete checkpoint in {ckpt_dir}")
+        if step is not None and step not in ckpt.all_steps():
+            raise run_dir.RunDirError(f"{ckpt_dir}: no checkpoint of step {step}; "
+                                      f"have {sorted(ckpt.all_steps())}")
         try:
             state, _ = ckpt.restore(abstract_train_state(model_cfg, train_cfg), step)
         except (ValueError, KeyError, TypeError) as e:
