@@ -46,12 +46,15 @@ the summary flags the task INCOMPLETE; a rerun tries again).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import hashlib
+import io
 import json
 import math
 import os
 import re
+import signal
 import sys
 import time
 import zlib
@@ -661,7 +664,231 @@ def format_summary(summary: CollectSummary) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+# ----------------------------------------------------------------------------------------------
+# Process-level parallelism (`--workers N`).
+# ----------------------------------------------------------------------------------------------
+# One MJX rollout under XLA CPU keeps ~1.07 of this machine's 2 cores busy (docs/DATA.md §5), so
+# the parent splits the tasks over N child processes (`python -m envs.collect --tasks <subset>`),
+# each a complete single-process collection, and merges their summaries. Episode identity does not
+# depend on the batch (module docstring), so the files equal a single-process collection's.
+
+WORKER_STDERR_TAIL = 4000   # characters of a failed worker's stderr quoted in the report
+
+
+def default_workers() -> int:
+    """min(2, usable cores): 2 fills this 2-core machine; more would only duplicate the compile
+    (and the physics' memory) on machines of this size. 1 on a single core."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:   # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(2, cores))
+
+
+def task_cost(task: str) -> float:
+    """Expected cost of collecting `task`: its horizon `max_steps` (envs/tasks.py). The recorded
+    mean demo lengths follow it (docs/DATA.md §7.1: drawer / button / push 33–46 frames at
+    horizons 100–160, pick-and-place 70–87 at 220), and a slot's steps are the cost."""
+    from envs.tasks import TASKS
+    return float(TASKS[task].max_steps)
+
+
+def split_tasks(tasks: Sequence[str], costs: Sequence[float], n: int) -> list[list[str]]:
+    """Longest-processing-time split: tasks by decreasing cost (ties: input order), each to the
+    worker with the least total cost so far (ties: lowest index). -> at most n non-empty lists,
+    each in the input order. Deterministic."""
+    if len(tasks) != len(costs):
+        raise ValueError(f"split_tasks: {len(tasks)} tasks but {len(costs)} costs")
+    if n < 1:
+        raise ValueError(f"split_tasks: need n >= 1 workers, got {n}")
+    load = [0.0] * n
+    owner: dict[int, int] = {}
+    for i in sorted(range(len(tasks)), key=lambda i: (-costs[i], i)):
+        w = min(range(n), key=lambda w: (load[w], w))
+        owner[i] = w
+        load[w] += costs[i]
+    parts = [[tasks[i] for i in range(len(tasks)) if owner[i] == w] for w in range(n)]
+    return [p for p in parts if p]
+
+
+def summary_from_json(j: dict) -> CollectSummary:
+    """Inverse of `CollectSummary.to_json` (the derived fields are recomputed from the tasks)."""
+    fields = {f.name for f in dataclasses.fields(TaskResult)}
+    tasks = [TaskResult(**{k: v for k, v in t.items() if k in fields}) for t in j["tasks"]]
+    return CollectSummary(suite=j["suite"], out_dir=j["out_dir"], tasks=tasks, seconds=j["seconds"],
+                          compile_seconds=j["compile_seconds"], timings=list(j["timings"]))
+
+
+def merge_summaries(parts: Sequence[dict], *, suite: str, out_dir: str, order: Sequence[str],
+                    seconds: float) -> CollectSummary:
+    """One summary from the workers' `to_json()` dicts: tasks in `order` (their file paths, the
+    single-process order; paths no worker reported are left out), `seconds` = the parent's wall
+    time, compile_seconds = the largest worker's (they compile at the same time), timings =
+    every worker's groups, each tagged with its worker's index ("worker")."""
+    by_path: dict[str, TaskResult] = {}
+    timings: list = []
+    for w, j in enumerate(parts):
+        s = summary_from_json(j)
+        for t in s.tasks:
+            if t.path in by_path:
+                raise ValueError(f"merge_summaries: task file {t.path} reported by two workers")
+            by_path[t.path] = t
+        timings += [{"worker": w, **tm} for tm in s.timings]
+    return CollectSummary(suite=suite, out_dir=out_dir, tasks=[by_path[p] for p in order if p in by_path],
+                          seconds=seconds,
+                          compile_seconds=max((j["compile_seconds"] for j in parts), default=0.0),
+                          timings=timings)
+
+
+def worker_argv(args: argparse.Namespace, tasks: Sequence[str], summary_json: str) -> list[str]:
+    """The `python -m envs.collect` arguments of one worker: the parent's options with `tasks`,
+    `summary_json` and --workers 1 (tests check that every option is forwarded)."""
+    argv = ["--suite", args.suite, "--episodes", str(args.episodes), "--out", args.out,
+            "--seed", str(args.seed), "--image-size", str(args.image_size),
+            "--action-noise", repr(args.action_noise), "--segment", str(args.segment)]
+    argv += ["--batch", str(args.batch)] if args.batch is not None else []
+    argv += ["--overwrite"] if args.overwrite else []
+    argv += ["--no-shared"] if args.no_shared else []
+    return argv + ["--summary-json", summary_json, "--workers", "1", "--tasks", *tasks]
+
+
+def worker_environ(environ: dict) -> dict:
+    """The workers' environment: the MJX flag (envs/xla.py) and this checkout first on the path,
+    so the children run this code whatever the working directory."""
+    from envs.xla import with_mjx_flag
+    env = with_mjx_flag(environ)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in [environ.get("PYTHONPATH", "")] if p])
+    return env
+
+
+@dataclasses.dataclass
+class WorkerRun:
+    argv: list[str]
+    returncode: int | None = None
+    seconds: float = 0.0
+    max_rss_mb: float = 0.0
+    stderr_tail: str = ""
+
+
+def _pump(src, dst, tail: bytearray) -> None:
+    """Copies a child's stderr to ours as it comes (its progress bar stays live) and keeps the
+    last WORKER_STDERR_TAIL bytes for the failure report."""
+    while True:
+        chunk = os.read(src.fileno(), 65536)
+        if not chunk:
+            return
+        try:
+            dst.write(chunk if not isinstance(dst, io.TextIOBase) else chunk.decode(errors="replace"))
+            dst.flush()
+        except (OSError, ValueError):
+            pass
+        tail += chunk
+        del tail[:-WORKER_STDERR_TAIL]
+
+
+def run_workers(commands: Sequence[list[str]], env: dict, *, poll_s: float = 0.2,
+                stderr=None) -> list[WorkerRun]:
+    """Runs the commands as concurrent child processes and waits for all of them (a failing one
+    does not stop the others: their files are complete and a rerun skips them). Their stdout is
+    discarded (the parent prints the merged summary), their stderr forwarded to `stderr` (default:
+    ours). On any exception in the parent — KeyboardInterrupt, or the SystemExit our SIGTERM
+    handler raises — the children still running get SIGTERM, then SIGKILL after 10 s."""
+    import subprocess
+    import threading
+    dst = stderr if stderr is not None else getattr(sys.stderr, "buffer", sys.stderr)
+    runs = [WorkerRun(argv=list(c)) for c in commands]
+    procs: dict[int, tuple[int, subprocess.Popen, threading.Thread, bytearray, float]] = {}
+    try:
+        for w, cmd in enumerate(commands):
+            p = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.PIPE)
+            tail = bytearray()
+            th = threading.Thread(target=_pump, args=(p.stderr, dst, tail), daemon=True)
+            th.start()
+            procs[p.pid] = (w, p, th, tail, time.perf_counter())
+        while procs:
+            for pid in list(procs):
+                # wait4 instead of Popen.wait: it also returns the child's peak RSS.
+                got, status, usage = os.wait4(pid, os.WNOHANG)
+                if got == 0:
+                    continue
+                w, p, th, tail, t0 = procs.pop(pid)
+                p.returncode = os.waitstatus_to_exitcode(status)
+                th.join()
+                p.stderr.close()
+                r = runs[w]
+                r.returncode, r.seconds = p.returncode, time.perf_counter() - t0
+                r.max_rss_mb = usage.ru_maxrss / 1024   # Linux: KiB
+                r.stderr_tail = tail.decode(errors="replace")
+            if procs:
+                time.sleep(poll_s)
+    finally:
+        live = [p for _, p, _, _, _ in procs.values()]
+        for p in live:
+            if p.returncode is None:
+                p.terminate()
+        deadline = time.monotonic() + 10.0
+        for p in live:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    return runs
+
+
+def _tail_lines(text: str, n: int = 15) -> str:
+    lines = [ln for ln in text.replace("\r", "\n").split("\n") if ln.strip()]
+    return "\n".join("    " + ln for ln in lines[-n:])
+
+
+def plan_workers(suite: str, tasks: Sequence[str] | None, suites: dict[str, list[str]], n: int,
+                 cost_of: Callable[[str], float] = task_cost) -> tuple[list[tuple[str, str]], list[list[str]]]:
+    """-> ((suite, task) pairs in collect_suite's order, the workers' task lists (split_tasks))."""
+    names = list(suites) if suite == "all" else [suite]
+    todo = [(s, t) for s in names for t in suites[s] if tasks is None or t in tasks]
+    uniq = list(dict.fromkeys(t for _, t in todo))
+    return todo, split_tasks(uniq, [cost_of(t) for t in uniq], n)
+
+
+def collect_parallel(args: argparse.Namespace, suites: dict[str, list[str]],
+                     cost_of: Callable[[str], float] = task_cost,
+                     python: Sequence[str] = (sys.executable, "-m", "envs.collect"),
+                     env: dict | None = None) -> tuple[CollectSummary | None, list[str]]:
+    """`--workers N > 1`: splits the requested tasks (split_tasks by `cost_of`) over N worker
+    processes (`python -m envs.collect`), waits for all, and merges their summaries.
+    -> (merged summary of the workers that finished, or None if none did; failure messages)."""
+    import tempfile
+    todo, parts = plan_workers(args.suite, args.tasks, suites, args.workers, cost_of)
+    order = [os.path.join(args.out, s, task_file_name(t)) for s, t in todo]
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="collect_workers_") as tmp:
+        jsons = [os.path.join(tmp, f"worker{w}.json") for w in range(len(parts))]
+        cmds = [list(python) + worker_argv(args, part, js) for part, js in zip(parts, jsons)]
+        runs = run_workers(cmds, env if env is not None else worker_environ(os.environ))
+        done, failures = [], []
+        for w, (part, js, r) in enumerate(zip(parts, jsons, runs)):
+            print(f"collect: worker {w} ({len(part)} tasks) exit {r.returncode}, {r.seconds:.1f} s, "
+                  f"peak RSS {r.max_rss_mb:.0f} MB", file=sys.stderr)
+            j = None
+            if r.returncode in (0, 1) and os.path.isfile(js):   # 1 = some task INCOMPLETE
+                with open(js) as fh:
+                    j = json.load(fh)
+            if j is None:
+                failures.append(f"worker {w} (tasks {', '.join(part)}) failed with exit code "
+                                f"{r.returncode}; the end of its stderr:\n{_tail_lines(r.stderr_tail)}")
+                continue
+            for tm in j["timings"]:
+                tm.update(worker_seconds=round(r.seconds, 2), worker_max_rss_mb=round(r.max_rss_mb, 1))
+            done.append(j)
+    if not done:
+        return None, failures
+    return merge_summaries(done, suite=args.suite, out_dir=args.out, order=order,
+                           seconds=time.perf_counter() - t0), failures
+
+
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--suite", required=True, help="suite name or 'all'")
@@ -676,15 +903,68 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--overwrite", action="store_true", help="recollect complete tasks too")
     p.add_argument("--no-shared", action="store_true", help="force the generic per-task path")
     p.add_argument("--summary-json", default=None, help="also write the summary here")
+    p.add_argument("--workers", type=int, default=default_workers(),
+                   help="worker processes the tasks are split over (default: min(2, cores) = "
+                        f"{default_workers()}; 1 = collect in this process)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None, *, make_env: Callable | None = None,
+         suites: dict[str, list[str]] | None = None) -> int:
+    """The CLI. make_env / suites default to `envs.make` / `envs.SUITES` (tests pass a toy env;
+    the workers of --workers > 1 are `python -m envs.collect`, i.e. always the defaults)."""
+    p = build_parser()
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error("--episodes must be >= 1")
+    if args.workers < 1:
+        p.error(f"--workers must be >= 1, got {args.workers}")
+    if args.workers > 1:
+        if suites is None:
+            import envs
+            suites = envs.SUITES
+        if args.suite != "all" and args.suite not in suites:
+            p.error(f"unknown suite {args.suite!r}; valid: {', '.join(suites)} or 'all'")
+        if len(plan_workers(args.suite, args.tasks, suites, args.workers)[1]) > 1:
+            return _main_parallel(args, suites)
     summary = collect_suite(args.suite, args.episodes, args.out, seed=args.seed,
                             image_size=args.image_size, batch=args.batch,
                             action_noise=args.action_noise, tasks=args.tasks,
                             overwrite=args.overwrite, shared=False if args.no_shared else None,
-                            segment=args.segment)
+                            segment=args.segment, make_env=make_env, suites=suites)
     print(format_summary(summary))
+    if args.summary_json:
+        with open(args.summary_json, "w") as fh:
+            json.dump(summary.to_json(), fh, indent=1)
+    return 0 if all(t.complete for t in summary.tasks) else 1
+
+
+@contextlib.contextmanager
+def terminate_on_sigterm():
+    """SIGTERM raises SystemExit(143) in the main thread while inside, so that run_workers'
+    cleanup terminates the children (Ctrl-C raises KeyboardInterrupt there already)."""
+    def on_term(signum, frame):
+        raise SystemExit(128 + signum)
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _main_parallel(args: argparse.Namespace, suites: dict[str, list[str]]) -> int:
+    """--workers > 1. Exit code: 0 all complete, 1 some task INCOMPLETE (as single-process), 2 a
+    worker failed (then no --summary-json is written: the collection is not whole)."""
+    with terminate_on_sigterm():
+        summary, failures = collect_parallel(args, suites)
+    if summary is not None:
+        print(format_summary(summary))
+    for msg in failures:
+        print(f"collect: {msg}", file=sys.stderr)
+    if failures:
+        print("collect: the files the other workers wrote are complete; a rerun skips them",
+              file=sys.stderr)
+        return 2
     if args.summary_json:
         with open(args.summary_json, "w") as fh:
             json.dump(summary.to_json(), fh, indent=1)
