@@ -2,6 +2,11 @@
 
     python -m envs.collect --suite goal --episodes 50 --out data/
     python -m envs.collect --suite all --episodes 50 --out data/
+    python -m envs.collect --suite goal --episodes 50 --out data/ --workers 1   # one process
+
+`--workers N` (default min(2, cores)) splits the tasks over N `python -m envs.collect` child
+processes and merges their summaries (section "Process-level parallelism" below; one MJX rollout
+keeps only about one of this machine's two cores busy). The files are the same as one process's.
 
 Writes `<out>/<suite>/<task>_demo.hdf5` (LIBERO's file naming), one file per task, through
 `leevla_jax.data.write_task_file` (atomic: a killed run leaves no half-written file). A rerun

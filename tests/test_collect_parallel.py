@@ -214,7 +214,7 @@ def test_real_goal_two_workers_equal_one(tmp_path):
                            capture_output=True, text=True)
         assert r.returncode == 0, r.stderr[-3000:]
         summaries[w] = json.loads(js.read_text())
-    assert assert_same_files(tmp_path / "w1", tmp_path / "w2") == 2 * 10
+    assert assert_same_files(tmp_path / "w1", tmp_path / "w2") == 2 * 11   # files x datasets
     for w, j in summaries.items():
         assert [t["task"] for t in j["tasks"]] == tasks and not j["incomplete"]
         for t in j["tasks"]:
