@@ -960,8 +960,12 @@ def terminate_on_sigterm():
 def _main_parallel(args: argparse.Namespace, suites: dict[str, list[str]]) -> int:
     """--workers > 1. Exit code: 0 all complete, 1 some task INCOMPLETE (as single-process), 2 a
     worker failed (then no --summary-json is written: the collection is not whole)."""
-    with terminate_on_sigterm():
-        summary, failures = collect_parallel(args, suites)
+    try:
+        with terminate_on_sigterm():
+            summary, failures = collect_parallel(args, suites)
+    except KeyboardInterrupt:
+        print("collect: interrupted; the workers were terminated", file=sys.stderr)
+        return 130
     if summary is not None:
         print(format_summary(summary))
     for msg in failures:
