@@ -23,9 +23,12 @@ On the same policy, protocol (SPEC §7, one seed) and the same initial states:
                compile + ceil(500 / batch) × the warm batch time (every batch has the same padded
                shape and horizon, so each costs the same).
 
-Both evaluators always run the whole horizon (the scan does not stop at success; the Python loop
-does not either), so the speed does not depend on the weights: without `--checkpoint` a `mini`
-policy with freshly initialized parameters and unit normalization statistics is used.
+The jitted batch always runs the whole horizon (the scan does not stop at success); the Python
+loop stops at an episode's end (success, divergence or its limit), as LIBERO's client does. With
+a policy that never succeeds both run every episode to its limit, so the speed does not depend
+on the weights: without `--checkpoint` a `mini` policy with freshly initialized parameters and
+unit normalization statistics is used. (The evaluator itself recycles finished slots:
+bench/eval_throughput.py.)
 Ratios are taken in the same run (the machine is shared: SPEC §9).
 """
 

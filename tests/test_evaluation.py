@@ -4,6 +4,7 @@ Python-loop outcomes, results files and videos. Small images and few episodes ke
 import functools
 import json
 import os
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +23,8 @@ def goal_envs():
 
 @pytest.fixture(scope="module")
 def expert_outcome(goal_envs):
-    proto = protocol.EvalProtocol(episodes=2, seeds=(0,), batch_size=20)
+    # 20 episodes through 8 recycled slots: most episodes run in a slot another one has freed
+    proto = protocol.EvalProtocol(episodes=2, seeds=(0,), batch_size=8)
     return proto, evaluator.evaluate_suite("goal", rollout.expert_controller, proto,
                                            image_size=IMAGE, envs_list=goal_envs, progress=False)
 
@@ -38,15 +40,16 @@ def test_expert_scores_through_the_evaluator(expert_outcome):
 
 def test_python_loop_matches_jitted(goal_envs, expert_outcome):
     proto, outcome = expert_outcome
-    shortest = int(np.argmin([e.max_steps for e in goal_envs]))
-    picks = [(shortest, 0, 1)]
+    # The quickest success among the episodes loaded into a freed slot (queue position >= 8).
+    later = [(i, 0, e) for i in range(10) for e in range(2) if 2 * i + e >= proto.batch_size]
+    picks = [min(later, key=lambda p: outcome.success_step[p] if outcome.success[p] else 10**6)]
     for (i, s, e), res in zip(picks, evaluator.evaluate_python_loop(
             goal_envs, rollout.expert_controller, proto, picks)):
         assert res["success"] == outcome.success[i, s, e]
         assert res["success_step"] == outcome.success_step[i, s, e]
-        # vmapped and unbatched MJX (CG solver) round differently: resting objects end up to a
-        # fraction of a millimetre apart, the same episode otherwise.
-        np.testing.assert_allclose(res["final_qpos"], outcome.final_qpos[i, s, e], atol=2e-3)
+        # vmapped and unbatched MJX (CG solver) round differently: at the success step (the
+        # episode's end, mid-motion) joints are a few 1e-3 apart, the same episode otherwise.
+        np.testing.assert_allclose(res["final_qpos"], outcome.final_qpos[i, s, e], atol=1e-2)
 
 
 @functools.lru_cache(maxsize=None)  # one controller per env: its compiled act is reused
@@ -63,27 +66,56 @@ def chunked_expert(env, chunk: int = 3) -> rollout.Controller:
     return rollout.Controller(chunk, act, "chunked-expert")
 
 
-@pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
-                    reason="compiles another jitted rollout (~1 min on 2 cores); the buffer logic "
-                           "is test_ensemble_buffer_matches_act_loop; set LEEVLA_SLOW_TESTS=1")
+SLOW = pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
+                          reason="compiles other jitted rollouts (~1 min each on 2 cores); the slot "
+                                 "and buffer logic is test_recycled_slots_match_batch_and_python_loop"
+                                 " (toy env); set LEEVLA_SLOW_TESTS=1")
+
+
+@SLOW
 def test_python_loop_matches_jitted_chunk_execution(goal_envs):
     """Chunk execution options (issue 17) on a chunk-3 toy policy, re-queried every 2 steps with
     ACT ensembling: both evaluators give the same episode. One case only (each compiles its own
-    rollout): whole-chunk execution is the equality test above, the buffer logic for every k and
-    m is test_ensemble_buffer_matches_act_loop. One task, a batch of 2 and one Python-loop episode
-    keep it cheap."""
+    rollout): whole-chunk execution is the equality test above, every mode on the toy env is
+    test_recycled_slots_match_batch_and_python_loop. One task, 3 episodes through 2 slots (the
+    third in a recycled slot, loaded at a multiple of k = 2) keep it cheap."""
     replan_every, temporal_ensemble = 2, 0.1
     # Task 0: the env whose jitted reset/step the Python loop of the test above already compiled.
     suite_envs = [goal_envs[0]]
-    proto = protocol.EvalProtocol(episodes=2, seeds=(0,), batch_size=2, replan_every=replan_every,
+    proto = protocol.EvalProtocol(episodes=3, seeds=(0,), batch_size=2, replan_every=replan_every,
                                   temporal_ensemble=temporal_ensemble)
     outcome = evaluator.evaluate_suite("goal", chunked_expert, proto, image_size=IMAGE,
                                        envs_list=suite_envs, progress=False)
-    (res,) = evaluator.evaluate_python_loop(suite_envs, chunked_expert, proto, [(0, 0, 1)])
-    assert res["success"] == outcome.success[0, 0, 1]
-    assert res["success_step"] == outcome.success_step[0, 0, 1]
-    np.testing.assert_allclose(res["final_qpos"], outcome.final_qpos[0, 0, 1], atol=2e-3)
+    (res,) = evaluator.evaluate_python_loop(suite_envs, chunked_expert, proto, [(0, 0, 2)])
+    assert res["success"] == outcome.success[0, 0, 2]
+    assert res["success_step"] == outcome.success_step[0, 0, 2]
+    np.testing.assert_allclose(res["final_qpos"], outcome.final_qpos[0, 0, 2], atol=1e-2)
     assert outcome.success.all()  # the toy policy solves the task: success_step is meaningful
+
+
+@SLOW
+def test_recycled_slots_match_batches_and_python_loop_goal(goal_envs):
+    """The expert on 3 goal tasks of different horizons (100, 120, 220 steps), 2 episodes each
+    through 2 recycled slots: per episode the same outcome as fixed batches of rollout_batch
+    (recycle=False) and as the Python loop."""
+    suite_envs = [goal_envs[2], goal_envs[0], goal_envs[3]]
+    proto = protocol.EvalProtocol(episodes=2, seeds=(0,), batch_size=2)
+    run = lambda recycle: evaluator.evaluate_suite(
+        "goal", rollout.expert_controller, proto, image_size=IMAGE, envs_list=suite_envs,
+        progress=False, recycle=recycle)
+    queue, batches = run(True), run(False)
+    np.testing.assert_array_equal(queue.success, batches.success)
+    np.testing.assert_array_equal(queue.success_step, batches.success_step)
+    np.testing.assert_array_equal(queue.diverged, batches.diverged)
+    np.testing.assert_allclose(queue.final_qpos, batches.final_qpos, atol=1e-2)  # cf. below
+    picks = [(i, 0, e) for i in range(3) for e in range(2)]
+    for (i, s, e), res in zip(picks, evaluator.evaluate_python_loop(
+            suite_envs, rollout.expert_controller, proto, picks)):
+        assert res["success"] == queue.success[i, s, e]
+        assert res["success_step"] == queue.success_step[i, s, e]
+        assert res["diverged"] == queue.diverged[i, s, e]
+        np.testing.assert_allclose(res["final_qpos"], queue.final_qpos[i, s, e], atol=1e-2)
+    assert queue.success.all()
 
 
 def act_temporal_ensemble(chunks: dict, horizon: int, steps: int, m):
@@ -226,3 +258,122 @@ def test_heatmaps_are_written_and_not_constant(tmp_path):
         picture = cv2.imread(path)
         assert picture is not None and picture.std() > 1.0  # a real, non-constant picture
         assert picture.shape[1] == 6 * s * 4 and picture.shape[0] == 2 * s * 4
+
+
+class ToyState(NamedTuple):
+    data: Any
+    info: dict
+    reward: jax.Array
+
+
+class ToyData(NamedTuple):
+    qpos: jax.Array
+
+
+class ToyEnv:
+    """A point that moves by 0.1·action[:2] per step; success (latched) within 0.15 of the
+    task's goal, divergence (latched) beyond |x| > the task's bound: the evaluator's slot logic
+    without MJX, so it compiles in a second."""
+
+    def reset_with(self, params, key):
+        return ToyState(ToyData(jax.random.uniform(key, (2,), minval=-1.0, maxval=1.0)),
+                        {"success": jnp.array(False), "diverged": jnp.array(False)},
+                        jnp.zeros((), jnp.float32))
+
+    def step_with(self, params, state, action):
+        x = state.data.qpos + 0.1 * action[:2] + 0.01 * action[6]
+        diverged = state.info["diverged"] | jnp.any(jnp.abs(x) > params["bound"])
+        success = (state.info["success"] | (jnp.linalg.norm(x - params["goal"]) < 0.15)) & ~diverged
+        return ToyState(ToyData(x), {"success": success, "diverged": diverged},
+                        success.astype(jnp.float32))
+
+
+TOY_CALLS = []  # one entry per controller call (a host callback in the toy controller)
+
+
+@functools.lru_cache(maxsize=None)
+def toy_controller(chunk: int = 3) -> rollout.Controller:
+    """Steps towards the goal, shrinking along the chunk, plus noise from the episode's key (so
+    the act keys must follow the episode, not the slot)."""
+
+    def act(task_params, state, tokens, token_mask, keys):
+        jax.debug.callback(lambda: TOY_CALLS.append(1))
+        towards = task_params["goal"] - state.data.qpos                              # [B, 2]
+        decay = 1.0 - 0.2 * jnp.arange(chunk, dtype=jnp.float32)[None, :, None]
+        noise = jax.vmap(lambda k: 0.3 * jax.random.normal(k, (chunk, 2)))(keys)
+        xy = jnp.clip(towards[:, None] * decay * 3.0 + noise, -1, 1)                 # [B, T, 2]
+        rest = jnp.broadcast_to(jnp.asarray([0, 0, 0, 0, -1.0]), xy.shape[:2] + (5,))
+        return jnp.concatenate([xy, rest], axis=-1)
+
+    return rollout.Controller(chunk, act, "toy")
+
+
+TOY_ENV = ToyEnv()
+
+
+@pytest.mark.parametrize("replan_every,temporal_ensemble", [(None, None), (2, None), (2, 0.1)])
+def test_recycled_slots_match_batch_and_python_loop(replan_every, temporal_ensemble):
+    """5 episodes of 3 tasks (different limits; one diverges) through 2 recycled slots give,
+    per episode, the same outcome as one rollout_batch over all 5 and as the Python loop, for
+    each chunk execution mode; the controller runs once per k global steps (loading aligned)."""
+    wait, controller = 2, toy_controller()
+    k = protocol.query_interval(controller.chunk, replan_every, temporal_ensemble)
+    goals = {"goal": jnp.asarray([[0.5, 0.5], [-1.5, 0.0], [4.0, 0.0]]),
+             "bound": jnp.asarray([5.0, 5.0, 2.0])}
+    task = np.asarray([0, 1, 2, 0, 1])
+    params = jax.tree_util.tree_map(lambda x: x[task], goals)
+    limits = jnp.asarray([wait + (9, 30, 40)[i] for i in task], jnp.int32)
+    keys = jax.random.split(jax.random.key(3), 5)
+    tokens, mask = jnp.zeros((5, 4), jnp.int32), jnp.ones((5, 4), bool)
+    opts = dict(wait_steps=wait, replan_every=replan_every, temporal_ensemble=temporal_ensemble)
+    act_key = jax.random.key(17)
+    TOY_CALLS.clear()
+    queue = jax.device_get(rollout.rollout_queue(TOY_ENV, controller, params, keys, tokens, mask,
+                                                 limits, act_key, batch=2, **opts))
+    calls = len(TOY_CALLS)
+    batch = jax.device_get(rollout.rollout_batch(TOY_ENV, controller, params, keys, tokens, mask,
+                                                 limits, act_key, horizon=int(limits.max()),
+                                                 **opts))
+    for j in range(5):
+        loop = rollout.rollout_python_loop(
+            TOY_ENV, controller, jax.tree_util.tree_map(lambda x: x[j], params), keys[j],
+            tokens[j], mask[j], int(limits[j]), act_key, **opts)
+        for name, out in (("queue", queue), ("batch", batch)):
+            assert bool(out["success"][j]) == loop["success"], (name, j)
+            assert int(out["success_step"][j]) == loop["success_step"], (name, j)
+            assert bool(out["diverged"][j]) == loop["diverged"], (name, j)
+            np.testing.assert_allclose(out["final_qpos"][j], loop["final_qpos"], rtol=1e-6,
+                                       atol=1e-6, err_msg=f"{name} {j}")
+    # the cases the test is about: early successes free slots, a limit, a divergence
+    assert queue["success"].any() and not queue["success"].all() and queue["diverged"].any()
+    steps = int(queue["steps"])
+    assert steps < 3 * int(limits.max())  # less than 3 fixed batches of 2 to the longest limit
+    assert calls <= -(-steps // k), (calls, steps, k)  # one controller call per k global steps
+
+
+def test_buffer_rings_are_per_episode():
+    """Two episodes whose policy steps differ (one started later, its ring cleared) read their
+    own chunks: the same actions as two separate buffers."""
+    T, k, m = 4, 2, 0.1
+    rng = np.random.default_rng(1)
+    chunks = rng.normal(size=(6, 2, T, 7)).astype(np.float32)
+    n = rollout.buffer_slots(T, k, m)
+    both = rollout.empty_buffer(2, n, T)
+    alone = [rollout.empty_buffer(1, n, T) for _ in range(2)]
+    steps = [np.arange(0, 12, k), np.arange(0, 12, k) - 4]  # episode 1 starts 4 steps later
+    for q in range(6):
+        s = jnp.asarray([steps[0][q], steps[1][q]])
+        if q == 2:  # episode 1 (re)starts: forget what the slot held before
+            both = rollout.clear_buffer(both, jnp.asarray([False, True]))
+            alone[1] = rollout.empty_buffer(1, n, T)
+        ok = s >= 0
+        both = rollout.push_chunk(both, jnp.asarray(chunks[q]), s, k, ok)
+        for b in range(2):
+            if ok[b]:
+                alone[b] = rollout.push_chunk(alone[b], jnp.asarray(chunks[q][b:b + 1]), s[b], k)
+        for off in range(k):
+            got = np.asarray(rollout.buffer_action(both, s + off, m))
+            for b in range(2):
+                if ok[b]:
+                    want = np.asarray(rollout.buffer_action(alone[b], s[b] + off, m))[0]
+                    np.testing.assert_allclose(got[b], want, rtol=1e-6, err_msg=f"{q=} {b=}")

@@ -1,6 +1,12 @@
 """Suite-level evaluation: builds the episode table of the protocol, runs it through the jitted
-rollout in batches of at most 128 episodes (tasks of one scene mixed in a batch), and collects
-per-episode outcomes (SPEC §7)."""
+rollout and collects per-episode outcomes (SPEC §7).
+
+The episode table of a scene (its tasks × seeds × episodes, tasks mixed) is one queue through
+`rollout.rollout_queue`: min(batch_size, episodes) slots, each slot given the next pending
+episode when its own ends (rollout.py's docstring), so one compiled call per scene group.
+`recycle=False` runs the table in fixed batches of `rollout.rollout_batch` instead (each to the
+longest horizon of its tasks; the reference the benchmark compares with; same outcomes). Videos
+always use `rollout_batch` (it records frames)."""
 
 from __future__ import annotations
 
@@ -15,7 +21,8 @@ from tqdm.auto import tqdm
 
 from leevla_jax.data import tokenizer
 from leevla_jax.evaluation.protocol import EvalProtocol, initial_state_keys
-from leevla_jax.evaluation.rollout import Controller, rollout_batch, rollout_python_loop, stack_trees
+from leevla_jax.evaluation.rollout import (Controller, rollout_batch, rollout_python_loop,
+                                           rollout_queue, stack_trees)
 
 
 @dataclasses.dataclass
@@ -59,8 +66,10 @@ def token_table(instructions: list[str], controller: Controller | None = None):
 
 def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
                    protocol: EvalProtocol, *, image_size: int, videos_per_task: int = 0,
-                   progress: bool = True, envs_list=None) -> SuiteOutcome:
-    """Evaluate every task × seed × episode of a suite with the jitted rollout."""
+                   progress: bool = True, envs_list=None, recycle: bool = True) -> SuiteOutcome:
+    """Evaluate every task × seed × episode of a suite with the jitted rollout (recycle: slot
+    recycling, else fixed batches; module docstring). The progress bar advances per scene group
+    with recycling (one jitted call each), per batch without."""
     start = time.perf_counter()
     envs_list = envs_list or make_suite_envs(suite, image_size)
     tasks = [e.name for e in envs_list]
@@ -86,12 +95,18 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
         table = [(i, s, e) for i in task_ids for s in range(n_seeds) for e in range(n_eps)]
         keys = {(i, s): initial_state_keys(tasks[i], protocol.seeds[s], n_eps)
                 for i in task_ids for s in range(n_seeds)}
-        run = _batch_runner(env, controller, envs_list, keys, tokens, token_mask, protocol, horizon)
+        arrays = _episode_arrays(envs_list, keys, tokens, token_mask, protocol)
         size = min(protocol.batch_size, len(table))
-        for lo in range(0, len(table), size):
-            rows = table[lo:lo + size]
-            padded = rows + [rows[-1]] * (size - len(rows))  # one compiled shape for all batches
-            out = run(padded, jax.random.key(17))
+        if recycle:
+            parts = [(table, jax.device_get(rollout_queue(
+                env, controller, *arrays(table), jax.random.key(17), batch=size,
+                wait_steps=protocol.wait_steps, replan_every=protocol.replan_every,
+                temporal_ensemble=protocol.temporal_ensemble)))]
+        else:
+            parts = ((table[lo:lo + size], _run_batch(env, controller, arrays, protocol, horizon,
+                                                      table[lo:lo + size], size))
+                     for lo in range(0, len(table), size))
+        for rows, out in parts:
             for j, (i, s, e) in enumerate(rows):
                 success[i, s, e] = out["success"][j]
                 success_step[i, s, e] = out["success_step"][j]
@@ -102,7 +117,8 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
             rows = [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
             for lo in range(0, len(rows), protocol.batch_size):
                 part = rows[lo:lo + protocol.batch_size]
-                out = run(part, jax.random.key(17), record=len(part))
+                out = _run_batch(env, controller, arrays, protocol, horizon, part, len(part),
+                                 record=len(part))
                 frames = np.asarray(out["frames"])  # [T, R, H, W, 3]
                 for j, (i, _, e) in enumerate(part):
                     videos.setdefault(tasks[i], []).append(frames[:, j])
@@ -112,28 +128,31 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
                         time.perf_counter() - start, videos)
 
 
-def _batch_runner(env, controller, envs_list, keys, tokens, token_mask, protocol, horizon):
+def _episode_arrays(envs_list, keys, tokens, token_mask, protocol):
+    """rows [(task, seed, episode)] -> (task_params, reset_keys, tokens, token_mask, limits), each
+    with a leading axis over the rows."""
     params = {i: e.params for i, e in enumerate(envs_list)}
     limits = {i: protocol.wait_steps + e.max_steps for i, e in enumerate(envs_list)}
+    return lambda rows: (
+        stack_trees([params[i] for i, _, _ in rows]),
+        jnp.stack([keys[(i, s)][e] for i, s, e in rows]),
+        jnp.asarray(tokens[[i for i, _, _ in rows]]),
+        jnp.asarray(token_mask[[i for i, _, _ in rows]]),
+        jnp.asarray([limits[i] for i, _, _ in rows], jnp.int32))
 
-    def run(rows, act_key, record: int = 0):
-        out = rollout_batch(
-            env, controller, stack_trees([params[i] for i, _, _ in rows]),
-            jnp.stack([keys[(i, s)][e] for i, s, e in rows]),
-            jnp.asarray(tokens[[i for i, _, _ in rows]]),
-            jnp.asarray(token_mask[[i for i, _, _ in rows]]),
-            jnp.asarray([limits[i] for i, _, _ in rows], jnp.int32), act_key,
-            horizon=horizon, wait_steps=protocol.wait_steps, record=record,
-            replan_every=protocol.replan_every, temporal_ensemble=protocol.temporal_ensemble)
-        return jax.device_get(out)
 
-    return run
+def _run_batch(env, controller, arrays, protocol, horizon, rows, size, record: int = 0):
+    """rollout_batch on rows, padded to `size` by repeating the last one (one compiled shape)."""
+    padded = rows + [rows[-1]] * (size - len(rows))
+    return jax.device_get(rollout_batch(
+        env, controller, *arrays(padded), jax.random.key(17), horizon=horizon,
+        wait_steps=protocol.wait_steps, record=record, replan_every=protocol.replan_every,
+        temporal_ensemble=protocol.temporal_ensemble))
 
 
 def evaluate_python_loop(suite_envs, make_controller, protocol: EvalProtocol,
                          episodes: list[tuple[int, int, int]]) -> list[dict]:
     """The plain Python-loop evaluator on chosen (task index, seed index, episode) triples."""
-    horizon = protocol.wait_steps + max(e.max_steps for e in suite_envs)
     base = suite_envs[0]  # one scene: the first env's functions serve every task
     controller = make_controller(base)
     tokens, token_mask = token_table([e.instruction for e in suite_envs], controller)
@@ -143,7 +162,7 @@ def evaluate_python_loop(suite_envs, make_controller, protocol: EvalProtocol,
         key = initial_state_keys(env.name, protocol.seeds[s], protocol.episodes)[e]
         results.append(rollout_python_loop(
             base, controller, env.params, key, tokens[i], token_mask[i],
-            protocol.wait_steps + env.max_steps, jax.random.key(17), horizon=horizon,
+            protocol.wait_steps + env.max_steps, jax.random.key(17),
             wait_steps=protocol.wait_steps, replan_every=protocol.replan_every,
             temporal_ensemble=protocol.temporal_ensemble))
     return results
