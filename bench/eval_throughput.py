@@ -16,8 +16,10 @@ Per controller and path: one first call (compile + run, reported apart), then `-
 timed calls, the two paths alternating so that changes of the machine's load hit both;
 episodes/min = episodes / median seconds. Compiled functions are reused across calls (one
 controller object per env). The expert gives the same per-episode outcomes on both paths
-("same_outcomes": success, success step, diverged; "differing" counts the episodes that differ). The first `--tasks` tasks of the suite (all
-by default), `--episodes` per task, one seed. Ratios are taken in the same run (the machine is
+("same_outcomes": success, success step, diverged; "differing" counts the episodes that
+differ; a policy sees rendered pixels, so rounding that differs between the two compiled
+programs can change its actions). The first `--tasks` tasks of the suite (all by default),
+`--episodes` per task, one seed. Ratios are taken in the same run (the machine is
 shared: SPEC §9).
 """
 
