@@ -16,6 +16,21 @@ from envs.xla import set_mjx_flag
 set_mjx_flag()  # SPEC §9: MJX on CPU; before anything initializes JAX
 
 
+def check_args(args) -> str | None:
+    """The first flag outside its range, as a one-line message (before anything is loaded)."""
+    for flag, value, ok, allowed in (
+            ("--episodes", args.episodes, args.episodes >= 1, ">= 1"),
+            ("--seeds", args.seeds, args.seeds >= 1, ">= 1"),
+            ("--videos", args.videos, args.videos >= 0, ">= 0"),
+            ("--replan-every", args.replan_every,
+             args.replan_every is None or args.replan_every >= 1, ">= 1"),
+            ("--temporal-ensemble", args.temporal_ensemble,
+             args.temporal_ensemble is None or args.temporal_ensemble >= 0, ">= 0")):
+        if not ok:
+            return f"{flag} {value}: must be {allowed}"
+    return None
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", required=True, help="a run folder written by train.py")
@@ -37,6 +52,10 @@ def main(argv=None) -> int:
                    help="ACT temporal ensembling of overlapping chunks, weights exp(-M*i), i = 0 "
                         "for the oldest prediction (M >= 0; default: off)")
     args = p.parse_args(argv)
+    bad = check_args(args)
+    if bad:
+        print(f"eval.py: {bad}", file=sys.stderr)
+        return 2
 
     import envs
     from leevla_jax.evaluation.checkpoint import load_run

@@ -483,15 +483,26 @@ def _collection_version(info) -> int | None:
 
 
 def _is_complete(path: str, episodes: int, image_size: int, instruction: str) -> bool:
+    return _incomplete_reason(path, episodes, image_size, instruction) is None
+
+
+def _incomplete_reason(path: str, episodes: int, image_size: int, instruction: str) -> str | None:
+    """Why the cached file at `path` is not reused (None: it is complete)."""
     if not os.path.exists(path):
-        return False
+        return "missing"
     try:
         info = inspect_task_file(path)
-    except (DatasetError, OSError):
-        return False
-    return (len(info.demos) >= episodes and info.language_instruction == instruction
-            and all(d.image_hw == (image_size, image_size) for d in info.demos)
-            and _collection_version(info) == COLLECTION_VERSION)
+    except (DatasetError, OSError) as e:
+        return str(e).splitlines()[0]
+    if len(info.demos) < episodes:
+        return f"{len(info.demos)} demos, {episodes} wanted"
+    if info.language_instruction != instruction:
+        return f"another instruction ({info.language_instruction!r})"
+    if not all(d.image_hw == (image_size, image_size) for d in info.demos):
+        return f"images are not {image_size}x{image_size}"
+    if _collection_version(info) != COLLECTION_VERSION:
+        return f"collection version {_collection_version(info)}, this code's is {COLLECTION_VERSION}"
+    return None
 
 
 def default_batch(episodes: int, shared: bool) -> int:
@@ -601,6 +612,10 @@ def collect_suite(suite: str, episodes: int, out_dir: str, *, seed: int = 0, ima
             raise ValueError(f"unknown suite {s!r}; valid: {', '.join(suites)} or 'all'")
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    unknown = [t for t in tasks or () if not any(t in suites[s] for s in names)]
+    if unknown:
+        raise ValueError(f"--tasks: {', '.join(unknown)} not in suite {suite!r}; valid: "
+                         f"{', '.join(t for s in names for t in suites[s])}")
     cfg = CollectConfig(episodes=episodes, image_size=image_size, seed=seed, batch=batch,
                         action_noise=action_noise, shared=shared, **cfg_kw)
     t_start = time.perf_counter()
@@ -619,7 +634,10 @@ def collect_suite(suite: str, episodes: int, out_dir: str, *, seed: int = 0, ima
             env = make_env(task, image_size=image_size)
             res = TaskResult(task=task, path=path)
             results.append(res)
-            if not overwrite and _is_complete(path, episodes, image_size, env.instruction):
+            reason = _incomplete_reason(path, episodes, image_size, env.instruction)
+            if reason not in (None, "missing") and not overwrite:
+                print(f"collect: recollecting {path}: {reason}", file=sys.stderr, flush=True)
+            if not overwrite and reason is None:
                 info = inspect_task_file(path)
                 res.skipped, res.demos, res.frames = True, len(info.demos), info.num_frames
                 if bar is not None:
@@ -661,6 +679,27 @@ def format_summary(summary: CollectSummary) -> str:
     return "\n".join(lines)
 
 
+def _check_args(args) -> str | None:
+    import envs
+    if args.suite != "all" and args.suite not in envs.SUITES:
+        return f"--suite {args.suite!r}: no such suite; valid: {', '.join(envs.SUITES)} or 'all'"
+    known = [t for s in (envs.SUITES if args.suite == "all" else [args.suite])
+             for t in envs.SUITES[s]]
+    unknown = [t for t in args.tasks or () if t not in known]
+    if unknown:
+        return f"--tasks: {', '.join(unknown)} not in suite {args.suite!r}; valid: {', '.join(known)}"
+    for flag, value, ok, allowed in (
+            ("--episodes", args.episodes, args.episodes >= 1, ">= 1"),
+            ("--image-size", args.image_size, args.image_size >= 1, ">= 1"),
+            ("--batch", args.batch, args.batch is None or 1 <= args.batch <= MAX_VMAP_ENVS,
+             f"in [1, {MAX_VMAP_ENVS}]"),
+            ("--segment", args.segment, args.segment >= 1, ">= 1"),
+            ("--action-noise", args.action_noise, args.action_noise >= 0, ">= 0")):
+        if not ok:
+            return f"{flag} {value}: must be {allowed}"
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -677,8 +716,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-shared", action="store_true", help="force the generic per-task path")
     p.add_argument("--summary-json", default=None, help="also write the summary here")
     args = p.parse_args(argv)
-    if args.episodes < 1:
-        p.error("--episodes must be >= 1")
+    bad = _check_args(args)
+    if bad:  # one line, before anything is compiled
+        print(f"collect: {bad}", file=sys.stderr)
+        return 2
     summary = collect_suite(args.suite, args.episodes, args.out, seed=args.seed,
                             image_size=args.image_size, batch=args.batch,
                             action_noise=args.action_noise, tasks=args.tasks,

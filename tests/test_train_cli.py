@@ -73,50 +73,93 @@ def test_existing_out_refused_then_resumed(tiny_run, capsys):
     assert all(np.isfinite(l["loss"]) for l in lines)
 
 
-def test_sigkill_then_resume_continues(tiny_run, tmp_path):
-    """Kill train.py with SIGKILL mid-training, resume: steps continue from the last complete
-    checkpoint, whose first step reproduces the killed run's loss of that step exactly (later
-    steps differ slightly: a shorter --steps changes the cosine learning-rate schedule)."""
+def _final_params(out):
+    from leevla_jax.evaluation.checkpoint import load_run
+    run = load_run(str(out))
+    return run.step, run.params
+
+
+def _metric_rows(out):
+    return [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
+    """Kill train.py with SIGKILL mid-training, resume with nothing but `--resume RUN`: the
+    config comes from RUN/config.json (not from the flags' defaults), the final parameters are
+    bitwise those of an uninterrupted run, metrics.jsonl holds every step exactly once (the
+    rows the killed run logged after its last checkpoint are dropped, then logged again) with
+    the uninterrupted run's values, and config.json is not rewritten."""
     import signal
     import subprocess
     import time
     _, data = tiny_run
     out = tmp_path / "killed"
-    cmd = [sys.executable, os.path.join(os.path.dirname(train.__file__), "train.py"), "--scale",
-           "tiny", "--tasks", TASK, "--demos", "1", "--steps", "400", "--save-every", "4",
-           "--eval-episodes", "0", "--out", str(out), "--data", str(data), "--no-progress"]
+    steps = 24
+    flags = ["--scale", "tiny", "--tasks", TASK, "--demos", "1", "--steps", str(steps),
+             "--save-every", "4", "--eval-episodes", "0", "--data", str(data), "--no-progress"]
+    # train.py with each logged step slowed to 0.2 s (patched here, in the child), so that the
+    # kill lands mid-run however fast the machine is.
+    slow = ("import sys, time; sys.path.insert(0, sys.argv[1]); import train; "
+            "from leevla_jax.training import run_dir; log = run_dir.MetricsLog.log; "
+            "run_dir.MetricsLog.log = lambda self, *a: (log(self, *a), time.sleep(0.2)); "
+            "sys.exit(train.main(sys.argv[2:]))")
+    cmd = [sys.executable, "-c", slow, os.path.dirname(os.path.abspath(train.__file__)), *flags,
+           "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     metrics = out / "metrics.jsonl"
-    deadline = time.time() + 300
+    deadline = time.time() + 600
     try:
         while time.time() < deadline and proc.poll() is None:
             if metrics.exists() and len(metrics.read_text().splitlines()) >= 10:
                 break
-            time.sleep(0.2)
+            time.sleep(0.05)
         assert proc.poll() is None, "train.py ended before it could be killed"
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    before = {}
-    for line in metrics.read_text().splitlines():
-        row = json.loads(line)
-        before[row["step"]] = row["loss"]
-    assert len(before) >= 10
-    from leevla_jax.training.checkpoint import Checkpointer
-    ckpt = Checkpointer(str(out / "checkpoints"))
-    last = ckpt.latest_step()
-    ckpt.close()
-    assert last is not None and last % 4 == 0 and last <= max(before) + 1
-    assert train.main(cmd[2:cmd.index("--steps") + 1] + [str(last + 3)]
-                      + cmd[cmd.index("--steps") + 2:] + ["--resume"]) == 0
-    rows = [json.loads(l) for l in metrics.read_text().splitlines()]
-    resumed = rows[len(before):]
-    assert [r["step"] for r in resumed] == [last, last + 1, last + 2]
-    if last in before:  # the killed run had taken this step after saving: same loss
-        assert resumed[0]["loss"] == before[last]
-    assert all(np.isfinite(r["loss"]) for r in resumed)
+    killed_rows = len(metrics.read_text().splitlines())
+    assert 10 <= killed_rows < steps
+    config = (out / "config.json").read_bytes()
+    assert train.main(["--resume", str(out)]) == 0
+    assert (out / "config.json").read_bytes() == config
+
+    ref = tmp_path / "uninterrupted"
+    assert train.main([*flags, "--out", str(ref)]) == 0
+    (step_a, params_a), (step_b, params_b) = _final_params(out), _final_params(ref)
+    assert step_a == step_b == steps
+    import jax
+    for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    rows, ref_rows = _metric_rows(out), _metric_rows(ref)
+    assert [r["step"] for r in rows] == list(range(steps))
+    assert rows == ref_rows
+
+
+def test_resume_refuses_contradicting_flags(tiny_run, capsys):
+    """A flag that contradicts config.json is refused naming the field, before anything is
+    collected or compiled and without touching the run folder; --steps is accepted."""
+    out, data = tiny_run
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    for flags, culprit in ((["--seed", "3"], "--seed 3 contradicts train.seed = 0"),
+                           (["--batch-size", "8"], "train.batch_size = 4"),
+                           (["--scale", "mini"], "--scale 'mini' contradicts scale = 'tiny'"),
+                           (["--no-mc"], "train.use_mc = True"),
+                           (["--demos", "3"], "data.demos_per_task = 1")):
+        assert train.main(["--resume", str(out), *flags]) == 2
+        err = capsys.readouterr().err
+        assert culprit in err and len(err.strip().splitlines()) == 1, err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_truncate_metrics_keeps_steps_before_the_checkpoint(tmp_path):
+    from leevla_jax.training import run_dir
+    rows = [json.dumps({"step": s, "loss": 0.5 + s}) for s in range(8)]
+    (tmp_path / "metrics.jsonl").write_text("\n".join(rows) + "\n" + '{"step": 8, "lo')
+    assert run_dir.truncate_metrics(str(tmp_path), 5) == 5
+    assert (tmp_path / "metrics.jsonl").read_text() == "\n".join(rows[:5]) + "\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["metrics.jsonl"]  # no temp file left
 
 
 def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):

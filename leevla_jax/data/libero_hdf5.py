@@ -259,6 +259,7 @@ def write_task_file(
             grp.attrs["bddl_file_name"] = ""
             grp.attrs["bddl_file_content"] = ""
             total = 0
+            ranges: dict[str, list] = {}
             for i in range(num_demos):
                 demo = demos[i]  # a lazy Sequence may build demos one by one
                 name = f"demo_{i}"
@@ -278,12 +279,17 @@ def write_task_file(
                     img = np.ascontiguousarray(demo[f"obs/{key}"])
                     obs.create_dataset(key, data=img, compression=compression,
                                        compression_opts=compression_opts if compression == "gzip" else None,
-                                       chunks=(min(n, chunk_frames), *img.shape[1:]) if compression else None)
+                                       chunks=(min(n, chunk_frames), *img.shape[1:]),
+                                       fletcher32=True)
                 for key in LOWDIM_OBS_KEYS:
-                    obs.create_dataset(key, data=demo[f"obs/{key}"].astype(np.float64))
+                    obs.create_dataset(key, data=demo[f"obs/{key}"].astype(np.float64),
+                                       fletcher32=True)
+                    _widen(ranges, f"obs/{key}", demo[f"obs/{key}"])
                 obs.create_dataset("ee_states", data=np.concatenate(
                     [demo["obs/ee_pos"], demo["obs/ee_ori"]], axis=1).astype(np.float64))
-                g.create_dataset("actions", data=demo["actions"].astype(np.float64))
+                g.create_dataset("actions", data=demo["actions"].astype(np.float64),
+                                 fletcher32=True)
+                _widen(ranges, "actions", demo["actions"])
                 g.create_dataset("rewards", data=demo["rewards"])
                 g.create_dataset("dones", data=demo["dones"])
                 if "states" in demo:
@@ -298,6 +304,7 @@ def write_task_file(
                 total += n
             grp.attrs["num_demos"] = num_demos
             grp.attrs["total"] = total
+            grp.attrs[VALUE_RANGE_ATTR] = json.dumps(ranges)
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -316,6 +323,68 @@ def write_task_file(
             pass
         raise
     return path
+
+
+# --------------------------------------------------------------------------------------------
+# Integrity: checksums and the recorded value range.
+# --------------------------------------------------------------------------------------------
+#
+# Files written here carry an HDF5 Fletcher-32 checksum on every image, action and proprio chunk
+# (HDF5 verifies it on read: a flipped byte becomes a read error, which the readers turn into a
+# DatasetError naming file, demo and key), and `data.attrs[value_range]`: JSON {key: [[min per
+# column], [max per column]]} over all demos of the low-dimensional keys, recorded at writing.
+# `read_lowdim` checks every value against it, which also catches a value edited through HDF5
+# (the checksum is then recomputed). Older caches (and real LIBERO files) have neither: their
+# weaker check is finiteness and actions within the controller's [-1, 1] (LIBERO's OSC
+# commands and our collection are clipped to it).
+
+VALUE_RANGE_ATTR = "value_range"
+ACTION_BOUND = 1.0
+
+
+def _widen(ranges: dict, key: str, values: np.ndarray) -> None:
+    v = np.asarray(values, np.float64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    if key in ranges:
+        lo, hi = np.minimum(lo, ranges[key][0]), np.maximum(hi, ranges[key][1])
+    ranges[key] = [np.asarray(lo).tolist(), np.asarray(hi).tolist()]
+
+
+def _read(path, demo: str, key: str, ds, index=()):
+    """ds[index] with a read failure (bad checksum, corrupted compressed chunk) as a DatasetError
+    naming file / demo / key."""
+    try:
+        return ds[index]
+    except OSError as e:
+        raise DatasetError(f"{_where(path, demo, key)}: unreadable, the file is corrupted "
+                           f"({str(e).splitlines()[0]}); delete it to have it recollected") from e
+
+
+def _check_range(path, demo: str, key: str, values: np.ndarray, recorded: dict | None) -> None:
+    if recorded is not None and key in recorded:
+        lo, hi = (np.asarray(x, np.float64) for x in recorded[key])
+        bad = (values < lo) | (values > hi)
+        if bad.any():
+            r, c = (int(i[0]) for i in np.nonzero(bad))
+            raise DatasetError(
+                f"{_where(path, demo, key)}: value {values[r, c]!r} at row {r}, column {c} is "
+                f"outside the range [{lo[c]!r}, {hi[c]!r}] recorded at collection; the file "
+                "is corrupted, delete it to have it recollected")
+    elif key == "actions" and np.abs(values).max(initial=0.0) > ACTION_BOUND:
+        r, c = (int(i[0]) for i in np.nonzero(np.abs(values) > ACTION_BOUND))
+        raise DatasetError(f"{_where(path, demo, key)}: value {values[r, c]!r} at row {r}, column "
+                           f"{c} is outside the controller's [-1, 1]")
+
+
+def _recorded_range(path, f) -> dict | None:
+    raw = f["data"].attrs.get(VALUE_RANGE_ATTR)
+    if raw is None:
+        return None
+    try:
+        return json.loads(_attr_str(raw))
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{_where(path, None, f'data.attrs[{VALUE_RANGE_ATTR}]')}: not JSON "
+                           f"({e})") from e
 
 
 # --------------------------------------------------------------------------------------------
@@ -448,19 +517,18 @@ def read_lowdim(path: str | os.PathLike, demo: str) -> dict[str, np.ndarray]:
     "joint_states": f64[T,J]}.
     """
     path = os.fspath(path)
+    keys = ("obs/ee_pos", "obs/ee_ori", "obs/gripper_states", "actions", "obs/joint_states")
     with h5py.File(path, "r") as f:
         g = f["data"][demo]
-        out = {
-            "proprio": np.concatenate([g["obs/ee_pos"][()], g["obs/ee_ori"][()],
-                                       g["obs/gripper_states"][()]], axis=1).astype(np.float64),
-            "actions": g["actions"][()].astype(np.float64),
-            "joint_states": g["obs/joint_states"][()].astype(np.float64),
-        }
-    for key, name in (("actions", "actions"), ("proprio", "obs/ee_pos|ee_ori|gripper_states"),
-                      ("joint_states", "obs/joint_states")):
-        if not np.all(np.isfinite(out[key])):
-            raise DatasetError(f"{_where(path, demo, name)}: non-finite values")
-    return out
+        recorded = _recorded_range(path, f)
+        raw = {k: _read(path, demo, k, g[k], ()).astype(np.float64) for k in keys}
+    for key, v in raw.items():
+        if not np.all(np.isfinite(v)):
+            raise DatasetError(f"{_where(path, demo, key)}: non-finite values")
+        _check_range(path, demo, key, v, recorded)
+    return {"proprio": np.concatenate([raw["obs/ee_pos"], raw["obs/ee_ori"],
+                                       raw["obs/gripper_states"]], axis=1),
+            "actions": raw["actions"], "joint_states": raw["obs/joint_states"]}
 
 
 def read_images(path: str | os.PathLike, demo: str, *, flip: bool = False,
@@ -468,7 +536,8 @@ def read_images(path: str | os.PathLike, demo: str, *, flip: bool = False,
     """Reads one demo's two image streams -> {"agentview_rgb": u8[T,h,w,3], "eye_in_hand_rgb": ...}."""
     with h5py.File(os.fspath(path), "r") as f:
         g = f["data"][demo]["obs"]
-        return {k: process_images(g[k][()], flip=flip, image_size=image_size) for k in IMAGE_KEYS}
+        return {k: process_images(_read(path, demo, f"obs/{k}", g[k]), flip=flip,
+                                  image_size=image_size) for k in IMAGE_KEYS}
 
 
 def read_image_rows(path: str | os.PathLike, demo: str, rows: np.ndarray, *, flip: bool = False,
@@ -486,10 +555,10 @@ def read_image_rows(path: str | os.PathLike, demo: str, rows: np.ndarray, *, fli
             # h5py's fancy indexing costs ~ms per call; a few single-frame reads or one
             # contiguous slice is 10-100x cheaper.
             if len(rows) <= 8:
-                imgs = np.stack([ds[int(r)] for r in rows])
+                imgs = np.stack([_read(path, demo, f"obs/{k}", ds, int(r)) for r in rows])
             else:
                 lo = int(rows.min())
-                imgs = ds[lo:int(rows.max()) + 1][rows - lo]
+                imgs = _read(path, demo, f"obs/{k}", ds, slice(lo, int(rows.max()) + 1))[rows - lo]
             out[k] = process_images(imgs, flip=flip, image_size=image_size)
     return out
 
@@ -508,9 +577,10 @@ def read_demo(path: str | os.PathLike, demo: str | int, *, flip: bool = False,
         out = {}
         for key in (*(f"obs/{k}" for k in LOWDIM_OBS_KEYS), *DEMO_KEYS, *OPTIONAL_DEMO_KEYS):
             if key in g:
-                out[key] = g[key][()]
+                out[key] = _read(path, name, key, g[key])
         for key in IMAGE_KEYS:
-            out[f"obs/{key}"] = process_images(g[f"obs/{key}"][()], flip=flip, image_size=image_size)
+            out[f"obs/{key}"] = process_images(_read(path, name, f"obs/{key}", g[f"obs/{key}"]),
+                                               flip=flip, image_size=image_size)
     return out
 
 

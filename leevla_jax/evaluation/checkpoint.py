@@ -45,8 +45,13 @@ def load_run(path: str, step: int | None = None) -> LoadedRun:
     stats_path = os.path.join(path, run_dir.NORM_STATS)
     if not os.path.isfile(stats_path):
         raise run_dir.RunDirError(f"{path}: {run_dir.NORM_STATS} is missing")
-    stats = NormStats.load(stats_path)
+    try:
+        stats = NormStats.load(stats_path)
+    except ValueError as e:  # names the file and what is wrong
+        raise run_dir.RunDirError(str(e)) from e
     ckpt_dir = os.path.join(path, run_dir.CHECKPOINTS)
+    if not os.path.isdir(ckpt_dir):  # Checkpointer would create it in the user's folder
+        raise run_dir.RunDirError(f"{path}: no complete checkpoint ({ckpt_dir} is missing)")
     from leevla_jax.training.checkpoint import Checkpointer
     from leevla_jax.training.state import abstract_train_state
     ckpt = Checkpointer(ckpt_dir)

@@ -5,11 +5,17 @@ encoder, optimizer state, step) via orbax StandardSave; `meta` a small JSON dict
 last metrics). Orbax writes each step to a temporary folder and renames it when complete, so
 `latest_step()` only ever sees complete checkpoints (a process killed mid-save leaves none
 half-written behind for restore). The newest `keep` checkpoints are kept.
+
+A save that fails (read-only folder, full disk) raises OSError after removing its temporary
+folder; temporaries a killed process left behind are removed when the next Checkpointer opens
+the folder (orbax `cleanup_tmp_directories`), so the next successful save leaves no debris.
 """
 
 from __future__ import annotations
 
+import glob
 import os
+import shutil
 
 import jax
 import orbax.checkpoint as ocp
@@ -22,6 +28,21 @@ def _as_dict(state: TrainState) -> dict:
             "opt_state": state.opt_state}
 
 
+TMP_SUFFIX = ".orbax-checkpoint-tmp"
+
+
+def latest_complete_step(directory: str) -> int | None:
+    """The newest complete checkpoint in `directory`, None if there is none (the folder is not
+    created when missing, unlike Checkpointer)."""
+    if not os.path.isdir(directory):
+        return None
+    ckpt = Checkpointer(directory)
+    try:
+        return ckpt.latest_step()
+    finally:
+        ckpt.close()
+
+
 class Checkpointer:
     def __init__(self, directory: str, keep: int = 3):
         if keep < 1:
@@ -30,14 +51,21 @@ class Checkpointer:
         self.manager = ocp.CheckpointManager(
             self.directory,
             options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True,
+                                                 cleanup_tmp_directories=True,
                                                  enable_async_checkpointing=False))
 
     def save(self, state: TrainState, meta: dict | None = None, *, force: bool = True) -> int:
         step = int(jax.device_get(state.step))
-        self.manager.save(step, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_as_dict(state)),
-            meta=ocp.args.JsonSave(meta or {})), force=force)
-        self.manager.wait_until_finished()
+        try:
+            self.manager.save(step, args=ocp.args.Composite(
+                state=ocp.args.StandardSave(_as_dict(state)),
+                meta=ocp.args.JsonSave(meta or {})), force=force)
+            self.manager.wait_until_finished()
+        except OSError as e:
+            for tmp in glob.glob(os.path.join(self.directory, f"{step}{TMP_SUFFIX}*")):
+                shutil.rmtree(tmp, ignore_errors=True)
+            raise OSError(e.errno, f"checkpoint of step {step} not written "
+                                   f"({e.strerror or e})", e.filename or self.directory) from e
         return step
 
     def latest_step(self) -> int | None:

@@ -57,7 +57,9 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig,
     checkpoint_dir: orbax checkpoints every train_cfg.save_every steps and at the end (keeping
       train_cfg.keep_checkpoints). A folder that already holds checkpoints is refused unless
       resume=True, which continues from the latest complete one.
-    mesh: a jax.sharding.Mesh for data parallelism (batch split along "data").
+    mesh: a jax.sharding.Mesh: 1-D ("data",) for data parallelism (batch split, state
+      replicated), or 2-D ("data", "fsdp") from sharding.make_fsdp_mesh for FSDP (large
+      parameters and their optimizer state split over "fsdp", batch over both axes).
     train_step: a prebuilt step (e.g. shared between tests); default make_train_step(...).
     on_metrics(step, metrics): called after each step with host floats (step = index of the
       step just taken, 0-based).
@@ -78,13 +80,21 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig,
     if state is None:
         state = create_train_state(model_cfg, train_cfg, jax.random.key(train_cfg.seed),
                                    num_tokens)
+    fsdp = mesh is not None and shd.FSDP_AXIS in mesh.axis_names
     if train_step is None:
-        if mesh is not None:
+        if fsdp:
+            train_step = shd.shard_train_step_fsdp(
+                make_train_step(model_cfg, train_cfg, jit=False), mesh,
+                abstract_train_state(model_cfg, train_cfg, num_tokens),
+                compiler_options=compiler_options)
+        elif mesh is not None:
             train_step = shd.shard_train_step(make_train_step(model_cfg, train_cfg, jit=False),
                                               mesh, compiler_options)
         else:
             train_step = make_train_step(model_cfg, train_cfg, compiler_options=compiler_options)
-    if mesh is not None:
+    if fsdp:
+        state = shd.shard_state_fsdp(state, mesh)
+    elif mesh is not None:
         state = shd.replicate(state, mesh)
 
     get = batches if callable(batches) else None
@@ -98,7 +108,7 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig,
             break
         if mesh is not None:
             shd.check_divisible(int(np.shape(batch["actions"])[0]), mesh)
-            batch = shd.shard_batch(batch, mesh)
+            batch = shd.shard_batch_fsdp(batch, mesh) if fsdp else shd.shard_batch(batch, mesh)
         new_state, m = train_step(state, batch, step_key(train_cfg.seed, step))
         metrics = {k: float(v) for k, v in jax.device_get(m).items()}
         check_finite(metrics, step, last_saved)

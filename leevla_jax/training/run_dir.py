@@ -39,7 +39,12 @@ def prepare(out: str, *, resume: bool) -> None:
                           "that run, or choose another --out")
     if resume and not os.path.isfile(os.path.join(out, CONFIG)):
         raise RunDirError(f"--resume: {out} has no {CONFIG}; nothing to resume")
-    os.makedirs(out, exist_ok=True)
+    try:  # a read-only or full output fails here, before anything is collected or compiled
+        os.makedirs(out, exist_ok=True)
+        fileio.write_text(os.path.join(out, ".write-test"), "")
+        os.remove(os.path.join(out, ".write-test"))
+    except OSError as e:
+        raise RunDirError(f"--out {out}: not writable ({e.strerror or e})") from e
 
 
 def save_config(out: str, scale: str, model_cfg: ModelConfig, train_cfg: TrainConfig,
@@ -47,6 +52,12 @@ def save_config(out: str, scale: str, model_cfg: ModelConfig, train_cfg: TrainCo
     fileio.write_json(os.path.join(out, CONFIG), {
         "scale": scale, "model": config_to_dict(model_cfg), "train": config_to_dict(train_cfg),
         "data": data})
+
+
+def save_json_config(out: str, raw: dict) -> None:
+    """config.json from its JSON dict (train.py's spec_to_json: scale, model, train, data, eval,
+    optional pretrained and resumes)."""
+    fileio.write_json(os.path.join(out, CONFIG), raw)
 
 
 def load_config(out: str) -> tuple[dict, ModelConfig, TrainConfig]:
@@ -61,15 +72,44 @@ def load_config(out: str) -> tuple[dict, ModelConfig, TrainConfig]:
         raise RunDirError(f"{path} does not match this code's config: {e}") from e
 
 
-class MetricsLog:
-    """metrics.jsonl (append; a resumed run continues the file) + TensorBoard scalars."""
+def truncate_metrics(out: str, step: int) -> int:
+    """Drop the rows of OUT/metrics.jsonl with step >= `step` (logged by a killed run after its
+    last checkpoint; the resumed run logs those steps again). Atomic (fileio): a crash leaves the
+    old file or the new one. A torn last line (killed mid-write) is dropped too. -> rows kept."""
+    path = os.path.join(out, METRICS)
+    if not os.path.isfile(path):
+        return 0
+    keep = []
+    with open(path) as f:
+        for line in f:
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(row, dict) and isinstance(row.get("step"), int) and row["step"] < step:
+                keep.append(line if line.endswith("\n") else line + "\n")
+    with open(path) as f:
+        unchanged = f.read() == "".join(keep)
+    if not unchanged:
+        fileio.write_text(path, "".join(keep))
+    return len(keep)
 
-    def __init__(self, out: str, tensorboard: bool = True):
+
+class MetricsLog:
+    """metrics.jsonl (append) + TensorBoard scalars.
+
+    resume_step: the step a resumed run continues from (its restored checkpoint): rows of later
+    steps are dropped from metrics.jsonl first, and TensorBoard is told to purge its events of
+    steps >= resume_step (tensorboardX `purge_step`), so every step appears exactly once."""
+
+    def __init__(self, out: str, tensorboard: bool = True, resume_step: int | None = None):
+        if resume_step is not None:
+            truncate_metrics(out, resume_step)
         self._file = open(os.path.join(out, METRICS), "a")
         self._tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter
-            self._tb = SummaryWriter(os.path.join(out, "tensorboard"))
+            self._tb = SummaryWriter(os.path.join(out, "tensorboard"), purge_step=resume_step)
 
     def log(self, step: int, metrics: dict) -> None:
         clean = {k: (v if math.isfinite(v) else str(v)) for k, v in metrics.items()}

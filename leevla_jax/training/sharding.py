@@ -24,6 +24,32 @@ def make_mesh(devices=None) -> Mesh:
     return Mesh(np.asarray(devices), (DATA_AXIS,))
 
 
+MESHES = ("auto", "single", "data", "fsdp")
+
+
+def make_run_mesh(kind: str = "auto", fsdp: int | None = None, devices=None) -> Mesh | None:
+    """The mesh of train.py's `--mesh`: "auto" = data parallel over all devices when there are
+    several, else none; "single" = none (one device); "data" = 1-D data parallel; "fsdp" =
+    (n / fsdp, fsdp) FSDP (fsdp defaults to all devices). Raises ValueError naming the flag."""
+    devices = jax.devices() if devices is None else devices
+    n = len(devices)
+    if kind not in MESHES:
+        raise ValueError(f"--mesh {kind!r}: must be one of {', '.join(MESHES)}")
+    if fsdp is not None and kind != "fsdp":
+        raise ValueError(f"--fsdp {fsdp}: only with --mesh fsdp")
+    if kind == "fsdp":
+        if fsdp is not None and (fsdp < 1 or n % fsdp):
+            raise ValueError(f"--fsdp {fsdp}: must be >= 1 and divide the {n} devices")
+        return make_fsdp_mesh(fsdp, devices)
+    if kind == "data" or (kind == "auto" and n > 1):
+        return make_mesh(devices)
+    return None
+
+
+def mesh_size(mesh: Mesh | None) -> int:
+    return 1 if mesh is None else int(mesh.devices.size)
+
+
 def batch_sharding(mesh: Mesh) -> NamedSharding:
     """Leading (batch) axis split over "data", other axes whole."""
     return NamedSharding(mesh, P(DATA_AXIS))

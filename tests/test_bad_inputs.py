@@ -1,0 +1,332 @@
+"""Every bad input of issue 18's table is one line on stderr naming the culprit, exit code 2, no
+traceback, and it fails before anything is collected, compiled or written: the run folder and
+the data cache stay as they were. Fast: tiny prepared files only (no collection, no compile)."""
+
+import errno
+import json
+import os
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import eval as eval_cli  # noqa: E402
+import train  # noqa: E402
+from envs import collect  # noqa: E402
+from envs import tasks as env_tasks  # noqa: E402
+from leevla_jax.data import LiberoDataset, LoaderConfig, compute_stats, write_task_file  # noqa: E402
+from leevla_jax.data.libero_hdf5 import VALUE_RANGE_ATTR, DatasetError  # noqa: E402
+
+TASK = "open_the_drawer"
+SIZE = 16  # the tiny scale's image size
+
+
+def task_demo(rng, length=12):
+    return {"obs/agentview_rgb": rng.integers(0, 255, (length, SIZE, SIZE, 3), np.uint8),
+            "obs/eye_in_hand_rgb": rng.integers(0, 255, (length, SIZE, SIZE, 3), np.uint8),
+            "obs/ee_pos": rng.normal(size=(length, 3)), "obs/ee_ori": rng.normal(size=(length, 3)),
+            "obs/gripper_states": rng.normal(size=(length, 2)),
+            "obs/joint_states": rng.normal(size=(length, 6)),
+            "actions": rng.uniform(-1, 1, (length, 7))}
+
+
+def write_cache(root, demos=2):
+    """A cache collection would reuse: DATA/16px/goal/<task>_demo.hdf5 with the task's
+    instruction and this code's collection version."""
+    rng = np.random.default_rng(0)
+    path = os.path.join(root, f"{SIZE}px", "goal", collect.task_file_name(TASK))
+    write_task_file(path, [task_demo(rng) for _ in range(demos)],
+                    language_instruction=env_tasks.TASKS[TASK].instruction, env_name=TASK,
+                    env_args={"image_size": SIZE, "collection_version": collect.COLLECTION_VERSION},
+                    chunk_frames=4)
+    assert collect._is_complete(path, demos, SIZE, env_tasks.TASKS[TASK].instruction)
+    return path
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cache")
+    return str(root), write_cache(str(root))
+
+
+def snapshot(folder):
+    out = {}
+    for d, _, names in os.walk(folder):
+        for n in names:
+            with open(os.path.join(d, n), "rb") as f:
+                out[os.path.relpath(os.path.join(d, n), folder)] = f.read()
+    return out
+
+
+def make_run(folder, data_root, checkpoints=False, stats="ok"):
+    """A run folder as train.py writes it, without training: config.json (+ norm_stats.json)."""
+    args = train.parse_args(["--scale", "tiny", "--tasks", TASK, "--demos", "2", "--data",
+                             data_root, "--eval-episodes", "0"])
+    spec = train.build_spec(args)
+    os.makedirs(folder)
+    from leevla_jax.training import run_dir
+    run_dir.save_json_config(folder, train.spec_to_json(spec, {"dir": [], "frames": 24,
+                                                               "max_tokens": 30}))
+    rng = np.random.default_rng(1)
+    text = compute_stats(rng.normal(size=(20, 7)), rng.normal(size=(20, 8))).to_json()
+    text = json.dumps(text)
+    with open(os.path.join(folder, "norm_stats.json"), "w") as f:
+        f.write(text if stats == "ok" else text[:len(text) // 2])
+    return folder
+
+
+def one_line(capsys):
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+TINY = ["--scale", "tiny", "--tasks", TASK, "--demos", "2", "--eval-episodes", "0",
+        "--no-progress"]
+
+# (train.py flags, culprit in the message)
+TRAIN_ROWS = {
+    "steps_0": (["--steps", "0"], "--steps 0: must be >= 1"),
+    "steps_neg": (["--steps", "-5"], "--steps -5: must be >= 1"),
+    "save_every_0": (["--save-every", "0"], "--save-every 0: must be >= 1"),
+    "batch_size_0": (["--batch-size", "0"], "--batch-size 0: must be >= 1"),
+    "demos_0": (["--demos", "0"], "--demos 0: must be >= 1"),
+    "demos_neg": (["--demos", "-1"], "--demos -1: must be >= 1"),
+    "eval_episodes_neg": (["--eval-episodes", "-1"], "--eval-episodes -1: must be >= 0"),
+    "suite": (["--suite", "nope"], "--suite 'nope': no such suite"),
+    "tasks": (["--tasks", "nope_task"], "--tasks: nope_task not in suite 'goal'"),
+    "model_config": (["--model-config", "/nonexistent/model.json"],
+                     "--model-config /nonexistent/model.json"),
+    "fsdp": (["--mesh", "fsdp", "--fsdp", "3"], "--fsdp 3: must be >= 1 and divide the 1 devices"),
+    "fsdp_without_mesh": (["--fsdp", "2"], "--fsdp 2: only with --mesh fsdp"),
+    "resume_empty_out": (["--resume"], "has no config.json; nothing to resume"),
+}
+
+
+@pytest.mark.parametrize("row", sorted(TRAIN_ROWS))
+def test_train_flag_rows(row, cache, tmp_path, capsys):
+    root, _ = cache
+    flags, culprit = TRAIN_ROWS[row]
+    before = snapshot(root)
+    out = tmp_path / "run"
+    assert train.main([*TINY, "--data", root, "--out", str(out), *flags]) == 2
+    assert culprit in one_line(capsys)
+    assert not out.exists()  # no run folder left behind
+    assert snapshot(root) == before
+
+
+# (flags added to `--resume RUN`, culprit)
+RESUME_ROWS = {
+    "seed": (["--seed", "3"], "--seed 3 contradicts train.seed = 0"),
+    "batch_size": (["--batch-size", "8"], "--batch-size 8 contradicts train.batch_size = 4"),
+    "scale": (["--scale", "mini"], "--scale 'mini' contradicts scale = 'tiny'"),
+    "ablation": (["--no-p2p"], "contradicts train.use_p2p = True"),
+    "data": (["--data", "/elsewhere"], "--data '/elsewhere' contradicts data.root"),
+    "bad_steps": (["--steps", "0"], "--steps 0: must be >= 1"),
+}
+
+
+@pytest.mark.parametrize("row", sorted(RESUME_ROWS))
+def test_resume_rows(row, cache, tmp_path, capsys):
+    root, _ = cache
+    run = make_run(str(tmp_path / "run"), root)
+    before, data_before = snapshot(run), snapshot(root)
+    flags, culprit = RESUME_ROWS[row]
+    assert train.main(["--resume", run, *flags]) == 2
+    assert culprit in one_line(capsys)
+    assert snapshot(run) == before and snapshot(root) == data_before
+
+
+def test_resume_config_of_an_older_layout_loads(tmp_path):
+    """docs/default_run/config.json (written before data.root / tasks / eval were recorded)
+    resumes with its own scale, data folder and TrainConfig."""
+    src = os.path.join(os.path.dirname(__file__), "..", "docs", "default_run", "config.json")
+    run = tmp_path / "old"
+    run.mkdir()
+    (run / "config.json").write_bytes(open(src, "rb").read())
+    spec, raw, changes = train.resume_spec(train.parse_args(["--resume", str(run)]), str(run))
+    assert spec.scale == raw["scale"] == "mini" and changes == {}
+    assert spec.data_root == os.path.dirname(os.path.dirname(raw["data"]["dir"]))
+    assert spec.train.steps == raw["train"]["steps"] and spec.suite == "goal"
+    assert spec.eval_episodes == train.DATA_DEFAULTS["mini"][1]
+
+
+def test_stray_file_in_data_folder(cache, tmp_path, capsys):
+    root = str(tmp_path / "data")
+    write_cache(root)
+    stray = os.path.join(root, f"{SIZE}px", "goal", "notes.hdf5")
+    with open(stray, "wb") as f:
+        f.write(b"not an HDF5 file")
+    before = snapshot(root)
+    out = tmp_path / "run"
+    assert train.main([*TINY[:2], "--demos", "2", "--eval-episodes", "0", "--data", root,
+                       "--out", str(out)]) == 2
+    assert "notes.hdf5" in one_line(capsys)
+    assert not out.exists() and snapshot(root) == before
+
+
+def corrupt_image_chunk(path, demo="demo_1", key="obs/agentview_rgb"):
+    with h5py.File(path, "r") as f:
+        info = f[f"data/{demo}/{key}"].id.get_chunk_info(0)
+    with open(path, "r+b") as f:
+        f.seek(info.byte_offset + info.size // 2 - 32)
+        block = bytearray(f.read(64))
+        f.seek(info.byte_offset + info.size // 2 - 32)
+        f.write(bytes(b ^ 0xFF for b in block))
+
+
+def edit_action(path, value=333.4, drop_range=False):
+    with h5py.File(path, "r+") as f:
+        f["data/demo_0/actions"][3, 2] = value
+        if drop_range:
+            del f["data"].attrs[VALUE_RANGE_ATTR]
+
+
+# (corruption, culprit pieces in the message)
+DATA_ROWS = {
+    "image_chunk": (corrupt_image_chunk, ["data/demo_1/obs/agentview_rgb", "corrupted"]),
+    "action_value": (edit_action, ["data/demo_0/actions", "333.4", "recorded at collection"]),
+    "action_value_old_cache": (lambda p: edit_action(p, drop_range=True),
+                               ["data/demo_0/actions", "333.4", "[-1, 1]"]),
+}
+
+
+@pytest.mark.parametrize("row", sorted(DATA_ROWS))
+def test_corrupted_cache_rows(row, tmp_path, capsys):
+    """train.py reuses the (complete-looking) cache without collecting, and the loader names
+    file / demo / key before anything is compiled."""
+    root = str(tmp_path / "data")
+    path = write_cache(root)
+    corrupt, culprits = DATA_ROWS[row]
+    corrupt(path)
+    before = snapshot(root)
+    out = tmp_path / "run"
+    assert train.main([*TINY, "--steps", "2", "--data", root, "--out", str(out)]) == 2
+    err = one_line(capsys)
+    assert path in err and all(c in err for c in culprits), err
+    assert snapshot(root) == before
+    assert not (out / "checkpoints").exists()
+    with pytest.raises(DatasetError, match="demo_"):  # the library raises the same
+        LiberoDataset(path, LoaderConfig(batch_size=2, chunk=2, image_size=SIZE, prefetch=0))
+
+
+def test_old_cache_without_checksums_loads(tmp_path):
+    """A file written before checksums / value_range (plain gzip chunks, no attribute) loads."""
+    path = write_cache(str(tmp_path))
+    with h5py.File(path, "r") as src, h5py.File(tmp_path / "old.hdf5", "w") as dst:
+        def copy(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                dst.create_dataset(name, data=obj[()], compression=obj.compression)
+            else:
+                dst.require_group(name)
+            for k, v in obj.attrs.items():
+                dst[name].attrs[k] = v
+        src.visititems(copy)
+        for k, v in src["data"].attrs.items():
+            if k != VALUE_RANGE_ATTR:
+                dst["data"].attrs[k] = v
+        assert not dst["data/demo_0/actions"].fletcher32
+    new = LiberoDataset(path, LoaderConfig(batch_size=2, chunk=2, image_size=SIZE, prefetch=0))
+    old = LiberoDataset(str(tmp_path / "old.hdf5"),
+                        LoaderConfig(batch_size=2, chunk=2, image_size=SIZE, prefetch=0))
+    np.testing.assert_array_equal(new.raw_actions, old.raw_actions)
+    np.testing.assert_array_equal(new.get_batch([3, 5])["agentview_rgb"],
+                                  old.get_batch([3, 5])["agentview_rgb"])
+
+
+def test_read_only_out(cache, tmp_path, capsys, monkeypatch):
+    from leevla_jax import fileio
+    root, _ = cache
+
+    def read_only(path, write):
+        raise OSError(errno.EROFS, "Read-only file system", path)
+    monkeypatch.setattr(fileio, "write_atomic", read_only)
+    out = tmp_path / "run"
+    assert train.main([*TINY, "--data", root, "--out", str(out)]) == 2
+    err = one_line(capsys)
+    assert f"--out {out}: not writable (Read-only file system)" in err
+
+
+def test_full_disk_while_saving_a_checkpoint(tmp_path, monkeypatch):
+    """A save that fails (ENOSPC while orbax finalizes) raises one OSError naming the step; the
+    last good checkpoint restores, and no temporary folder is left behind."""
+    import orbax.checkpoint._src.path.atomicity as atomicity
+
+    from leevla_jax.config import SCALES, TRAIN_DEFAULTS
+    from leevla_jax.training.checkpoint import Checkpointer
+    from leevla_jax.training.state import abstract_train_state, create_train_state
+    import jax
+    cfg, tcfg = SCALES["tiny"], TRAIN_DEFAULTS["tiny"]
+    state = create_train_state(cfg, tcfg, jax.random.key(0))
+    ckpt = Checkpointer(str(tmp_path / "ckpt"))
+    ckpt.save(state)
+    full = state.replace(step=state.step + 1)
+
+    async def no_space(self):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", no_space)
+    with pytest.raises(OSError, match="checkpoint of step 1 not written.*No space left"):
+        ckpt.save(full)
+    monkeypatch.undo()
+    assert sorted(os.listdir(tmp_path / "ckpt")) == ["0"]  # no temp debris
+    restored, _ = ckpt.restore(abstract_train_state(cfg, tcfg))
+    assert int(restored.step) == 0
+    assert ckpt.save(full) == 1
+    assert sorted(os.listdir(tmp_path / "ckpt")) == ["0", "1"]
+    ckpt.close()
+
+
+EVAL_ROWS = {
+    "episodes_0": (["--episodes", "0"], "--episodes 0: must be >= 1", {}),
+    "seeds_0": (["--seeds", "0"], "--seeds 0: must be >= 1", {}),
+    "no_checkpoint": ([], "no complete checkpoint", {}),
+    "truncated_stats": ([], "norm_stats.json", {"stats": "truncated"}),
+}
+
+
+@pytest.mark.parametrize("row", sorted(EVAL_ROWS))
+def test_eval_rows(row, cache, tmp_path, capsys):
+    root, _ = cache
+    flags, culprit, kw = EVAL_ROWS[row]
+    run = make_run(str(tmp_path / "run"), root, **kw)
+    before = snapshot(run)
+    assert eval_cli.main(["--checkpoint", run, "--no-progress", *flags]) == 2
+    assert culprit in one_line(capsys)
+    assert snapshot(run) == before
+    assert sorted(os.listdir(run)) == ["config.json", "norm_stats.json"]  # no checkpoints/
+
+
+COLLECT_ROWS = {
+    "suite": (["--suite", "nope"], "--suite 'nope': no such suite"),
+    "tasks": (["--suite", "goal", "--tasks", "nope_task"], "--tasks: nope_task not in suite"),
+    "episodes": (["--suite", "goal", "--episodes", "-1"], "--episodes -1: must be >= 1"),
+    "batch": (["--suite", "goal", "--batch", "0"], "--batch 0: must be in [1, 128]"),
+}
+
+
+@pytest.mark.parametrize("row", sorted(COLLECT_ROWS))
+def test_collect_rows(row, tmp_path, capsys):
+    flags, culprit = COLLECT_ROWS[row]
+    assert collect.main([*flags, "--out", str(tmp_path / "data")]) == 2
+    assert culprit in one_line(capsys)
+    assert not (tmp_path / "data").exists()
+
+
+def test_recollected_cache_file_says_so(tmp_path, capsys):
+    """A truncated or key-less cached file is recollected, with a line naming it and why."""
+    from test_collect import SUITES, _make
+    first = collect.collect_suite("toy", 2, str(tmp_path), seed=1, image_size=6, batch=8,
+                                  make_env=_make, suites=SUITES, progress=False, segment=4)
+    a, b = (t.path for t in first.tasks)
+    with open(a, "r+b") as f:
+        f.truncate(os.path.getsize(a) // 2)
+    with h5py.File(b, "r+") as f:
+        del f["data/demo_0/actions"]
+    capsys.readouterr()
+    again = collect.collect_suite("toy", 2, str(tmp_path), seed=1, image_size=6, batch=8,
+                                  make_env=_make, suites=SUITES, progress=False, segment=4)
+    err = capsys.readouterr().err
+    assert f"recollecting {a}: " in err and f"recollecting {b}: " in err and "actions" in err
+    assert not any(t.skipped for t in again.tasks) and all(t.complete for t in again.tasks)

@@ -1,0 +1,107 @@
+"""train.py's --mesh on 4 host-platform CPU devices (a subprocess: the device-count flag must
+precede JAX's start): `--mesh fsdp` trains the same tiny run as one device (action loss only:
+k-means++ seeding would amplify float summation-order noise), and mini-paper's FSDP train step
+lowers to HLO with its parameters sharded (shapes only, nothing runs)."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from leevla_jax.training import sharding as shd
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+_SCRIPT = textwrap.dedent("""
+    import json, os, sys
+    sys.path[:0] = [{repo!r}, {tests!r}]
+    import jax, numpy as np
+    assert jax.device_count() == 4, jax.devices()
+    import train
+    from test_bad_inputs import write_cache, TASK
+    from leevla_jax.evaluation.checkpoint import load_run
+    root, tmp = sys.argv[1], sys.argv[2]
+    write_cache(root)
+    out = {{}}
+    flags = ["--scale", "tiny", "--tasks", TASK, "--demos", "2", "--steps", "2",
+             "--eval-episodes", "0", "--data", root, "--no-progress", "--no-p2p", "--no-mc"]
+    params = {{}}
+    for mesh, extra in (("single", []), ("fsdp", ["--fsdp", "2"])):  # (2 data, 2 fsdp)
+        run = os.path.join(tmp, mesh)
+        assert train.main(flags + ["--out", run, "--mesh", mesh, *extra]) == 0
+        params[mesh] = load_run(run).params
+        out[mesh + "_loss"] = [json.loads(l)["loss"] for l in open(os.path.join(run, "metrics.jsonl"))]
+    out["param_diff"] = max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(
+        jax.tree_util.tree_leaves(params["single"]), jax.tree_util.tree_leaves(params["fsdp"])))
+
+    # mini-paper: the sharded train step, lowered from shapes only.
+    from leevla_jax.config import SCALES, TRAIN_DEFAULTS
+    from leevla_jax.training import abstract_train_state, make_train_step
+    from leevla_jax.training import sharding as shd
+    cfg, tc = SCALES["mini-paper"], TRAIN_DEFAULTS["mini-paper"]
+    mesh = shd.make_run_mesh("fsdp")
+    abstract = abstract_train_state(cfg, tc)
+    sh = shd.fsdp_shardings(abstract, mesh)
+    state = jax.tree_util.tree_map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s),
+                                   abstract, sh)
+    b, s, m = 4, cfg.image_size, 16
+    bsh = shd.fsdp_batch_sharding(mesh)
+    spec = {{"agentview_rgb": ((b, s, s, 3), np.uint8), "eye_in_hand_rgb": ((b, s, s, 3), np.uint8),
+             "future_agentview_rgb": ((b, s, s, 3), np.uint8),
+             "future_eye_in_hand_rgb": ((b, s, s, 3), np.uint8),
+             "proprio": ((b, 8), np.float32), "actions": ((b, cfg.chunk, 7), np.float32),
+             "action_mask": ((b, cfg.chunk), bool), "tokens": ((b, m), np.int32),
+             "token_mask": ((b, m), bool)}}
+    batch = {{k: jax.ShapeDtypeStruct(shape, dt, sharding=bsh) for k, (shape, dt) in spec.items()}}
+    step = shd.shard_train_step_fsdp(make_train_step(cfg, tc, jit=False), mesh, abstract)
+    lowered = step.lower(state, batch, jax.random.key(0))
+    new_state, metrics = jax.eval_shape(step, state, batch, jax.random.key(0))
+    up = new_state.params["backbone"]["layer_0"]["mlp"]["up_proj"]["kernel"]
+    out["mini_paper"] = {{"hlo_chars": len(lowered.as_text()), "up_shape": list(up.shape),
+                         "up_shard": list(sh.params["backbone"]["layer_0"]["mlp"]["up_proj"]["kernel"].shard_shape(up.shape)),
+                         "loss": list(metrics["loss"].shape)}}
+    print(json.dumps(out))
+""")
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("mesh")
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
+                        " --xla_force_host_platform_device_count=4").strip()
+    out = subprocess.run([sys.executable, "-c", _SCRIPT.format(repo=REPO,
+                                                               tests=os.path.join(REPO, "tests")),
+                          str(tmp / "data"), str(tmp)],
+                         env=env, cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_fsdp_run_equals_single_device(result):
+    assert len(result["fsdp_loss"]) == len(result["single_loss"]) == 2
+    for a, b in zip(result["fsdp_loss"], result["single_loss"]):
+        assert abs(a - b) <= 1e-5 * max(1.0, abs(b))
+    assert result["param_diff"] < 1e-5
+
+
+def test_mini_paper_fsdp_step_lowers(result):
+    r = result["mini_paper"]
+    assert r["hlo_chars"] > 0 and r["loss"] == []
+    assert r["up_shape"] == [896, 4864] and r["up_shard"] == [896, 4864 // 4]
+
+
+def test_make_run_mesh_choices():
+    import jax
+    devices = jax.devices()[:1]
+    assert shd.make_run_mesh("auto", devices=devices) is None
+    assert shd.make_run_mesh("single", devices=devices) is None
+    assert shd.make_run_mesh("data", devices=devices).axis_names == ("data",)
+    assert shd.make_run_mesh("fsdp", devices=devices).axis_names == ("data", "fsdp")
+    with pytest.raises(ValueError, match="--fsdp 3: must be >= 1 and divide the 1 devices"):
+        shd.make_run_mesh("fsdp", 3, devices=devices)
+    with pytest.raises(ValueError, match="--fsdp 2: only with --mesh fsdp"):
+        shd.make_run_mesh("data", 2, devices=devices)
