@@ -20,131 +20,111 @@ import subprocess
 import sys
 import tempfile
 import time
+from typing import Annotated, Literal
 
-# Demonstrations and the final evaluation per scale: (demos per task, eval episodes per task).
+import tyro
+
+from leevla_jax.config import DATA_DEFAULTS, SCALES, RunConfig  # noqa: F401 (DATA_DEFAULTS: API)
+
 COLLECT_BATCH = 64
-DATA_DEFAULTS = {"tiny": (2, 1), "mini": (50, 10), "mini-paper": (50, 10), "large-paper": (50, 10)}
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def parse_args(argv=None):
-    from leevla_jax.config import ABLATION_FLAGS, SCALES
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    # Defaults are None where a resumed run takes the value from its config.json: a flag the
-    # user did not give must not be told apart from one that repeats the scale default.
-    p.add_argument("--scale", default=None, choices=sorted(SCALES), help="default mini")
-    p.add_argument("--suite", default=None, help="suite to train on (or 'all'; default goal)")
-    p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
-    p.add_argument("--data", default=None, help="demonstration cache (LIBERO-layout HDF5; "
-                                                "default data)")
-    p.add_argument("--out", default=None, help="run folder (default runs/<scale>-<time>)")
-    p.add_argument("--resume", nargs="?", const=True, default=False, metavar="RUN",
-                   help="continue the run in RUN (or --out) with the config of its config.json")
-    p.add_argument("--steps", type=int, default=None)
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None, help="peak learning rate")
-    p.add_argument("--model-config", default=None,
-                   help="JSON file of a ModelConfig (e.g. the 'model' entry of a run's "
-                        "config.json) replacing the scale's model (design searches)")
-    p.add_argument("--save-every", type=int, default=None)
-    p.add_argument("--demos", type=int, default=None, help="demonstrations per task to collect")
-    p.add_argument("--eval-episodes", type=int, default=None, help="0 skips the final evaluation")
-    for name in ABLATION_FLAGS:
-        p.add_argument(f"--no-{name}", action="store_true", help=f"ablation: switch {name} off")
-    p.add_argument("--coordinator", default=None, help="multi-host: coordinator HOST:PORT")
-    p.add_argument("--num-processes", type=int, default=1)
-    p.add_argument("--process-id", type=int, default=0)
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--mesh", default="auto", choices=["auto", "single", "data", "fsdp"],
-                   help="device mesh: auto = data parallel over all devices when there are "
-                        "several; fsdp = parameters and optimizer state sharded "
-                        "(training/sharding.py)")
-    p.add_argument("--fsdp", type=int, default=None,
-                   help="with --mesh fsdp: devices per FSDP group (default all; the rest data "
-                        "parallel)")
-    p.add_argument("--backbone", default=None,
-                   help="Hugging Face folder of a Qwen2/Llama model (config.json, *.safetensors, "
-                        "tokenizer.json) to start the backbone from (docs/PRETRAINED.md)")
-    p.add_argument("--vision", default=None,
-                   help="comma-separated HF folders of DINOv2/SigLIP towers, fused channel-wise")
-    p.add_argument("--lora-rank", type=int, default=0,
-                   help="LoRA rank on the backbone's projections (0 = off; OpenVLA-OFT used 32)")
-    args = p.parse_args(argv)
-    if isinstance(args.resume, str):  # --resume RUN
-        if args.out is not None and os.path.abspath(args.out) != os.path.abspath(args.resume):
-            p.error(f"--resume {args.resume} and --out {args.out} name different run folders")
-        args.out, args.resume = args.resume, True
-    return args
+@dataclasses.dataclass(frozen=True)
+class TrainArgs:
+    """Train LEEVLA: `python train.py --scale mini` (collect, train, evaluate). Every field of
+    the run config is a flag (`--train.lr 3e-4`, short aliases `--lr`, `--steps`, ...);
+    `--scale` picks the preset the flags start from. docs/TRAINING.md."""
+    run: Annotated[RunConfig, tyro.conf.arg(name="")]
+    out: str | None = None  # run folder (default runs/<scale>-<time>)
+    resume: bool = False  # continue the run in --out (or `--resume RUN`) with its config.json
+    model_config: str | None = None  # JSON ModelConfig (bare or a run's config.json) replacing the scale's model
+    mesh: Literal["auto", "single", "data", "fsdp"] = "auto"  # device mesh: auto (data parallel when several devices), single, data, fsdp
+    fsdp: int | None = None  # with --mesh fsdp: devices per FSDP group (default all)
+    progress: bool = True  # progress bar
+    coordinator: str | None = None  # multi-host: coordinator HOST:PORT
+    num_processes: int = 1  # multi-host: number of processes
+    process_id: int = 0  # multi-host: this process's index
 
 
-def init_distributed(args) -> None:
+class UsageError(ValueError):
+    """A bad flag, config or input file: train.py prints it as one line and exits with 2."""
+
+
+def _prepass(argv: list[str]) -> tuple[list[str], str | None, str | None, bool]:
+    """`--resume RUN` -> `--resume --out RUN`; -> (argv, --scale, --out, resume). The preset
+    (or, resuming, the run's config.json) must be known before tyro parses the rest."""
+    argv = list(argv)
+    if "--resume" in argv:
+        i = argv.index("--resume")
+        if i + 1 < len(argv) and not argv[i + 1].startswith("-"):
+            run = argv.pop(i + 1)
+            if "--out" in argv and os.path.abspath(argv[argv.index("--out") + 1]) != os.path.abspath(run):
+                raise UsageError(f"--resume {run} and --out {argv[argv.index('--out') + 1]} "
+                                 "name different run folders")
+            argv += ["--out", run]
+    # SDG only modulates DPP's θ: --no-dpp turns SDG off too (as config.with_ablations does).
+    if {"--no-dpp", "--train.aux.no-use-dpp"} & set(argv) and not {
+            "--sdg", "--no-sdg", "--train.aux.use-sdg", "--train.aux.no-use-sdg"} & set(argv):
+        argv.append("--no-sdg")
+    p = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    p.add_argument("--scale", default=None)
+    p.add_argument("--out", default=None)
+    known, _ = p.parse_known_args(argv)
+    if known.scale is not None and known.scale not in SCALES:
+        raise UsageError(f"--scale {known.scale!r}: no such scale; valid: {', '.join(SCALES)}")
+    return argv, known.scale, known.out, "--resume" in argv
+
+
+def _normalized(run: RunConfig) -> RunConfig:
+    """Absolute paths; `--tasks a,b` / `--vision d,s` (comma-separated, as before) split."""
+    split = lambda xs: tuple(x for v in xs for x in v.split(",") if x)  # noqa: E731
+    data = dataclasses.replace(run.data, root=os.path.abspath(run.data.root),
+                               tasks=split(run.data.tasks) if run.data.tasks else None)
+    pre = dataclasses.replace(
+        run.pretrained, vision=tuple(os.path.abspath(v) for v in split(run.pretrained.vision)),
+        backbone=os.path.abspath(run.pretrained.backbone) if run.pretrained.backbone else None)
+    return dataclasses.replace(run, data=data, pretrained=pre)
+
+
+def parse_args(argv=None, default: RunConfig | None = None) -> TrainArgs:
+    """The command line -> TrainArgs (its `run`: the preset of --scale, or `default`, with the
+    flags applied). Raises UsageError."""
+    from leevla_jax.config import run_preset
+    argv, scale, _, _ = _prepass(sys.argv[1:] if argv is None else argv)
+    if default is None:
+        default = run_preset(scale or "mini")
+    # Type errors and the configs' own checks: tyro's message, exit code 2.
+    args = tyro.cli(TrainArgs, args=argv, default=TrainArgs(run=default),
+                    prog="train.py", description=TrainArgs.__doc__)
+    return dataclasses.replace(args, run=_normalized(args.run))
+
+
+def init_distributed(args: TrainArgs) -> None:
     if args.num_processes > 1:
         import jax
         if args.coordinator is None:
-            raise SystemExit("--num-processes > 1 needs --coordinator HOST:PORT")
+            raise UsageError("--num-processes > 1 needs --coordinator HOST:PORT")
         if jax.devices()[0].platform == "cpu":
             jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
 
 
-@dataclasses.dataclass(frozen=True)
-class RunSpec:
-    """Everything a run's result depends on: what config.json records and --resume restores."""
-    scale: str
-    model: object  # ModelConfig
-    train: object  # TrainConfig
-    data_root: str
-    suite: str
-    tasks: tuple[str, ...] | None
-    demos: int
-    eval_episodes: int
-    backbone: str | None = None
-    vision: tuple[str, ...] = ()
-    lora_rank: int = 0
-
-
 # Fields that may differ on --resume (accepted, recorded in config.json's "resumes"): they
 # change how long the run goes on, how often it saves / logs and the final evaluation, not the
-# steps already taken. Every other given flag must agree with config.json.
+# steps already taken. Every other field must agree with config.json.
 RESUMABLE = ("train.steps", "train.save_every", "train.keep_checkpoints", "train.log_every",
              "eval.episodes")
 
 
-def given_fields(args) -> dict:
-    """{config field: value} of the flags given on the command line (ablations: False)."""
-    from leevla_jax.config import ABLATION_FLAGS
+def dotted(d: dict, prefix: str = "") -> dict:
+    """{"a": {"b": 1}} -> {"a.b": 1}: config fields by their dotted name (= their flag)."""
     out = {}
-    for flag, field, conv in (
-            ("scale", "scale", str), ("suite", "data.suite", str),
-            ("tasks", "data.tasks", lambda v: tuple(v.split(","))),
-            ("data", "data.root", os.path.abspath), ("demos", "data.demos_per_task", int),
-            ("steps", "train.steps", int), ("batch_size", "train.batch_size", int),
-            ("seed", "train.seed", int), ("lr", "train.lr", float),
-            ("save_every", "train.save_every", int), ("eval_episodes", "eval.episodes", int),
-            ("backbone", "pretrained.backbone", os.path.abspath),
-            ("vision", "pretrained.vision",
-             lambda v: tuple(os.path.abspath(x) for x in v.split(","))),
-            ("lora_rank", "pretrained.lora_rank", int)):
-        if getattr(args, flag) is not None and not (flag == "lora_rank" and args.lora_rank == 0):
-            out[field] = conv(getattr(args, flag))
-    for name in ABLATION_FLAGS:
-        if getattr(args, f"no_{name}"):
-            out["train.reorder" if name == "reorder" else f"train.use_{name}"] = False
+    for k, v in d.items():
+        name = f"{prefix}.{k}" if prefix else k
+        out.update(dotted(v, name) if isinstance(v, dict) else {name: v})
     return out
-
-
-FLAG_OF = {"scale": "--scale", "data.suite": "--suite", "data.tasks": "--tasks",
-           "data.root": "--data", "data.demos_per_task": "--demos", "train.steps": "--steps",
-           "train.batch_size": "--batch-size", "train.seed": "--seed", "train.lr": "--lr",
-           "train.save_every": "--save-every", "eval.episodes": "--eval-episodes",
-           "pretrained.backbone": "--backbone", "pretrained.vision": "--vision",
-           "pretrained.lora_rank": "--lora-rank", "model": "--model-config"}
-
-
-class UsageError(ValueError):
-    """A bad flag, config or input file: train.py prints it as one line and exits with 2."""
 
 
 # (field, flag, test, allowed range): checked before anything is collected, compiled or written.
@@ -162,40 +142,38 @@ CHECKS = (
 )
 
 
-def check_spec(spec: RunSpec, process_count: int = 1) -> None:
+def check_run(run: RunConfig, process_count: int = 1) -> None:
     """Raises UsageError naming the first flag outside its range, or an unknown suite / task."""
     import envs
-    values = {"data.demos_per_task": spec.demos, "eval.episodes": spec.eval_episodes,
-              "pretrained.lora_rank": spec.lora_rank,
-              **{f"train.{f.name}": getattr(spec.train, f.name)
-                 for f in dataclasses.fields(spec.train)}}
+    from leevla_jax.config import config_to_dict
+    values = dotted(config_to_dict(dataclasses.replace(run, model=None)))
     for field, flag, ok, allowed in CHECKS:
         if not ok(values[field]):
             raise UsageError(f"{flag} {values[field]}: must be {allowed}")
-    if spec.suite != "all" and spec.suite not in envs.SUITES:
-        raise UsageError(f"--suite {spec.suite!r}: no such suite; valid: "
-                         f"{', '.join(envs.SUITES)} or 'all'")
-    known = [t for s in (envs.SUITES if spec.suite == "all" else [spec.suite])
-             for t in envs.SUITES[s]]
-    unknown = [t for t in spec.tasks or () if t not in known]
+    suite, tasks = run.data.suite, run.data.tasks
+    if suite != "all" and suite not in envs.SUITES:
+        raise UsageError(f"--suite {suite!r}: no such suite; valid: {', '.join(envs.SUITES)} "
+                         "or 'all'")
+    known = [t for s in (envs.SUITES if suite == "all" else [suite]) for t in envs.SUITES[s]]
+    unknown = [t for t in tasks or () if t not in known]
     if unknown:
-        raise UsageError(f"--tasks: {', '.join(unknown)} not in suite {spec.suite!r}; valid: "
+        raise UsageError(f"--tasks: {', '.join(unknown)} not in suite {suite!r}; valid: "
                          f"{', '.join(known)}")
-    if spec.train.batch_size % process_count:
-        raise UsageError(f"--batch-size {spec.train.batch_size}: must be a multiple of the "
+    if run.train.batch_size % process_count:
+        raise UsageError(f"--batch-size {run.train.batch_size}: must be a multiple of the "
                          f"{process_count} processes")
 
 
-def check_data_folder(spec: RunSpec, image_size: int) -> None:
+def check_data_folder(run: RunConfig, image_size: int) -> None:
     """Before collection: every .hdf5 in the suite folder(s) that is not one of the suite's task
     files (those collection validates and recollects) must be a readable dataset, or the loader
     would fail on it after collection. Metadata only: cheap."""
-    if spec.tasks:
+    if run.data.tasks:
         return  # the loader reads only the task files
     import envs
     from leevla_jax.data.libero_hdf5 import DatasetError, inspect_task_file
-    for suite in (envs.SUITES if spec.suite == "all" else [spec.suite]):
-        folder = os.path.join(spec.data_root, f"{image_size}px", suite)
+    for suite in (envs.SUITES if run.data.suite == "all" else [run.data.suite]):
+        folder = os.path.join(run.data.root, f"{image_size}px", suite)
         if not os.path.isdir(folder):
             continue
         expected = {f"{t}_demo.hdf5" for t in envs.SUITES[suite]}
@@ -208,124 +186,60 @@ def check_data_folder(spec: RunSpec, image_size: int) -> None:
                                      f"{folder})") from e
 
 
-def build_spec(args) -> RunSpec:
-    """The spec of a new run: the scale's defaults, then the flags."""
-    from leevla_jax.config import ABLATION_FLAGS, TRAIN_DEFAULTS, get_scale, with_ablations
+def build_run(argv=None) -> tuple[TrainArgs, RunConfig]:
+    """A new run: the preset of --scale with the flags, --model-config applied."""
     from leevla_jax.config import model_config_from_file
-    scale = args.scale or "mini"
-    model_cfg = get_scale(scale)
+    args = parse_args(argv)
+    run = args.run
     if args.model_config:
         try:
-            model_cfg = model_config_from_file(args.model_config)
+            run = dataclasses.replace(run, model=model_config_from_file(args.model_config))
         except (OSError, ValueError) as e:
             raise UsageError(f"--model-config {args.model_config}: {e}")
-    train_cfg = TRAIN_DEFAULTS[scale]
-    overrides = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size),
-                                   ("seed", args.seed), ("save_every", args.save_every),
-                                   ("lr", args.lr)) if v is not None}
-    train_cfg = dataclasses.replace(train_cfg, **overrides)
-    train_cfg = with_ablations(train_cfg, [n for n in ABLATION_FLAGS if getattr(args, f"no_{n}")])
-    demos, eval_episodes = DATA_DEFAULTS[scale]
-    given = given_fields(args)
-    return RunSpec(scale=scale, model=model_cfg, train=train_cfg,
-                   data_root=os.path.abspath(args.data or "data"), suite=args.suite or "goal",
-                   tasks=given.get("data.tasks"), demos=given.get("data.demos_per_task", demos),
-                   eval_episodes=given.get("eval.episodes", eval_episodes),
-                   backbone=given.get("pretrained.backbone"),
-                   vision=given.get("pretrained.vision", ()),
-                   lora_rank=given.get("pretrained.lora_rank", 0))
+    return args, run
 
 
-def build_configs(args):
-    """(ModelConfig, TrainConfig) of a new run from the flags (bench / tools use this)."""
-    spec = build_spec(args)
-    return spec.model, spec.train
+def build_configs(argv=None):
+    """(ModelConfig, TrainConfig) of a new run from the command line (bench / tools use this)."""
+    _, run = build_run(argv)
+    return run.model, run.train
 
 
-def spec_to_json(spec: RunSpec, dataset_info: dict) -> dict:
-    from leevla_jax.config import config_to_dict
-    out = {"scale": spec.scale, "model": config_to_dict(spec.model),
-           "train": config_to_dict(spec.train),
-           "data": {"root": spec.data_root, "suite": spec.suite,
-                    "tasks": list(spec.tasks) if spec.tasks else None,
-                    "demos_per_task": spec.demos, **dataset_info},
-           "eval": {"episodes": spec.eval_episodes}}
-    if spec.backbone or spec.vision or spec.lora_rank:
-        out["pretrained"] = {"backbone": spec.backbone, "vision": list(spec.vision),
-                             "lora_rank": spec.lora_rank}
-    return out
-
-
-def _recorded_data(data: dict, image_size: int) -> tuple[str, tuple[str, ...] | None]:
-    """(data root, tasks) of a config.json "data" entry. Entries written before "root" and
-    "tasks" were recorded have only "dir": ROOT/<px>/<suite> (or ROOT/<px> for 'all'), or the
-    list of task files ROOT/<px>/<suite>/<task>_demo.hdf5 of a --tasks run."""
-    if "root" in data:
-        return data["root"], tuple(data["tasks"]) if data.get("tasks") else None
-    d = data["dir"]
-    if isinstance(d, list):
-        tasks = tuple(os.path.basename(f)[:-len("_demo.hdf5")] for f in d)
-        return os.path.dirname(os.path.dirname(os.path.dirname(d[0]))), tasks
-    up = 1 if data.get("suite") == "all" else 2
-    for _ in range(up):
-        d = os.path.dirname(d)
-    return d, None
-
-
-def resume_spec(args, out: str) -> tuple[RunSpec, dict, dict]:
-    """The spec of the run in OUT (its config.json) with the accepted changes of the flags.
-    -> (spec, raw config.json, {field: [old, new]} of the changes). A flag that contradicts
-    config.json raises run_dir.RunDirError naming the field."""
-    from leevla_jax.config import config_to_dict, model_config_from_file
+def resume_run(argv, out: str) -> tuple[TrainArgs, RunConfig, dict, dict]:
+    """The config of the run in OUT (its config.json) with the accepted changes of the flags.
+    -> (args, run, raw config.json, {field: [old, new]}). A flag that contradicts config.json
+    raises run_dir.RunDirError naming the field."""
+    from leevla_jax.config import config_to_dict, model_config_from_file, run_config_from_json
     from leevla_jax.training import run_dir
-    raw, model_cfg, train_cfg = run_dir.load_config(out)
+    raw = run_dir.load_raw_config(out)
     try:
-        root, tasks = _recorded_data(raw["data"], model_cfg.image_size)
-        # Runs written before the pretrained sources were recorded: the flags are the record.
-        pre = raw.get("pretrained") or {
-            "backbone": args.backbone and os.path.abspath(args.backbone),
-            "vision": [os.path.abspath(v) for v in args.vision.split(",")] if args.vision else [],
-            "lora_rank": args.lora_rank or 0}
-        recorded = {"scale": raw["scale"], "data.suite": raw["data"]["suite"], "data.tasks": tasks,
-                    "data.root": root, "data.demos_per_task": raw["data"]["demos_per_task"],
-                    "eval.episodes": raw.get("eval", {}).get("episodes",
-                                                             DATA_DEFAULTS[raw["scale"]][1]),
-                    "pretrained.backbone": pre.get("backbone"),
-                    "pretrained.vision": tuple(pre.get("vision", ())),
-                    "pretrained.lora_rank": pre.get("lora_rank", 0),
-                    "model": raw["model"]}
-    except (KeyError, TypeError, IndexError) as e:
-        raise run_dir.RunDirError(f"{out}/{run_dir.CONFIG}: cannot resume from it, "
-                                  f"entry {e} is missing or malformed")
-    recorded.update({f"train.{k}": v for k, v in config_to_dict(train_cfg).items()})
-    given = given_fields(args)
+        recorded = run_config_from_json(raw)
+    except (KeyError, TypeError, IndexError, ValueError) as e:
+        raise run_dir.RunDirError(f"{out}/{run_dir.CONFIG}: cannot resume from it ({e})") from e
+    args = parse_args(argv, default=recorded)
+    if "pretrained" not in raw:  # written before the pretrained sources were recorded
+        recorded = dataclasses.replace(recorded, pretrained=args.run.pretrained)
+    new, old = (dotted(config_to_dict(dataclasses.replace(r, model=None)))
+                for r in (args.run, recorded))
     if args.model_config:
         try:
-            given["model"] = config_to_dict(model_config_from_file(args.model_config))
+            model = model_config_from_file(args.model_config)
         except (OSError, ValueError) as e:
-            raise run_dir.RunDirError(f"--model-config {args.model_config}: {e}")
+            raise run_dir.RunDirError(f"--model-config {args.model_config}: {e}") from e
+        if model != recorded.model:
+            raise run_dir.RunDirError(f"--resume {out}: --model-config {args.model_config} "
+                                      f"contradicts the model recorded in {run_dir.CONFIG}")
     changes = {}
-    for field, value in given.items():
-        old = recorded.get(field)
-        if value == old or (isinstance(old, list) and tuple(old) == value):
+    for field, value in new.items():
+        if value == old.get(field):
             continue
         if field not in RESUMABLE:
-            shown = "the recorded model" if field == "model" else f"{field} = {old!r}"
             raise run_dir.RunDirError(
-                f"--resume {out}: {FLAG_OF.get(field, field)} {value!r} contradicts {shown} in "
-                f"{run_dir.CONFIG}; drop the flag (the run keeps its config) or start a new "
-                f"--out. May change on resume: "
-                f"{', '.join(FLAG_OF.get(f, f) for f in RESUMABLE if f in FLAG_OF)}")
-        changes[field] = [old, value]
-    train_updates = {f[len("train."):]: v for f, (_, v) in changes.items() if f.startswith("train.")}
-    spec = RunSpec(scale=raw["scale"], model=model_cfg,
-                   train=dataclasses.replace(train_cfg, **train_updates), data_root=root,
-                   suite=recorded["data.suite"], tasks=tasks,
-                   demos=recorded["data.demos_per_task"],
-                   eval_episodes=given.get("eval.episodes", recorded["eval.episodes"]),
-                   backbone=recorded["pretrained.backbone"], vision=recorded["pretrained.vision"],
-                   lora_rank=recorded["pretrained.lora_rank"])
-    return spec, raw, changes
+                f"--resume {out}: --{field} {value!r} contradicts {field} = {old.get(field)!r} "
+                f"in {run_dir.CONFIG}; drop the flag (the run keeps its config) or start a new "
+                f"--out. May change on resume: {', '.join(RESUMABLE)}")
+        changes[field] = [old.get(field), value]
+    return args, dataclasses.replace(args.run, pretrained=recorded.pretrained), raw, changes
 
 
 def run_mjx_subprocess(cmd: list[str]) -> int:
@@ -334,38 +248,38 @@ def run_mjx_subprocess(cmd: list[str]) -> int:
     return subprocess.run([sys.executable, *cmd], env=with_mjx_flag(os.environ), cwd=HERE).returncode
 
 
-def cached_data(spec: RunSpec, image_size: int):
+def cached_data(run: RunConfig, image_size: int):
     """The task files if every one of them is already complete in the cache (the check
     `python -m envs.collect` makes before skipping a task), else None. Saves starting the
     collection process (MJX import and model build) when nothing is to be collected."""
     import envs
     from envs import tasks as env_tasks
     from envs.collect import _incomplete_reason, task_file_name
-    folder = os.path.join(spec.data_root, f"{image_size}px")
-    suites = list(envs.SUITES) if spec.suite == "all" else [spec.suite]
+    folder = os.path.join(run.data.root, f"{image_size}px")
+    suites = list(envs.SUITES) if run.data.suite == "all" else [run.data.suite]
     paths = [os.path.join(folder, s, task_file_name(t)) for s in suites for t in envs.SUITES[s]
-             if spec.tasks is None or t in spec.tasks]
+             if run.data.tasks is None or t in run.data.tasks]
     for path, task in zip(paths, [t for s in suites for t in envs.SUITES[s]
-                                  if spec.tasks is None or t in spec.tasks]):
-        if _incomplete_reason(path, spec.demos, image_size,
+                                  if run.data.tasks is None or t in run.data.tasks]):
+        if _incomplete_reason(path, run.data.demos_per_task, image_size,
                               env_tasks.TASKS[task].instruction) is not None:
             return None
     print(f"data: all {len(paths)} task files complete in {folder}", flush=True)
-    if spec.tasks:
+    if run.data.tasks:
         return paths
-    return os.path.join(folder, spec.suite) if spec.suite != "all" else folder
+    return os.path.join(folder, run.data.suite) if run.data.suite != "all" else folder
 
 
-def collect_data(spec: RunSpec, image_size: int):
+def collect_data(run: RunConfig, image_size: int):
     """`python -m envs.collect` into DATA/<size>px/<suite>/ (complete task files are reused);
     -> the suite folder, or the task files with --tasks."""
-    folder = os.path.join(spec.data_root, f"{image_size}px")
-    tasks, demos = spec.tasks, spec.demos
+    folder = os.path.join(run.data.root, f"{image_size}px")
+    tasks, demos = run.data.tasks, run.data.demos_per_task
     with tempfile.TemporaryDirectory() as tmp:
         summary_path = os.path.join(tmp, "summary.json")
         # 64 envs per vmapped call: a 128-env collection hung here in JAX's batched LAPACK
         # kernels (the SPEC §9 deadlock), 64 has not.
-        cmd = ["-m", "envs.collect", "--suite", spec.suite, "--episodes", str(demos), "--out",
+        cmd = ["-m", "envs.collect", "--suite", run.data.suite, "--episodes", str(demos), "--out",
                folder, "--seed", "0", "--image-size", str(image_size), "--batch",
                str(COLLECT_BATCH), "--summary-json", summary_path] + (["--tasks", *tasks] if tasks else [])
         rc = run_mjx_subprocess(cmd)
@@ -378,7 +292,7 @@ def collect_data(spec: RunSpec, image_size: int):
                          f"{summary['incomplete']}; not training on a partial suite")
     if tasks:
         return [t["path"] for t in summary["tasks"]]
-    return os.path.join(folder, spec.suite) if spec.suite != "all" else folder
+    return os.path.join(folder, run.data.suite) if run.data.suite != "all" else folder
 
 
 def make_batches(dataset, batch_size: int, seed: int, process_index: int, process_count: int):
@@ -395,9 +309,10 @@ def make_batches(dataset, batch_size: int, seed: int, process_index: int, proces
     return batch
 
 
-def write_run_files(out, spec, dataset, pre, raw, changes, resume_step, dataset_info) -> None:
+def write_run_files(out, run, dataset, pre, raw, changes, resume_step, dataset_info) -> None:
     """norm_stats.json, tokenizer.json, config.json of a new run; of a resumed one only what
     changed."""
+    from leevla_jax.config import run_config_to_json
     from leevla_jax.training import run_dir
     stats_path = os.path.join(out, run_dir.NORM_STATS)
     # A resumed run rewrites nothing it does not produce anew: stats and tokenizer are the
@@ -410,9 +325,9 @@ def write_run_files(out, spec, dataset, pre, raw, changes, resume_step, dataset_
         with open(pre.tokenizer.file, "rb") as f:
             fileio.write_bytes(tok_path, f.read())
     if raw is None:
-        run_dir.save_json_config(out, spec_to_json(spec, dataset_info))
+        run_dir.save_json_config(out, run_config_to_json(run, dataset_info))
     elif changes:
-        new = dict(raw, **{k: v for k, v in spec_to_json(spec, dataset_info).items()
+        new = dict(raw, **{k: v for k, v in run_config_to_json(run, dataset_info).items()
                            if k in ("train", "eval")})
         new["resumes"] = raw.get("resumes", []) + [{"step": resume_step, "changes": changes}]
         run_dir.save_json_config(out, new)
@@ -429,53 +344,54 @@ def _latest_step(out: str):
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
-    init_distributed(args)
-    import jax
-    from tqdm.auto import tqdm
-
-    from leevla_jax.data import DatasetError, LiberoDataset, LoaderConfig
+    argv = list(sys.argv[1:] if argv is None else argv)
     from leevla_jax.training import run_dir
-    from leevla_jax.training.checkpoint import Checkpointer
-    from leevla_jax.training.loop import NonFiniteLossError, train
-    from leevla_jax.training.sharding import make_run_mesh, mesh_size
-
     changes: dict = {}
     raw = None
     try:
-        if args.resume:
-            if args.out is None:
+        _, _, out, resume = _prepass(argv)
+        if resume:
+            if out is None:
                 raise run_dir.RunDirError("--resume needs the run folder: --resume RUN or --out RUN")
-            out = args.out
             run_dir.prepare(out, resume=True)
-            spec, raw, changes = resume_spec(args, out)
+            args, run, raw, changes = resume_run(argv, out)
         else:
-            spec = build_spec(args)
-            out = args.out or os.path.join("runs", f"{spec.scale}-{time.strftime('%Y%m%d-%H%M%S')}")
-        check_spec(spec, jax.process_count())
+            args, run = build_run(argv)
+            out = args.out or os.path.join("runs", f"{run.scale}-{time.strftime('%Y%m%d-%H%M%S')}")
+        init_distributed(args)
+        import jax
+
+        from leevla_jax.training.sharding import make_run_mesh, mesh_size
+        check_run(run, jax.process_count())
         try:
             mesh = make_run_mesh(args.mesh, args.fsdp)
         except ValueError as e:
             raise UsageError(str(e)) from e
-        if spec.train.batch_size % mesh_size(mesh):
-            raise UsageError(f"--batch-size {spec.train.batch_size}: must be a multiple of the "
+        if run.train.batch_size % mesh_size(mesh):
+            raise UsageError(f"--batch-size {run.train.batch_size}: must be a multiple of the "
                              f"{mesh_size(mesh)} devices of --mesh {args.mesh}")
-        if args.mesh == "fsdp" and (spec.backbone or spec.vision or spec.lora_rank):
+        if args.mesh == "fsdp" and run.pretrained.used:
             raise UsageError("--mesh fsdp: not with --backbone / --vision / --lora-rank (their "
                              "step-0 checkpoint and LoRA step are data parallel only)")
-        check_data_folder(spec, spec.model.image_size)
-        if not args.resume:
+        check_data_folder(run, run.model.image_size)
+        if not resume:
             run_dir.prepare(out, resume=False)
     except (run_dir.RunDirError, UsageError) as e:
         print(f"train.py: {e}", file=sys.stderr)
         return 2
-    model_cfg, train_cfg = spec.model, spec.train
+    from tqdm.auto import tqdm
+
+    from leevla_jax.data import DatasetError, LiberoDataset, LoaderConfig
+    from leevla_jax.training.checkpoint import Checkpointer
+    from leevla_jax.training.loop import NonFiniteLossError, train
+
+    model_cfg, train_cfg = run.model, run.train
     pre = None
-    if spec.backbone or spec.vision or spec.lora_rank:
+    if run.pretrained.used:
         from leevla_jax.model.pretrained import PretrainedRun
         try:
-            pre = PretrainedRun(model_cfg, train_cfg, backbone=spec.backbone,
-                                lora_rank=spec.lora_rank, vision=spec.vision)
+            pre = PretrainedRun(model_cfg, train_cfg, backbone=run.pretrained.backbone,
+                                lora_rank=run.pretrained.lora_rank, vision=run.pretrained.vision)
         except (OSError, ValueError) as e:  # PretrainedLoadError lists every problem
             print(f"train.py: {e}", file=sys.stderr)
             return 2
@@ -484,18 +400,18 @@ def main(argv=None) -> int:
                   f"{run_dir.CONFIG}", file=sys.stderr)
             return 2
         model_cfg, train_cfg = pre.model_cfg, pre.train_cfg
-        spec = dataclasses.replace(spec, model=model_cfg, train=train_cfg)  # config.json records it
+        run = dataclasses.replace(run, model=model_cfg, train=train_cfg)  # what config.json records
         print(pre.describe(), flush=True)
     phases = {}
     t0 = time.perf_counter()
-    data_dir = cached_data(spec, model_cfg.image_size) or collect_data(spec, model_cfg.image_size)
+    data_dir = cached_data(run, model_cfg.image_size) or collect_data(run, model_cfg.image_size)
     phases["collect_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     stats_path = os.path.join(out, run_dir.NORM_STATS)
     from leevla_jax.data import NormStats
     try:
-        stats = (NormStats.load(stats_path) if args.resume and os.path.isfile(stats_path)
+        stats = (NormStats.load(stats_path) if resume and os.path.isfile(stats_path)
                  else None)
         dataset = LiberoDataset(data_dir, LoaderConfig(batch_size=train_cfg.batch_size,
                                                        chunk=model_cfg.chunk,
@@ -514,32 +430,32 @@ def main(argv=None) -> int:
               f"has {raw['data'].get('frames')}, {raw['data'].get('max_tokens')})", file=sys.stderr)
         return 2
     resume_step = None
-    if args.resume:  # the checkpoint train() will restore; later metrics rows are dropped
+    if resume:  # the checkpoint train() will restore; later metrics rows are dropped
         ckpt = Checkpointer(os.path.join(out, run_dir.CHECKPOINTS))
         resume_step = ckpt.latest_step() or 0
         ckpt.close()
     try:
         if jax.process_index() == 0:
-            write_run_files(out, spec, dataset, pre, raw, changes, resume_step, dataset_info)
+            write_run_files(out, run, dataset, pre, raw, changes, resume_step, dataset_info)
     except OSError as e:
         print(f"train.py: writing the run folder failed: {_oserror_line(e)}", file=sys.stderr)
         return 2
     phases["dataset_s"] = time.perf_counter() - t0
     print(f"dataset: {dataset.num_frames} frames from {len(dataset.files)} tasks ({dataset.mode})",
           flush=True)
-    if args.resume:
+    if resume:
         print(f"resuming {out} from step {resume_step}"
               + (f"; changed: {changes}" if changes else ""), flush=True)
 
-    train_kwargs = {"resume": bool(args.resume)}
+    train_kwargs = {"resume": bool(resume)}
     if pre is not None:  # loaded weights -> the run's step-0 checkpoint (model/pretrained)
-        train_kwargs = pre.prepare(os.path.join(out, run_dir.CHECKPOINTS), resume=bool(args.resume),
+        train_kwargs = pre.prepare(os.path.join(out, run_dir.CHECKPOINTS), resume=bool(resume),
                                    num_tokens=dataset.max_tokens, mesh=mesh,
                                    report_path=os.path.join(out, "pretrained_load.json"))
     log = (run_dir.MetricsLog(out, resume_step=resume_step) if jax.process_index() == 0
            else None)
-    bar = tqdm(total=train_cfg.steps, desc=f"train {spec.scale}", unit="step",
-               disable=args.no_progress or jax.process_index() != 0)
+    bar = tqdm(total=train_cfg.steps, desc=f"train {run.scale}", unit="step",
+               disable=not args.progress or jax.process_index() != 0)
     t_train = time.perf_counter()
 
     def on_metrics(step, metrics):
@@ -576,14 +492,14 @@ def main(argv=None) -> int:
           f"{metrics.get('loss', float('nan')):.4f}, action L1 {metrics.get('action', float('nan')):.4f}",
           flush=True)
 
-    if spec.eval_episodes > 0 and jax.process_index() == 0:
+    if run.eval.episodes > 0 and jax.process_index() == 0:
         t0 = time.perf_counter()
         eval_dir = os.path.join(out, "eval")
-        suite = ["--suite", spec.suite] + (["--tasks", *spec.tasks] if spec.tasks else [])
+        suite = ["--suite", run.data.suite] + (["--tasks", *run.data.tasks] if run.data.tasks else [])
         rc = run_mjx_subprocess([os.path.join(HERE, "eval.py"), "--checkpoint", out, *suite,
-                                 "--episodes", str(spec.eval_episodes), "--seeds", "1",
+                                 "--episodes", str(run.eval.episodes), "--seeds", "1",
                                  "--videos", "1", "--out", eval_dir]
-                                + (["--no-progress"] if args.no_progress else []))
+                                + (["--no-progress"] if not args.progress else []))
         if rc != 0:
             print(f"train.py: the final evaluation failed (exit code {rc}); the trained run is in "
                   f"{out}", file=sys.stderr)

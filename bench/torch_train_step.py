@@ -47,7 +47,8 @@ import numpy as np  # noqa: E402
 
 from bench.bench_train_step import make_batch, time_jax_train_step  # noqa: E402
 from leevla_jax import fileio  # noqa: E402
-from leevla_jax.config import TRAIN_DEFAULTS, config_to_dict, get_scale, with_ablations  # noqa: E402
+from leevla_jax.config import (TRAIN_DEFAULTS, config_to_dict, flat_train_dict, get_scale,  # noqa: E402
+                               with_ablations)
 from leevla_jax.model import param_counts  # noqa: E402
 from leevla_jax.reference.golden_model import flatten  # noqa: E402
 
@@ -84,7 +85,7 @@ class TorchTrainStep:
         self.mirror = load_mirror()
         self.cfg = config_to_dict(model_cfg)
         self.tc = train_cfg
-        self.train = config_to_dict(train_cfg)
+        self.train = flat_train_dict(train_cfg)
         self.params = {k: torch.tensor(np.asarray(v, np.float32), requires_grad=True)
                        for k, v in params.items()}
         self.target = {"target_vision." + k: torch.tensor(np.asarray(v, np.float32))
@@ -158,9 +159,9 @@ def bench_variant(variant: str, scale: str = "mini", batch_size: int = 16, token
                         flatten(jax.device_get(init.target_params)), mc, tc)
     jr = time_jax_train_step(mc, tc, np_batch, repeats, state=init)
     batch = ts.batch(np_batch)
-    trials = 2 + int(math.log(tc.num_clusters))  # k-means++ local trials (scikit-learn's default)
+    trials = 2 + int(math.log(tc.aux.num_clusters))  # k-means++ local trials (scikit-learn's default)
     gen = torch.Generator().manual_seed(0)
-    uniforms = lambda: torch.rand(batch_size, tc.num_clusters, trials, generator=gen)
+    uniforms = lambda: torch.rand(batch_size, tc.aux.num_clusters, trials, generator=gen)
     default_threads = torch.get_num_threads()
     threads = sorted(set(torch_threads or (1, default_threads)))
     first_loss = ts.step(batch, uniforms())  # same params + batch as JAX's first step

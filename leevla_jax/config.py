@@ -1,8 +1,11 @@
 """Frozen dataclass configs of the LEEVLA model and its training, and the named scales (SPEC §3, §6).
 
-`SCALES[name]` gives a `ModelConfig`; `TRAIN_DEFAULTS[name]` the matching `TrainConfig`.
-`config_to_dict` / `model_config_from_dict` / `train_config_from_dict` round-trip them through
-JSON (no pickle anywhere).
+`RunConfig` is a whole run (model, train with its `aux` losses, data, eval, pretrained; each
+field in one place, docs/TRAINING.md); train.py's command line is generated from it (tyro).
+`SCALES[name]` gives a `ModelConfig`; `TRAIN_DEFAULTS[name]` the matching `TrainConfig`;
+`run_preset(name)` the RunConfig of `--scale name`. `config_to_dict` / `model_config_from_dict`
+/ `train_config_from_dict` / `run_config_to_json` / `run_config_from_json` round-trip them
+through JSON (no pickle anywhere; older layouts migrate).
 
 Scales:
   tiny        tests: a few thousand parameters' worth of shapes, compiles and runs in seconds.
@@ -20,9 +23,15 @@ The paper scales are for accelerators; on CPU they are only shape-checked (`jax.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Annotated, Any
+
+import tyro
+from tyro.conf import arg
 
 from leevla_jax.data.tokenizer import VOCAB_SIZE
+
+# Short command-line aliases of config fields (train.py; `--train.lr` is always accepted too).
+_alias = lambda *names: arg(aliases=names)  # noqa: E731
 
 # --------------------------------------------------------------------------------------------
 # Model configs
@@ -291,6 +300,49 @@ def get_scale(name: str) -> ModelConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class AuxLossConfig:
+    """Hyperparameters and ablation switches of DGDP + SFFG.
+
+    Defaults the paper fixes: k=10, m=5 (K, M of Eq. pos_set), alpha=1. Defaults the paper leaves
+    out (documented in docs/LOSSES.md): num_clusters L=16, kmeans_iters=10, tau_c=0.1, tau=1.0,
+    delta=0.25, tau_gain=None (= tau).
+    Switches (SPEC §2): use_dpp=use_sdg=False -> weights are α alone; use_dpp without use_sdg ->
+    β = sigmoid(θ); use_alpha=False -> α = 0; reorder=False -> raster order ("w/o reorder").
+    SDG only modulates DPP's θ, so use_sdg without use_dpp is rejected.
+    """
+
+    num_clusters: int = 16         # L, k-means clusters of the future features (P2P order)
+    kmeans_iters: int = 10         # Lloyd iterations after k-means++ seeding
+    k: int = 10                    # K: nearest neighbours of the MC positive set
+    m: int = 5                     # M: mutual neighbours kept of the K
+    tau_c: float = 0.1             # τ_c, InfoNCE temperature of the MC loss
+    tau: float = 1.0               # τ, SDG temperature
+    delta: float = 0.25            # δ, SDG drift margin
+    tau_gain: float | None = None  # SDG gain temperature (None = tau)
+    alpha: float = 1.0             # α, the P2P weight's constant part
+    use_p2p: Annotated[bool, _alias("--p2p")] = True      # the P2P future-feature loss
+    use_mc: Annotated[bool, _alias("--mc")] = True        # the mutual-contrastive loss
+    use_dpp: Annotated[bool, _alias("--dpp")] = True      # DPP patch weights θ (SDG needs it)
+    use_sdg: Annotated[bool, _alias("--sdg")] = True      # SDG modulation of θ
+    use_alpha: Annotated[bool, _alias("--alpha")] = True  # α in the weights (off: α = 0)
+    reorder: Annotated[bool, _alias("--reorder")] = True  # k-means P2P order (off: raster)
+    mc_logits: str = "pred"        # MC logits: "pred" or "pred_target"
+
+    def __post_init__(self):
+        if self.use_sdg and not self.use_dpp:
+            raise ValueError("AuxLossConfig: use_sdg=True needs use_dpp=True (SDG modulates θ)")
+        if self.mc_logits not in ("pred", "pred_target"):
+            raise ValueError(f"AuxLossConfig.mc_logits must be 'pred' or 'pred_target', "
+                             f"got {self.mc_logits!r}")
+        if self.num_clusters < 1 or self.kmeans_iters < 0:
+            raise ValueError("AuxLossConfig: num_clusters >= 1 and kmeans_iters >= 0 required")
+
+    @property
+    def effective_alpha(self) -> float:
+        return self.alpha if self.use_alpha else 0.0
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Optimizer, loss weights, ablation switches and augmentation (SPEC §6, paper Eq. 11).
 
@@ -299,69 +351,47 @@ class TrainConfig:
     (≤ 2(α+1)) and L_action (~0.5) at initialization.
     """
 
-    steps: int = 2000
-    batch_size: int = 32
-    seed: int = 0
-    lr: float = 3e-4
-    warmup_steps: int = 100
+    steps: Annotated[int, _alias("--steps")] = 2000          # optimizer steps in all
+    batch_size: Annotated[int, _alias("--batch-size")] = 32  # global batch (all devices)
+    seed: Annotated[int, _alias("--seed")] = 0               # parameters, batches, step keys
+    lr: Annotated[float, _alias("--lr")] = 3e-4              # peak learning rate
+    warmup_steps: int = 100        # linear warm-up to lr
     end_lr_fraction: float = 0.05  # cosine decay to lr * end_lr_fraction
-    weight_decay: float = 0.01
-    b1: float = 0.9
-    b2: float = 0.95
-    grad_clip: float = 1.0
+    weight_decay: float = 0.01     # AdamW decoupled weight decay
+    b1: float = 0.9                # AdamW β1
+    b2: float = 0.95               # AdamW β2
+    grad_clip: float = 1.0         # global gradient-norm clip
     ema_decay: float = 0.99        # target encoder; 1.0 = frozen (pretrained E_v)
     lambda_action: float = 1.0     # λ1
     lambda_p2p: float = 1.0        # λ2
     lambda_mc: float = 0.1         # λ3
-    # Ablation switches (SPEC §2), mapped onto losses.AuxLossConfig.
-    use_p2p: bool = True
-    use_mc: bool = True
-    use_dpp: bool = True
-    use_sdg: bool = True
-    use_alpha: bool = True
-    reorder: bool = True
-    # Aux-loss hyperparameters (losses.AuxLossConfig fields).
-    num_clusters: int = 16
-    kmeans_iters: int = 10
-    k: int = 10
-    m: int = 5
-    tau_c: float = 0.1
-    tau: float = 1.0
-    delta: float = 0.25
-    alpha: float = 1.0
-    mc_logits: str = "pred"
+    # DGDP + SFFG hyperparameters and the ablation switches (SPEC §2).
+    aux: AuxLossConfig = AuxLossConfig()
     # OFT-style augmentation (random_resized_crop scale 0.9 ratio 1, colour jitter).
-    augment: bool = True
-    crop_area: float = 0.9
-    brightness: float = 0.2
+    augment: bool = True           # augmentation on (evaluation then centre-crops)
+    crop_area: float = 0.9         # random_resized_crop area fraction
+    brightness: float = 0.2        # colour jitter ranges
     contrast: float = 0.2
     saturation: float = 0.2
     hue: float = 0.05
     # Checkpointing / logging.
-    save_every: int = 500
-    keep_checkpoints: int = 3
-    log_every: int = 10
+    save_every: Annotated[int, _alias("--save-every")] = 500  # checkpoint period (steps)
+    keep_checkpoints: int = 3      # newest checkpoints kept
+    log_every: int = 10            # metrics.jsonl / TensorBoard period (steps)
 
     @property
     def use_decoder(self) -> bool:
         """The Future Feature Decoder is only run when one of its losses is on."""
-        return self.use_p2p or self.use_mc
+        return self.aux.use_p2p or self.aux.use_mc
 
-    def aux_loss_config(self):
-        """The matching `leevla_jax.losses.AuxLossConfig` (interface (D))."""
-        from leevla_jax import losses  # local: config must import without the loss library
-        return losses.AuxLossConfig(
-            num_clusters=self.num_clusters, kmeans_iters=self.kmeans_iters, k=self.k, m=self.m,
-            tau_c=self.tau_c, tau=self.tau, delta=self.delta, alpha=self.alpha,
-            use_p2p=self.use_p2p, use_mc=self.use_mc, use_dpp=self.use_dpp,
-            # SDG only modulates DPP's θ: --no-dpp turns SDG off too (weights = α alone).
-            use_sdg=self.use_sdg and self.use_dpp, use_alpha=self.use_alpha, reorder=self.reorder,
-            mc_logits=self.mc_logits)
+    def aux_loss_config(self) -> AuxLossConfig:
+        """`self.aux` (interface (D)'s `losses.AuxLossConfig`)."""
+        return self.aux
 
 
 TRAIN_DEFAULTS: dict[str, TrainConfig] = {
-    "tiny": TrainConfig(steps=20, batch_size=4, warmup_steps=2, num_clusters=4, k=3, m=2,
-                        kmeans_iters=3, save_every=5, log_every=1),
+    "tiny": TrainConfig(steps=20, batch_size=4, warmup_steps=2, save_every=5, log_every=1,
+                        aux=AuxLossConfig(num_clusters=4, k=3, m=2, kmeans_iters=3)),
     # The 45-minute budget (docs/RESULTS.md, session 6): collection ~7 min, the final
     # evaluation ~5 min and start-up ~1 min leave ~30 min of training; the compact `mini` trains
     # at ~0.30 s per B=16 step inside train.py (design search), so 5,800 steps.
@@ -370,7 +400,58 @@ TRAIN_DEFAULTS: dict[str, TrainConfig] = {
     "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
 }
 
+# Demonstrations and the final evaluation per scale: (demos per task, eval episodes per task).
+DATA_DEFAULTS = {"tiny": (2, 1), "mini": (50, 10), "mini-paper": (50, 10), "large-paper": (50, 10)}
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """The demonstrations: collected (or reused) under ROOT/<image px>/<suite>/."""
+    root: Annotated[str, _alias("--data")] = "data"                 # demonstration cache folder
+    suite: Annotated[str, _alias("--suite")] = "goal"               # suite to train on, or 'all'
+    tasks: Annotated[tuple[str, ...] | None, _alias("--tasks")] = None  # a subset of its tasks
+    demos_per_task: Annotated[int, _alias("--demos")] = 50          # successful demos per task
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """The closed-loop evaluation at the end of training (eval.py, one seed)."""
+    episodes: Annotated[int, _alias("--eval-episodes")] = 10  # episodes per task; 0 skips it
+
+
+@dataclasses.dataclass(frozen=True)
+class PretrainedConfig:
+    """Start from Hugging Face weights (docs/PRETRAINED.md); all empty = from scratch."""
+    backbone: Annotated[str | None, _alias("--backbone")] = None  # Qwen2/Llama model folder
+    vision: Annotated[tuple[str, ...], _alias("--vision")] = ()  # DINOv2/SigLIP folders, fused
+    lora_rank: Annotated[int, _alias("--lora-rank")] = 0  # LoRA on the backbone (0 = off)
+
+    @property
+    def used(self) -> bool:
+        return bool(self.backbone or self.vision or self.lora_rank)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything a training run's result depends on; config.json records it."""
+    scale: str = "mini"  # preset: tiny, mini, mini-paper, large-paper
+    model: tyro.conf.Suppress[ModelConfig] = SCALES["mini"]  # the scale's, or --model-config
+    train: TrainConfig = TrainConfig()
+    data: DataConfig = DataConfig()
+    eval: EvalConfig = EvalConfig()
+    pretrained: PretrainedConfig = PretrainedConfig()
+
+
+def run_preset(scale: str) -> RunConfig:
+    """`--scale NAME`: the scale's model, TrainConfig and data / evaluation sizes."""
+    demos, episodes = DATA_DEFAULTS[scale]
+    return RunConfig(scale=scale, model=get_scale(scale), train=TRAIN_DEFAULTS[scale],
+                     data=DataConfig(demos_per_task=demos), eval=EvalConfig(episodes=episodes))
+
+
 ABLATION_FLAGS = ("p2p", "mc", "dpp", "sdg", "alpha", "reorder")
+ABLATION_FIELDS = {"p2p": "use_p2p", "mc": "use_mc", "dpp": "use_dpp", "sdg": "use_sdg",
+                   "alpha": "use_alpha", "reorder": "reorder"}  # --no-NAME -> AuxLossConfig field
 
 
 def with_ablations(cfg: TrainConfig, disabled: tuple[str, ...] | list[str]) -> TrainConfig:
@@ -379,8 +460,10 @@ def with_ablations(cfg: TrainConfig, disabled: tuple[str, ...] | list[str]) -> T
     for name in disabled:
         if name not in ABLATION_FLAGS:
             raise ValueError(f"unknown ablation {name!r}; valid: {list(ABLATION_FLAGS)}")
-        updates["reorder" if name == "reorder" else f"use_{name}"] = False
-    return dataclasses.replace(cfg, **updates)
+        updates[ABLATION_FIELDS[name]] = False
+        if name == "dpp":  # SDG only modulates DPP's θ: --no-dpp turns SDG off too (weights = α)
+            updates["use_sdg"] = False
+    return dataclasses.replace(cfg, aux=dataclasses.replace(cfg.aux, **updates))
 
 
 # --------------------------------------------------------------------------------------------
@@ -408,6 +491,13 @@ def _to_dict(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: _to_dict(v) for k, v in obj.items()}
     return obj
+
+
+def flat_train_dict(cfg: TrainConfig) -> dict:
+    """TrainConfig as one flat dict, its `aux` fields beside the others (the layout of the golden
+    manifests' "train" entry, which the PyTorch mirror reads)."""
+    d = config_to_dict(cfg)
+    return {**d, **d.pop("aux")}
 
 
 def _tower(d: dict) -> VisionTowerConfig | ConvTowerConfig:
@@ -439,8 +529,72 @@ def model_config_from_file(path: str) -> ModelConfig:
 
 
 def train_config_from_dict(d: dict) -> TrainConfig:
+    """A TrainConfig from its dict. The layout before `aux` (config.json files of earlier
+    runs: the AuxLossConfig fields flat in "train", use_sdg possibly true with use_dpp false,
+    which meant SDG off) is migrated; unknown keys are refused by name."""
+    d = dict(d)
+    aux_names = {f.name for f in dataclasses.fields(AuxLossConfig)}
+    flat = {k: d.pop(k) for k in list(d) if k in aux_names}
+    if flat:
+        if "aux" in d:
+            raise ValueError(f"TrainConfig keys {sorted(flat)} belong in 'aux'")
+        flat["use_sdg"] = flat.get("use_sdg", True) and flat.get("use_dpp", True)
+        d["aux"] = flat
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = sorted(set(d) - names)
     if unknown:
         raise ValueError(f"unknown TrainConfig keys: {unknown}")
-    return TrainConfig(**d)
+    aux = d.get("aux", {})
+    unknown = sorted(set(aux) - aux_names)
+    if unknown:
+        raise ValueError(f"unknown TrainConfig.aux keys: {unknown}")
+    return TrainConfig(**dict(d, aux=AuxLossConfig(**aux)))
+
+
+def run_config_to_json(run: RunConfig, dataset: dict | None = None) -> dict:
+    """config.json's dict: {"scale", "model", "train", "data": {root, suite, tasks,
+    demos_per_task, **dataset (dir, frames, max_tokens)}, "eval", "pretrained" (when used)}."""
+    d = config_to_dict(run)
+    d["data"] = dict(d["data"], tasks=list(run.data.tasks) if run.data.tasks else None,
+                     **(dataset or {}))
+    d["pretrained"] = dict(d["pretrained"], vision=list(run.pretrained.vision))
+    if not run.pretrained.used:
+        del d["pretrained"]
+    return d
+
+
+def _old_data_root(data: dict) -> tuple[str, tuple[str, ...] | None]:
+    """(root, tasks) of a "data" entry written before they were recorded: only "dir", which is
+    ROOT/<px>/<suite> (ROOT/<px> for 'all') or the list ROOT/<px>/<suite>/<task>_demo.hdf5 of a
+    --tasks run."""
+    import os
+    d = data["dir"]
+    if isinstance(d, list):
+        tasks = tuple(os.path.basename(f)[:-len("_demo.hdf5")] for f in d)
+        return os.path.dirname(os.path.dirname(os.path.dirname(d[0]))), tasks
+    for _ in range(1 if data.get("suite") == "all" else 2):
+        d = os.path.dirname(d)
+    return d, None
+
+
+def run_config_from_json(raw: dict) -> RunConfig:
+    """The RunConfig of a config.json dict. Older files load: a flat "train" (aux fields
+    beside the others, train_config_from_dict migrates it), no data.root / data.tasks (derived
+    from data.dir), no "eval" (the scale's default episodes), no "pretrained" (from scratch).
+    Raises KeyError / ValueError naming what is missing."""
+    data = raw["data"]
+    if "root" in data:
+        root, tasks = data["root"], tuple(data["tasks"]) if data.get("tasks") else None
+    else:
+        root, tasks = _old_data_root(data)
+    eval_default = DATA_DEFAULTS.get(raw["scale"], (0, EvalConfig().episodes))[1]
+    pre = raw.get("pretrained") or {}
+    return RunConfig(
+        scale=raw["scale"], model=model_config_from_dict(raw["model"]),
+        train=train_config_from_dict(raw["train"]),
+        data=DataConfig(root=root, suite=data["suite"], tasks=tasks,
+                        demos_per_task=data["demos_per_task"]),
+        eval=EvalConfig(**raw.get("eval", {"episodes": eval_default})),
+        pretrained=PretrainedConfig(backbone=pre.get("backbone"),
+                                    vision=tuple(pre.get("vision", ())),
+                                    lora_rank=pre.get("lora_rank", 0)))

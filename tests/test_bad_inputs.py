@@ -16,6 +16,7 @@ import eval as eval_cli  # noqa: E402
 import train  # noqa: E402
 from envs import collect  # noqa: E402
 from envs import tasks as env_tasks  # noqa: E402
+from leevla_jax.config import DATA_DEFAULTS, run_config_from_json, run_config_to_json  # noqa: E402
 from leevla_jax.data import LiberoDataset, LoaderConfig, compute_stats, write_task_file  # noqa: E402
 from leevla_jax.data.libero_hdf5 import VALUE_RANGE_ATTR, DatasetError  # noqa: E402
 
@@ -60,18 +61,16 @@ def snapshot(folder):
     return out
 
 
-def make_run(folder, data_root, checkpoints=False, stats="ok"):
-    """A run folder as train.py writes it, without training: config.json (+ norm_stats.json)."""
-    args = train.parse_args(["--scale", "tiny", "--tasks", TASK, "--demos", "2", "--data",
-                             data_root, "--eval-episodes", "0"])
-    spec = train.build_spec(args)
-    os.makedirs(folder)
+def make_run(folder, data_root, stats="ok"):
+    """A run folder as train.py writes it, without training: config.json + norm_stats.json."""
     from leevla_jax.training import run_dir
-    run_dir.save_json_config(folder, train.spec_to_json(spec, {"dir": [], "frames": 24,
-                                                               "max_tokens": 30}))
+    _, run = train.build_run(["--scale", "tiny", "--tasks", TASK, "--demos", "2", "--data",
+                              data_root, "--eval-episodes", "0"])
+    os.makedirs(folder)
+    run_dir.save_json_config(folder, run_config_to_json(run, {"dir": [], "frames": 24,
+                                                              "max_tokens": 30}))
     rng = np.random.default_rng(1)
-    text = compute_stats(rng.normal(size=(20, 7)), rng.normal(size=(20, 8))).to_json()
-    text = json.dumps(text)
+    text = json.dumps(compute_stats(rng.normal(size=(20, 7)), rng.normal(size=(20, 8))).to_json())
     with open(os.path.join(folder, "norm_stats.json"), "w") as f:
         f.write(text if stats == "ok" else text[:len(text) // 2])
     return folder
@@ -119,11 +118,12 @@ def test_train_flag_rows(row, cache, tmp_path, capsys):
 
 # (flags added to `--resume RUN`, culprit)
 RESUME_ROWS = {
-    "seed": (["--seed", "3"], "--seed 3 contradicts train.seed = 0"),
-    "batch_size": (["--batch-size", "8"], "--batch-size 8 contradicts train.batch_size = 4"),
+    "seed": (["--seed", "3"], "--train.seed 3 contradicts train.seed = 0"),
+    "lr": (["--train.lr", "0.1"], "--train.lr 0.1 contradicts train.lr = 0.0003"),
+    "batch_size": (["--batch-size", "8"], "--train.batch_size 8 contradicts train.batch_size = 4"),
     "scale": (["--scale", "mini"], "--scale 'mini' contradicts scale = 'tiny'"),
-    "ablation": (["--no-p2p"], "contradicts train.use_p2p = True"),
-    "data": (["--data", "/elsewhere"], "--data '/elsewhere' contradicts data.root"),
+    "ablation": (["--no-p2p"], "--train.aux.use_p2p False contradicts train.aux.use_p2p = True"),
+    "data": (["--data", "/elsewhere"], "--data.root '/elsewhere' contradicts data.root"),
     "bad_steps": (["--steps", "0"], "--steps 0: must be >= 1"),
 }
 
@@ -140,17 +140,52 @@ def test_resume_rows(row, cache, tmp_path, capsys):
 
 
 def test_resume_config_of_an_older_layout_loads(tmp_path):
-    """docs/default_run/config.json (written before data.root / tasks / eval were recorded)
-    resumes with its own scale, data folder and TrainConfig."""
+    """docs/default_run/config.json (written before TrainConfig.aux, data.root / tasks and eval
+    were recorded) resumes with its own scale, data folder and TrainConfig."""
     src = os.path.join(os.path.dirname(__file__), "..", "docs", "default_run", "config.json")
-    run = tmp_path / "old"
-    run.mkdir()
-    (run / "config.json").write_bytes(open(src, "rb").read())
-    spec, raw, changes = train.resume_spec(train.parse_args(["--resume", str(run)]), str(run))
-    assert spec.scale == raw["scale"] == "mini" and changes == {}
-    assert spec.data_root == os.path.dirname(os.path.dirname(raw["data"]["dir"]))
-    assert spec.train.steps == raw["train"]["steps"] and spec.suite == "goal"
-    assert spec.eval_episodes == train.DATA_DEFAULTS["mini"][1]
+    raw = json.load(open(src))
+    run = run_config_from_json(raw)
+    assert run.scale == "mini" and run.data.suite == "goal"
+    assert run.data.root == os.path.dirname(os.path.dirname(raw["data"]["dir"]))
+    assert run.train.steps == raw["train"]["steps"] and run.eval.episodes == DATA_DEFAULTS["mini"][1]
+    assert run.train.aux.num_clusters == raw["train"]["num_clusters"]
+    assert run_config_from_json(json.loads(json.dumps(run_config_to_json(run)))) == run
+    folder = tmp_path / "old"
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps(raw))
+    args, resumed, _, changes = train.resume_run(["--resume", str(folder)], str(folder))
+    assert resumed == run and changes == {}
+    args, _, _, changes = train.resume_run(["--resume", str(folder), "--steps", "9"], str(folder))
+    assert changes == {"train.steps": [raw["train"]["steps"], 9]}
+
+
+def test_help_lists_every_field_with_default_and_docstring(capsys):
+    """tyro's --help: every config field (nested: --train.aux.tau-gain), its default, its
+    comment; the short aliases of the README commands."""
+    with pytest.raises(SystemExit) as e:
+        train.parse_args(["--scale", "tiny", "--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for flag in ("--train.lr", "--lr", "--steps", "--train.aux.tau-gain", "--train.aux.k",
+                 "--no-p2p", "--no-reorder", "--data.root", "--data", "--demos",
+                 "--eval-episodes", "--model-config", "--backbone", "--lora-rank", "--mesh",
+                 "--train.keep-checkpoints", "--no-progress"):
+        assert flag in text, flag
+    assert "peak learning rate (default: 0.0003)" in text
+    assert "optimizer steps in all (default: 20)" in text  # the tiny preset's value
+
+
+def test_flags_set_nested_fields():
+    args, run = train.build_run(["--scale", "tiny", "--train.lr", "1e-3", "--steps", "7",
+                                 "--train.aux.tau-gain", "0.5", "--no-dpp",
+                                 "--tasks", "a,b", "--no-progress"])
+    assert (run.train.lr, run.train.steps, run.train.aux.tau_gain) == (1e-3, 7, 0.5)
+    assert not run.train.aux.use_dpp and not run.train.aux.use_sdg and not args.progress
+    assert run.data.tasks == ("a", "b") and run.data.demos_per_task == 2  # tiny preset
+    from leevla_jax.config import TRAIN_DEFAULTS, SCALES
+    _, mini = train.build_run([])
+    assert mini.scale == "mini" and mini.train == TRAIN_DEFAULTS["mini"]
+    assert mini.model == SCALES["mini"] and mini.data.demos_per_task == 50
 
 
 def test_stray_file_in_data_folder(cache, tmp_path, capsys):

@@ -32,7 +32,7 @@ _SCRIPT = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np
     sys.path.insert(0, {tests!r})
     from test_training import make_batch, MC, TC, FAST
-    from leevla_jax.config import SCALES, TRAIN_DEFAULTS
+    from leevla_jax.config import SCALES, TRAIN_DEFAULTS, with_ablations
     from leevla_jax.training import create_train_state, make_train_step, abstract_train_state
     from leevla_jax.training.state import _create_fn
     from leevla_jax.training import sharding as shd
@@ -64,7 +64,7 @@ _SCRIPT = textwrap.dedent("""
     sb = shd.shard_batch_fsdp(batch, mesh)
     diff = lambda a, b: max(float(jnp.abs(x - y).max()) for x, y in zip(
         jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
-    for name, tc, steps in (("exact", dataclasses.replace(TC, use_p2p=False, use_mc=False), 2),
+    for name, tc, steps in (("exact", with_ablations(TC, ["p2p", "mc"]), 2),
                             ("full", TC, 1)):
         state = create_train_state(MC, tc, jax.random.key(0)).replace(step=jnp.int32(1))
         step = shd.shard_train_step_fsdp(make_train_step(MC, tc, jit=False), mesh,

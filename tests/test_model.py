@@ -426,7 +426,7 @@ def test_mini_size_and_config_json():
         cfg = get_scale(name)
         assert model_config_from_dict(config_to_dict(cfg)) == cfg
     tc = with_ablations(TRAIN_DEFAULTS["mini"], ["mc", "reorder"])
-    assert not tc.use_mc and not tc.reorder and tc.use_p2p
+    assert not tc.aux.use_mc and not tc.aux.reorder and tc.aux.use_p2p
     assert train_config_from_dict(config_to_dict(tc)) == tc
     with pytest.raises(ValueError, match="valid scales"):
         get_scale("huge")

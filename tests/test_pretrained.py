@@ -474,9 +474,10 @@ def test_lora_starts_at_the_pretrained_function_and_merges(dirs, loaded):
 def test_train_flags_parse():
     import train
     a = train.parse_args(["--scale", "mini-paper", "--backbone", "/q", "--vision", "/d,/s",
-                          "--lora-rank", "32"])
-    assert (a.backbone, a.vision, a.lora_rank) == ("/q", "/d,/s", 32)
-    assert train.parse_args([]).lora_rank == 0 and train.parse_args([]).backbone is None
+                          "--lora-rank", "32"]).run.pretrained
+    assert (a.backbone, a.vision, a.lora_rank) == ("/q", ("/d", "/s"), 32)
+    b = train.parse_args([]).run.pretrained
+    assert b.lora_rank == 0 and b.backbone is None and not b.used
 
 
 def test_lora_finetune_steps(dirs, tmp_path):

@@ -142,10 +142,10 @@ def test_resume_refuses_contradicting_flags(tiny_run, capsys):
     collected or compiled and without touching the run folder; --steps is accepted."""
     out, data = tiny_run
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    for flags, culprit in ((["--seed", "3"], "--seed 3 contradicts train.seed = 0"),
+    for flags, culprit in ((["--seed", "3"], "--train.seed 3 contradicts train.seed = 0"),
                            (["--batch-size", "8"], "train.batch_size = 4"),
                            (["--scale", "mini"], "--scale 'mini' contradicts scale = 'tiny'"),
-                           (["--no-mc"], "train.use_mc = True"),
+                           (["--no-mc"], "train.aux.use_mc = True"),
                            (["--demos", "3"], "data.demos_per_task = 1")):
         assert train.main(["--resume", str(out), *flags]) == 2
         err = capsys.readouterr().err

@@ -32,8 +32,9 @@ def patch_maps(model_cfg, train_cfg, params, target_params, batch, key=None) -> 
     lang = call(params, LEEVLA.embed_tokens, batch["tokens"])
     mask = jnp.asarray(batch["token_mask"], bool)
     # The full DGDP regardless of the run's ablation switches: the figures show the mechanism.
-    cfg = losses.AuxLossConfig(num_clusters=train_cfg.num_clusters, kmeans_iters=train_cfg.kmeans_iters,
-                               tau=train_cfg.tau, delta=train_cfg.delta)
+    aux = train_cfg.aux
+    cfg = losses.AuxLossConfig(num_clusters=aux.num_clusters, kmeans_iters=aux.kmeans_iters,
+                               tau=aux.tau, delta=aux.delta)
     weights = losses.dgdp_batch(v_t, v_tT, x_t, x_tT, lang, mask, cfg)
     relevance = jax.vmap(losses.instruction_relevance)(x_t, lang, mask)
     structure = losses.p2p_structure(v_tT, jax.random.key(0) if key is None else key, cfg)

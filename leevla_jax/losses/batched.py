@@ -19,47 +19,9 @@ from leevla_jax.losses.kmeans import kmeans, p2p_order
 from leevla_jax.losses.p2p import p2p_loss
 
 
-@dataclasses.dataclass(frozen=True)
-class AuxLossConfig:
-    """Hyperparameters and ablation switches of DGDP + SFFG.
-
-    Defaults the paper fixes: k=10, m=5 (K, M of Eq. pos_set), alpha=1. Defaults the paper leaves
-    out (documented in docs/LOSSES.md): num_clusters L=16, kmeans_iters=10, tau_c=0.1, tau=1.0,
-    delta=0.25, tau_gain=None (= tau).
-    Switches (SPEC §2): use_dpp=use_sdg=False -> weights are α alone; use_dpp without use_sdg ->
-    β = sigmoid(θ); use_alpha=False -> α = 0; reorder=False -> raster order ("w/o reorder").
-    SDG only modulates DPP's θ, so use_sdg without use_dpp is rejected.
-    """
-
-    num_clusters: int = 16
-    kmeans_iters: int = 10
-    k: int = 10
-    m: int = 5
-    tau_c: float = 0.1
-    tau: float = 1.0
-    delta: float = 0.25
-    tau_gain: float | None = None
-    alpha: float = 1.0
-    use_p2p: bool = True
-    use_mc: bool = True
-    use_dpp: bool = True
-    use_sdg: bool = True
-    use_alpha: bool = True
-    reorder: bool = True
-    mc_logits: str = "pred"
-
-    def __post_init__(self):
-        if self.use_sdg and not self.use_dpp:
-            raise ValueError("AuxLossConfig: use_sdg=True needs use_dpp=True (SDG modulates θ)")
-        if self.mc_logits not in ("pred", "pred_target"):
-            raise ValueError(f"AuxLossConfig.mc_logits must be 'pred' or 'pred_target', "
-                             f"got {self.mc_logits!r}")
-        if self.num_clusters < 1 or self.kmeans_iters < 0:
-            raise ValueError("AuxLossConfig: num_clusters >= 1 and kmeans_iters >= 0 required")
-
-    @property
-    def effective_alpha(self) -> float:
-        return self.alpha if self.use_alpha else 0.0
+# Defined with the run config (one definition: TrainConfig.aux is one), re-exported here as
+# interface (D)'s `losses.AuxLossConfig`.
+from leevla_jax.config import AuxLossConfig  # noqa: E402
 
 
 @functools.partial(jax.jit, static_argnames="cfg")

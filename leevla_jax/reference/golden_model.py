@@ -34,7 +34,7 @@ import numpy as np
 
 from leevla_jax import losses
 from leevla_jax.config import (SCALES, TRAIN_DEFAULTS, ConvTowerConfig, VisionConfig,
-                               VisionTowerConfig, config_to_dict)
+                               VisionTowerConfig, config_to_dict, flat_train_dict)
 from leevla_jax.model import LEEVLA, abstract_params
 from leevla_jax import fileio
 from leevla_jax.reference import io
@@ -213,7 +213,7 @@ def well_conditioned(v_tT, assign, centroids, perm, cfg_train, margin=1e-3) -> s
         sim = nv @ nv.T
         np.fill_diagonal(sim, -np.inf)
         ranked = -np.sort(-sim, axis=1)
-        for k in (cfg_train.k, cfg_train.m):
+        for k in (cfg_train.aux.k, cfg_train.aux.m):
             if 0 < k < ranked.shape[1] - 1 and np.any(ranked[:, k - 1] - ranked[:, k] <= margin):
                 return f"sample {i}: a top-{k} neighbour list is near a tie"
     return None
@@ -254,11 +254,11 @@ def compute_items(seed: int = SEED, max_tries: int = 64, batch_seed: int | None 
                            f"({why})")
     _, k_km = jax.random.split(key)  # as the step splits it: (augmentation, k-means)
     b = batch["actions"].shape[0]
-    uniforms = np.stack([np_(losses.kmeans_seeding_uniforms(k, train_cfg.num_clusters))
+    uniforms = np.stack([np_(losses.kmeans_seeding_uniforms(k, train_cfg.aux.num_clusters))
                          for k in jax.random.split(k_km, b)])
     for i in range(b):  # the stored uniforms reproduce the step's clustering
         init = losses.kmeans_plus_plus_init(internals["v_tT"][i], uniforms[i])
-        assign, _ = losses.lloyd(internals["v_tT"][i], init, train_cfg.kmeans_iters)
+        assign, _ = losses.lloyd(internals["v_tT"][i], init, train_cfg.aux.kmeans_iters)
         np.testing.assert_array_equal(np_(assign), np_(internals["assign"][i]))
     train_outs = {k: metrics[k] for k in ("action", "p2p", "mc", "loss")}
     train_outs.update({k: internals[k] for k in TRAIN_OUTPUTS[4:]})
@@ -413,7 +413,8 @@ def export(directory: str) -> dict:
         extra[name] = {"config": config_to_dict(mcfg),
                        "params": {"file": file, "keys": io.describe(mflat)}}
     train_cfg = golden_train_config()
-    train = {k: getattr(train_cfg, k) for k in TRAIN_FIELDS} | {"tau_gain": None}
+    train_dict = flat_train_dict(train_cfg)
+    train = {k: train_dict[k] for k in TRAIN_FIELDS} | {"tau_gain": None}
     kwargs = {"backbone_block": {"layer": 0}, "training_losses": {"train": train}}
     entries = []
     listing = ([(n, n, a, None) for n, a in ITEMS] + [(n, m, a, FUSED) for n, m, a in FUSED_ITEMS]

@@ -1,6 +1,7 @@
 """The output folder of a training run (SPEC §6):
 
-    OUT/config.json        {"scale", "model": ModelConfig, "train": TrainConfig, "data": {...}}
+    OUT/config.json        config.RunConfig (run_config_to_json): {"scale", "model", "train",
+                           "data", "eval", ["pretrained"], ["resumes"]} (docs/TRAINING.md)
     OUT/norm_stats.json    action / proprio normalization statistics (leevla_jax.data.NormStats)
     OUT/metrics.jsonl      one JSON object per logged step
     OUT/tensorboard/       TensorBoard event files (tensorboardX)
@@ -17,7 +18,7 @@ import math
 import os
 
 from leevla_jax import fileio
-from leevla_jax.config import (ModelConfig, TrainConfig, config_to_dict, model_config_from_dict,
+from leevla_jax.config import (ModelConfig, TrainConfig, model_config_from_dict,
                                train_config_from_dict)
 
 CONFIG = "config.json"
@@ -47,17 +48,21 @@ def prepare(out: str, *, resume: bool) -> None:
         raise RunDirError(f"--out {out}: not writable ({e.strerror or e})") from e
 
 
-def save_config(out: str, scale: str, model_cfg: ModelConfig, train_cfg: TrainConfig,
-                data: dict) -> None:
-    fileio.write_json(os.path.join(out, CONFIG), {
-        "scale": scale, "model": config_to_dict(model_cfg), "train": config_to_dict(train_cfg),
-        "data": data})
-
-
 def save_json_config(out: str, raw: dict) -> None:
-    """config.json from its JSON dict (train.py's spec_to_json: scale, model, train, data, eval,
-    optional pretrained and resumes)."""
+    """config.json from its JSON dict (config.run_config_to_json, plus "resumes")."""
     fileio.write_json(os.path.join(out, CONFIG), raw)
+
+
+def load_raw_config(out: str) -> dict:
+    """OUT/config.json as a dict. Raises RunDirError naming the file."""
+    path = os.path.join(out, CONFIG)
+    if not os.path.isfile(path):
+        raise RunDirError(f"{out} is not a run folder: {CONFIG} is missing")
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except json.JSONDecodeError as e:
+        raise RunDirError(f"{path}: not JSON ({e})") from e
 
 
 def load_config(out: str) -> tuple[dict, ModelConfig, TrainConfig]:

@@ -101,10 +101,10 @@ def make_loss_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, *, with_interna
             aux = losses.auxiliary_losses(pred, v_t, v_tT, x[:b], x[b:], lang,
                                           batch["token_mask"].astype(bool), aux_cfg,
                                           structure=structure)
-            if train_cfg.use_p2p:
+            if train_cfg.aux.use_p2p:
                 total = total + lam["p2p"] * aux["p2p"]
                 metrics["p2p"] = aux["p2p"]
-            if train_cfg.use_mc:
+            if train_cfg.aux.use_mc:
                 total = total + lam["mc"] * aux["mc"]
                 metrics["mc"] = aux["mc"]
             internals.update(pred=pred, v_t=v_t, v_tT=v_tT, **structure,
