@@ -20,75 +20,226 @@ import subprocess
 import sys
 import tempfile
 import time
+from typing import Annotated, Literal
 
-# Demonstrations and the final evaluation per scale: (demos per task, eval episodes per task).
+import tyro
+
+from leevla_jax.config import DATA_DEFAULTS, SCALES, RunConfig  # noqa: F401 (DATA_DEFAULTS: API)
+
 COLLECT_BATCH = 64
-DATA_DEFAULTS = {"tiny": (2, 1), "mini": (50, 10), "mini-paper": (50, 10), "large-paper": (50, 10)}
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def parse_args(argv=None):
-    from leevla_jax.config import ABLATION_FLAGS, SCALES
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scale", default="mini", choices=sorted(SCALES))
-    p.add_argument("--suite", default="goal", help="suite to train on (or 'all')")
-    p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
-    p.add_argument("--data", default="data", help="demonstration cache (LIBERO-layout HDF5)")
-    p.add_argument("--out", default=None, help="run folder (default runs/<scale>-<time>)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out")
-    p.add_argument("--steps", type=int, default=None)
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None, help="peak learning rate")
-    p.add_argument("--model-config", default=None,
-                   help="JSON file of a ModelConfig (e.g. the 'model' entry of a run's "
-                        "config.json) replacing the scale's model (design searches)")
-    p.add_argument("--save-every", type=int, default=None)
-    p.add_argument("--demos", type=int, default=None, help="demonstrations per task to collect")
-    p.add_argument("--eval-episodes", type=int, default=None, help="0 skips the final evaluation")
-    for name in ABLATION_FLAGS:
-        p.add_argument(f"--no-{name}", action="store_true", help=f"ablation: switch {name} off")
-    p.add_argument("--coordinator", default=None, help="multi-host: coordinator HOST:PORT")
-    p.add_argument("--num-processes", type=int, default=1)
-    p.add_argument("--process-id", type=int, default=0)
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--backbone", default=None,
-                   help="Hugging Face folder of a Qwen2/Llama model (config.json, *.safetensors, "
-                        "tokenizer.json) to start the backbone from (docs/PRETRAINED.md)")
-    p.add_argument("--vision", default=None,
-                   help="comma-separated HF folders of DINOv2/SigLIP towers, fused channel-wise")
-    p.add_argument("--lora-rank", type=int, default=0,
-                   help="LoRA rank on the backbone's projections (0 = off; OpenVLA-OFT used 32)")
-    return p.parse_args(argv)
+@dataclasses.dataclass(frozen=True)
+class TrainArgs:
+    """Train LEEVLA: `python train.py --scale mini` (collect, train, evaluate). Every field of
+    the run config is a flag (`--train.lr 3e-4`, short aliases `--lr`, `--steps`, ...);
+    `--scale` picks the preset the flags start from. docs/TRAINING.md."""
+    run: Annotated[RunConfig, tyro.conf.arg(name="")]
+    out: str | None = None  # run folder (default runs/<scale>-<time>)
+    resume: bool = False  # continue the run in --out (or `--resume RUN`) with its config.json
+    model_config: str | None = None  # JSON ModelConfig (bare or a run's config.json) replacing the scale's model
+    mesh: Literal["auto", "single", "data", "fsdp"] = "auto"  # device mesh: auto (data parallel when several devices), single, data, fsdp
+    fsdp: int | None = None  # with --mesh fsdp: devices per FSDP group (default all)
+    progress: bool = True  # progress bar
+    coordinator: str | None = None  # multi-host: coordinator HOST:PORT
+    num_processes: int = 1  # multi-host: number of processes
+    process_id: int = 0  # multi-host: this process's index
 
 
-def init_distributed(args) -> None:
+class UsageError(ValueError):
+    """A bad flag, config or input file: train.py prints it as one line and exits with 2."""
+
+
+def _prepass(argv: list[str]) -> tuple[list[str], str | None, str | None, bool]:
+    """`--resume RUN` -> `--resume --out RUN`; -> (argv, --scale, --out, resume). The preset
+    (or, resuming, the run's config.json) must be known before tyro parses the rest."""
+    argv = list(argv)
+    if "--resume" in argv:
+        i = argv.index("--resume")
+        if i + 1 < len(argv) and not argv[i + 1].startswith("-"):
+            run = argv.pop(i + 1)
+            if "--out" in argv and os.path.abspath(argv[argv.index("--out") + 1]) != os.path.abspath(run):
+                raise UsageError(f"--resume {run} and --out {argv[argv.index('--out') + 1]} "
+                                 "name different run folders")
+            argv += ["--out", run]
+    # SDG only modulates DPP's θ: --no-dpp turns SDG off too (as config.with_ablations does).
+    if {"--no-dpp", "--train.aux.no-use-dpp"} & set(argv) and not {
+            "--sdg", "--no-sdg", "--train.aux.use-sdg", "--train.aux.no-use-sdg"} & set(argv):
+        argv.append("--no-sdg")
+    p = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    p.add_argument("--scale", default=None)
+    p.add_argument("--out", default=None)
+    known, _ = p.parse_known_args(argv)
+    if known.scale is not None and known.scale not in SCALES:
+        raise UsageError(f"--scale {known.scale!r}: no such scale; valid: {', '.join(SCALES)}")
+    return argv, known.scale, known.out, "--resume" in argv
+
+
+def _normalized(run: RunConfig) -> RunConfig:
+    """Absolute paths; `--tasks a,b` / `--vision d,s` (comma-separated, as before) split."""
+    split = lambda xs: tuple(x for v in xs for x in v.split(",") if x)  # noqa: E731
+    data = dataclasses.replace(run.data, root=os.path.abspath(run.data.root),
+                               tasks=split(run.data.tasks) if run.data.tasks else None)
+    pre = dataclasses.replace(
+        run.pretrained, vision=tuple(os.path.abspath(v) for v in split(run.pretrained.vision)),
+        backbone=os.path.abspath(run.pretrained.backbone) if run.pretrained.backbone else None)
+    return dataclasses.replace(run, data=data, pretrained=pre)
+
+
+def parse_args(argv=None, default: RunConfig | None = None) -> TrainArgs:
+    """The command line -> TrainArgs (its `run`: the preset of --scale, or `default`, with the
+    flags applied). Raises UsageError."""
+    from leevla_jax.config import run_preset
+    argv, scale, _, _ = _prepass(sys.argv[1:] if argv is None else argv)
+    if default is None:
+        default = run_preset(scale or "mini")
+    # Type errors and the configs' own checks: tyro's message, exit code 2.
+    args = tyro.cli(TrainArgs, args=argv, default=TrainArgs(run=default),
+                    prog="train.py", description=TrainArgs.__doc__)
+    return dataclasses.replace(args, run=_normalized(args.run))
+
+
+def init_distributed(args: TrainArgs) -> None:
     if args.num_processes > 1:
         import jax
         if args.coordinator is None:
-            raise SystemExit("--num-processes > 1 needs --coordinator HOST:PORT")
+            raise UsageError("--num-processes > 1 needs --coordinator HOST:PORT")
         if jax.devices()[0].platform == "cpu":
             jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
 
 
-def build_configs(args):
-    from leevla_jax.config import ABLATION_FLAGS, TRAIN_DEFAULTS, get_scale, with_ablations
+# Fields that may differ on --resume (accepted, recorded in config.json's "resumes"): they
+# change how long the run goes on, how often it saves / logs and the final evaluation, not the
+# steps already taken. Every other field must agree with config.json.
+RESUMABLE = ("train.steps", "train.save_every", "train.keep_checkpoints", "train.log_every",
+             "eval.episodes")
+
+
+def dotted(d: dict, prefix: str = "") -> dict:
+    """{"a": {"b": 1}} -> {"a.b": 1}: config fields by their dotted name (= their flag)."""
+    out = {}
+    for k, v in d.items():
+        name = f"{prefix}.{k}" if prefix else k
+        out.update(dotted(v, name) if isinstance(v, dict) else {name: v})
+    return out
+
+
+# (field, flag, test, allowed range): checked before anything is collected, compiled or written.
+CHECKS = (
+    ("train.steps", "--steps", lambda v: v >= 1, ">= 1"),
+    ("train.batch_size", "--batch-size", lambda v: v >= 1, ">= 1"),
+    ("train.save_every", "--save-every", lambda v: v >= 1, ">= 1"),
+    ("train.keep_checkpoints", "--train.keep-checkpoints", lambda v: v >= 1, ">= 1"),
+    ("train.log_every", "--train.log-every", lambda v: v >= 1, ">= 1"),
+    ("train.lr", "--lr", lambda v: v > 0, "> 0"),
+    ("train.warmup_steps", "--train.warmup-steps", lambda v: v >= 0, ">= 0"),
+    ("data.demos_per_task", "--demos", lambda v: v >= 1, ">= 1"),
+    ("eval.episodes", "--eval-episodes", lambda v: v >= 0, ">= 0 (0 skips the evaluation)"),
+    ("pretrained.lora_rank", "--lora-rank", lambda v: v >= 0, ">= 0 (0 = off)"),
+)
+
+
+def check_run(run: RunConfig, process_count: int = 1) -> None:
+    """Raises UsageError naming the first flag outside its range, or an unknown suite / task."""
+    import envs
+    from leevla_jax.config import config_to_dict
+    values = dotted(config_to_dict(dataclasses.replace(run, model=None)))
+    for field, flag, ok, allowed in CHECKS:
+        if not ok(values[field]):
+            raise UsageError(f"{flag} {values[field]}: must be {allowed}")
+    suite, tasks = run.data.suite, run.data.tasks
+    if suite != "all" and suite not in envs.SUITES:
+        raise UsageError(f"--suite {suite!r}: no such suite; valid: {', '.join(envs.SUITES)} "
+                         "or 'all'")
+    known = [t for s in (envs.SUITES if suite == "all" else [suite]) for t in envs.SUITES[s]]
+    unknown = [t for t in tasks or () if t not in known]
+    if unknown:
+        raise UsageError(f"--tasks: {', '.join(unknown)} not in suite {suite!r}; valid: "
+                         f"{', '.join(known)}")
+    if run.train.batch_size % process_count:
+        raise UsageError(f"--batch-size {run.train.batch_size}: must be a multiple of the "
+                         f"{process_count} processes")
+
+
+def check_data_folder(run: RunConfig, image_size: int) -> None:
+    """Before collection: every .hdf5 in the suite folder(s) that is not one of the suite's task
+    files (those collection validates and recollects) must be a readable dataset, or the loader
+    would fail on it after collection. Metadata only: cheap."""
+    if run.data.tasks:
+        return  # the loader reads only the task files
+    import envs
+    from leevla_jax.data.libero_hdf5 import DatasetError, inspect_task_file
+    for suite in (envs.SUITES if run.data.suite == "all" else [run.data.suite]):
+        folder = os.path.join(run.data.root, f"{image_size}px", suite)
+        if not os.path.isdir(folder):
+            continue
+        expected = {f"{t}_demo.hdf5" for t in envs.SUITES[suite]}
+        for name in sorted(os.listdir(folder)):
+            if name.endswith(".hdf5") and not name.startswith(".") and name not in expected:
+                try:
+                    inspect_task_file(os.path.join(folder, name))
+                except DatasetError as e:
+                    raise UsageError(f"{e} (not a task file of suite {suite!r}: move it out of "
+                                     f"{folder})") from e
+
+
+def build_run(argv=None) -> tuple[TrainArgs, RunConfig]:
+    """A new run: the preset of --scale with the flags, --model-config applied."""
     from leevla_jax.config import model_config_from_file
-    model_cfg = get_scale(args.scale)
+    args = parse_args(argv)
+    run = args.run
     if args.model_config:
         try:
-            model_cfg = model_config_from_file(args.model_config)
+            run = dataclasses.replace(run, model=model_config_from_file(args.model_config))
         except (OSError, ValueError) as e:
-            raise SystemExit(f"train.py: --model-config {args.model_config}: {e}")
-    train_cfg = TRAIN_DEFAULTS[args.scale]
-    overrides = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size),
-                                   ("seed", args.seed), ("save_every", args.save_every),
-                                   ("lr", args.lr)) if v is not None}
-    train_cfg = dataclasses.replace(train_cfg, **overrides)
-    train_cfg = with_ablations(train_cfg, [n for n in ABLATION_FLAGS if getattr(args, f"no_{n}")])
-    return model_cfg, train_cfg
+            raise UsageError(f"--model-config {args.model_config}: {e}")
+    return args, run
+
+
+def build_configs(argv=None):
+    """(ModelConfig, TrainConfig) of a new run from the command line (bench / tools use this)."""
+    _, run = build_run(argv)
+    return run.model, run.train
+
+
+def resume_run(argv, out: str) -> tuple[TrainArgs, RunConfig, dict, dict]:
+    """The config of the run in OUT (its config.json) with the accepted changes of the flags.
+    -> (args, run, raw config.json, {field: [old, new]}). A flag that contradicts config.json
+    raises run_dir.RunDirError naming the field."""
+    from leevla_jax.config import config_to_dict, model_config_from_file, run_config_from_json
+    from leevla_jax.training import run_dir
+    raw = run_dir.load_raw_config(out)
+    try:
+        recorded = run_config_from_json(raw)
+    except (KeyError, TypeError, IndexError, ValueError) as e:
+        raise run_dir.RunDirError(f"{out}/{run_dir.CONFIG}: cannot resume from it ({e})") from e
+    args = parse_args(argv, default=recorded)
+    if "pretrained" not in raw:  # written before the pretrained sources were recorded
+        recorded = dataclasses.replace(recorded, pretrained=args.run.pretrained)
+    new, old = (dotted(config_to_dict(dataclasses.replace(r, model=None)))
+                for r in (args.run, recorded))
+    if args.model_config:
+        try:
+            model = model_config_from_file(args.model_config)
+        except (OSError, ValueError) as e:
+            raise run_dir.RunDirError(f"--model-config {args.model_config}: {e}") from e
+        if model != recorded.model:
+            raise run_dir.RunDirError(f"--resume {out}: --model-config {args.model_config} "
+                                      f"contradicts the model recorded in {run_dir.CONFIG}")
+    changes = {}
+    for field, value in new.items():
+        if value == old.get(field):
+            continue
+        if field not in RESUMABLE:
+            raise run_dir.RunDirError(
+                f"--resume {out}: --{field} {value!r} contradicts {field} = {old.get(field)!r} "
+                f"in {run_dir.CONFIG}; drop the flag (the run keeps its config) or start a new "
+                f"--out. May change on resume: {', '.join(RESUMABLE)}")
+        changes[field] = [old.get(field), value]
+    return args, dataclasses.replace(args.run, pretrained=recorded.pretrained), raw, changes
 
 
 def run_mjx_subprocess(cmd: list[str]) -> int:
@@ -97,16 +248,38 @@ def run_mjx_subprocess(cmd: list[str]) -> int:
     return subprocess.run([sys.executable, *cmd], env=with_mjx_flag(os.environ), cwd=HERE).returncode
 
 
-def collect_data(args, image_size: int, demos: int):
+def cached_data(run: RunConfig, image_size: int):
+    """The task files if every one of them is already complete in the cache (the check
+    `python -m envs.collect` makes before skipping a task), else None. Saves starting the
+    collection process (MJX import and model build) when nothing is to be collected."""
+    import envs
+    from envs import tasks as env_tasks
+    from envs.collect import _incomplete_reason, task_file_name
+    folder = os.path.join(run.data.root, f"{image_size}px")
+    suites = list(envs.SUITES) if run.data.suite == "all" else [run.data.suite]
+    paths = [os.path.join(folder, s, task_file_name(t)) for s in suites for t in envs.SUITES[s]
+             if run.data.tasks is None or t in run.data.tasks]
+    for path, task in zip(paths, [t for s in suites for t in envs.SUITES[s]
+                                  if run.data.tasks is None or t in run.data.tasks]):
+        if _incomplete_reason(path, run.data.demos_per_task, image_size,
+                              env_tasks.TASKS[task].instruction) is not None:
+            return None
+    print(f"data: all {len(paths)} task files complete in {folder}", flush=True)
+    if run.data.tasks:
+        return paths
+    return os.path.join(folder, run.data.suite) if run.data.suite != "all" else folder
+
+
+def collect_data(run: RunConfig, image_size: int):
     """`python -m envs.collect` into DATA/<size>px/<suite>/ (complete task files are reused);
     -> the suite folder, or the task files with --tasks."""
-    folder = os.path.abspath(os.path.join(args.data, f"{image_size}px"))
-    tasks = args.tasks.split(",") if args.tasks else None
+    folder = os.path.join(run.data.root, f"{image_size}px")
+    tasks, demos = run.data.tasks, run.data.demos_per_task
     with tempfile.TemporaryDirectory() as tmp:
         summary_path = os.path.join(tmp, "summary.json")
         # 64 envs per vmapped call: a 128-env collection hung here in JAX's batched LAPACK
         # kernels (the SPEC §9 deadlock), 64 has not.
-        cmd = ["-m", "envs.collect", "--suite", args.suite, "--episodes", str(demos), "--out",
+        cmd = ["-m", "envs.collect", "--suite", run.data.suite, "--episodes", str(demos), "--out",
                folder, "--seed", "0", "--image-size", str(image_size), "--batch",
                str(COLLECT_BATCH), "--summary-json", summary_path] + (["--tasks", *tasks] if tasks else [])
         rc = run_mjx_subprocess(cmd)
@@ -119,7 +292,7 @@ def collect_data(args, image_size: int, demos: int):
                          f"{summary['incomplete']}; not training on a partial suite")
     if tasks:
         return [t["path"] for t in summary["tasks"]]
-    return os.path.join(folder, args.suite) if args.suite != "all" else folder
+    return os.path.join(folder, run.data.suite) if run.data.suite != "all" else folder
 
 
 def make_batches(dataset, batch_size: int, seed: int, process_index: int, process_count: int):
@@ -136,76 +309,153 @@ def make_batches(dataset, batch_size: int, seed: int, process_index: int, proces
     return batch
 
 
+def write_run_files(out, run, dataset, pre, raw, changes, resume_step, dataset_info) -> None:
+    """norm_stats.json, tokenizer.json, config.json of a new run; of a resumed one only what
+    changed."""
+    from leevla_jax.config import run_config_to_json
+    from leevla_jax.training import run_dir
+    stats_path = os.path.join(out, run_dir.NORM_STATS)
+    # A resumed run rewrites nothing it does not produce anew: stats and tokenizer are the
+    # run's own, config.json changes only by the accepted changes (recorded).
+    if not (raw is not None and os.path.isfile(stats_path)):
+        dataset.stats.save(stats_path)
+    tok_path = os.path.join(out, run_dir.TOKENIZER)
+    if pre is not None and pre.tokenizer is not None and not os.path.isfile(tok_path):
+        from leevla_jax import fileio
+        with open(pre.tokenizer.file, "rb") as f:
+            fileio.write_bytes(tok_path, f.read())
+    if raw is None:
+        run_dir.save_json_config(out, run_config_to_json(run, dataset_info))
+    elif changes:
+        new = dict(raw, **{k: v for k, v in run_config_to_json(run, dataset_info).items()
+                           if k in ("train", "eval")})
+        new["resumes"] = raw.get("resumes", []) + [{"step": resume_step, "changes": changes}]
+        run_dir.save_json_config(out, new)
+
+
+def _oserror_line(e: OSError) -> str:
+    return f"{e.filename + ': ' if e.filename else ''}{e.strerror or e}".splitlines()[0]
+
+
+def _latest_step(out: str):
+    from leevla_jax.training import run_dir
+    from leevla_jax.training.checkpoint import latest_complete_step
+    return latest_complete_step(os.path.join(out, run_dir.CHECKPOINTS))
+
+
 def main(argv=None) -> int:
-    args = parse_args(argv)
-    init_distributed(args)
-    import jax
+    argv = list(sys.argv[1:] if argv is None else argv)
+    from leevla_jax.training import run_dir
+    changes: dict = {}
+    raw = None
+    try:
+        _, _, out, resume = _prepass(argv)
+        if resume:
+            if out is None:
+                raise run_dir.RunDirError("--resume needs the run folder: --resume RUN or --out RUN")
+            run_dir.prepare(out, resume=True)
+            args, run, raw, changes = resume_run(argv, out)
+        else:
+            args, run = build_run(argv)
+            out = args.out or os.path.join("runs", f"{run.scale}-{time.strftime('%Y%m%d-%H%M%S')}")
+        init_distributed(args)
+        import jax
+
+        from leevla_jax.training.sharding import make_run_mesh, mesh_size
+        check_run(run, jax.process_count())
+        try:
+            mesh = make_run_mesh(args.mesh, args.fsdp)
+        except ValueError as e:
+            raise UsageError(str(e)) from e
+        if run.train.batch_size % mesh_size(mesh):
+            raise UsageError(f"--batch-size {run.train.batch_size}: must be a multiple of the "
+                             f"{mesh_size(mesh)} devices of --mesh {args.mesh}")
+        if args.mesh == "fsdp" and run.pretrained.used:
+            raise UsageError("--mesh fsdp: not with --backbone / --vision / --lora-rank (their "
+                             "step-0 checkpoint and LoRA step are data parallel only)")
+        check_data_folder(run, run.model.image_size)
+        if not resume:
+            run_dir.prepare(out, resume=False)
+    except (run_dir.RunDirError, UsageError) as e:
+        print(f"train.py: {e}", file=sys.stderr)
+        return 2
     from tqdm.auto import tqdm
 
-    from leevla_jax.data import LiberoDataset, LoaderConfig
-    from leevla_jax.training import run_dir
+    from leevla_jax.data import DatasetError, LiberoDataset, LoaderConfig
+    from leevla_jax.training.checkpoint import Checkpointer
     from leevla_jax.training.loop import NonFiniteLossError, train
-    from leevla_jax.training.sharding import make_mesh
 
-    model_cfg, train_cfg = build_configs(args)
+    model_cfg, train_cfg = run.model, run.train
     pre = None
-    if args.backbone or args.vision or args.lora_rank:
+    if run.pretrained.used:
         from leevla_jax.model.pretrained import PretrainedRun
         try:
-            pre = PretrainedRun(model_cfg, train_cfg, backbone=args.backbone,
-                                lora_rank=args.lora_rank,
-                                vision=args.vision.split(",") if args.vision else ())
+            pre = PretrainedRun(model_cfg, train_cfg, backbone=run.pretrained.backbone,
+                                lora_rank=run.pretrained.lora_rank, vision=run.pretrained.vision)
         except (OSError, ValueError) as e:  # PretrainedLoadError lists every problem
             print(f"train.py: {e}", file=sys.stderr)
             return 2
+        if raw is not None and pre.model_cfg != model_cfg:
+            print(f"train.py: --resume {out}: the pretrained folders no longer give the model of "
+                  f"{run_dir.CONFIG}", file=sys.stderr)
+            return 2
         model_cfg, train_cfg = pre.model_cfg, pre.train_cfg
+        run = dataclasses.replace(run, model=model_cfg, train=train_cfg)  # what config.json records
         print(pre.describe(), flush=True)
-    demos, eval_episodes = DATA_DEFAULTS[args.scale]
-    demos = args.demos or demos
-    eval_episodes = eval_episodes if args.eval_episodes is None else args.eval_episodes
-    out = args.out or os.path.join("runs", f"{args.scale}-{time.strftime('%Y%m%d-%H%M%S')}")
-    try:
-        run_dir.prepare(out, resume=args.resume)
-    except run_dir.RunDirError as e:
-        print(f"train.py: {e}", file=sys.stderr)
-        return 2
     phases = {}
     t0 = time.perf_counter()
-    data_dir = collect_data(args, model_cfg.image_size, demos)
+    data_dir = cached_data(run, model_cfg.image_size) or collect_data(run, model_cfg.image_size)
     phases["collect_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     stats_path = os.path.join(out, run_dir.NORM_STATS)
     from leevla_jax.data import NormStats
-    stats = NormStats.load(stats_path) if args.resume and os.path.isfile(stats_path) else None
-    dataset = LiberoDataset(data_dir, LoaderConfig(batch_size=train_cfg.batch_size,
-                                                   chunk=model_cfg.chunk,
-                                                   image_size=model_cfg.image_size, prefetch=0),
-                            stats=stats)
+    try:
+        stats = (NormStats.load(stats_path) if resume and os.path.isfile(stats_path)
+                 else None)
+        dataset = LiberoDataset(data_dir, LoaderConfig(batch_size=train_cfg.batch_size,
+                                                       chunk=model_cfg.chunk,
+                                                       image_size=model_cfg.image_size,
+                                                       prefetch=0), stats=stats)
+    except (ValueError, OSError) as e:  # DatasetError names file / demo / key
+        print(f"train.py: {e}", file=sys.stderr)
+        return 2
     if pre is not None:
         pre.tokenize_dataset(dataset)  # the backbone's tokenizer.json instead of bytes
-    if jax.process_index() == 0:
-        dataset.stats.save(stats_path)
-        if pre is not None and pre.tokenizer is not None:  # evaluation tokenizes with it too
-            from leevla_jax import fileio
-            with open(pre.tokenizer.file, "rb") as f:
-                fileio.write_bytes(os.path.join(out, run_dir.TOKENIZER), f.read())
-        run_dir.save_config(out, args.scale, model_cfg, train_cfg,
-                            {"dir": data_dir, "suite": args.suite, "demos_per_task": demos,
-                             "frames": dataset.num_frames, "max_tokens": dataset.max_tokens})
+    dataset_info = {"dir": data_dir, "frames": dataset.num_frames, "max_tokens": dataset.max_tokens}
+    if raw is not None and any(raw["data"].get(k) != v for k, v in dataset_info.items()
+                               if k in ("frames", "max_tokens")):
+        print(f"train.py: --resume {out}: the demonstrations changed since the run started "
+              f"({dataset.num_frames} frames, {dataset.max_tokens} tokens now; {run_dir.CONFIG} "
+              f"has {raw['data'].get('frames')}, {raw['data'].get('max_tokens')})", file=sys.stderr)
+        return 2
+    resume_step = None
+    if resume:  # the checkpoint train() will restore; later metrics rows are dropped
+        ckpt = Checkpointer(os.path.join(out, run_dir.CHECKPOINTS))
+        resume_step = ckpt.latest_step() or 0
+        ckpt.close()
+    try:
+        if jax.process_index() == 0:
+            write_run_files(out, run, dataset, pre, raw, changes, resume_step, dataset_info)
+    except OSError as e:
+        print(f"train.py: writing the run folder failed: {_oserror_line(e)}", file=sys.stderr)
+        return 2
     phases["dataset_s"] = time.perf_counter() - t0
     print(f"dataset: {dataset.num_frames} frames from {len(dataset.files)} tasks ({dataset.mode})",
           flush=True)
+    if resume:
+        print(f"resuming {out} from step {resume_step}"
+              + (f"; changed: {changes}" if changes else ""), flush=True)
 
-    mesh = make_mesh() if jax.device_count() > 1 else None
-    train_kwargs = {"resume": args.resume}
+    train_kwargs = {"resume": bool(resume)}
     if pre is not None:  # loaded weights -> the run's step-0 checkpoint (model/pretrained)
-        train_kwargs = pre.prepare(os.path.join(out, run_dir.CHECKPOINTS), resume=args.resume,
+        train_kwargs = pre.prepare(os.path.join(out, run_dir.CHECKPOINTS), resume=bool(resume),
                                    num_tokens=dataset.max_tokens, mesh=mesh,
                                    report_path=os.path.join(out, "pretrained_load.json"))
-    log = run_dir.MetricsLog(out) if jax.process_index() == 0 else None
-    bar = tqdm(total=train_cfg.steps, desc=f"train {args.scale}", unit="step",
-               disable=args.no_progress or jax.process_index() != 0)
+    log = (run_dir.MetricsLog(out, resume_step=resume_step) if jax.process_index() == 0
+           else None)
+    bar = tqdm(total=train_cfg.steps, desc=f"train {run.scale}", unit="step",
+               disable=not args.progress or jax.process_index() != 0)
     t_train = time.perf_counter()
 
     def on_metrics(step, metrics):
@@ -226,6 +476,13 @@ def main(argv=None) -> int:
     except NonFiniteLossError as e:
         print(f"train.py: {e}", file=sys.stderr)
         return 3
+    except DatasetError as e:  # stream mode reads images during training
+        print(f"train.py: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # read-only or full output: the last complete checkpoint is intact
+        print(f"train.py: writing the run folder failed: {_oserror_line(e)}; the last complete "
+              f"checkpoint is step {_latest_step(out)}", file=sys.stderr)
+        return 2
     finally:
         bar.close()
         if log is not None:
@@ -235,13 +492,14 @@ def main(argv=None) -> int:
           f"{metrics.get('loss', float('nan')):.4f}, action L1 {metrics.get('action', float('nan')):.4f}",
           flush=True)
 
-    if eval_episodes > 0 and jax.process_index() == 0:
+    if run.eval.episodes > 0 and jax.process_index() == 0:
         t0 = time.perf_counter()
         eval_dir = os.path.join(out, "eval")
-        suite = ["--suite", args.suite] + (["--tasks", *args.tasks.split(",")] if args.tasks else [])
+        suite = ["--suite", run.data.suite] + (["--tasks", *run.data.tasks] if run.data.tasks else [])
         rc = run_mjx_subprocess([os.path.join(HERE, "eval.py"), "--checkpoint", out, *suite,
-                                 "--episodes", str(eval_episodes), "--seeds", "1", "--videos", "1",
-                                 "--out", eval_dir] + (["--no-progress"] if args.no_progress else []))
+                                 "--episodes", str(run.eval.episodes), "--seeds", "1",
+                                 "--videos", "1", "--out", eval_dir]
+                                + (["--no-progress"] if not args.progress else []))
         if rc != 0:
             print(f"train.py: the final evaluation failed (exit code {rc}); the trained run is in "
                   f"{out}", file=sys.stderr)

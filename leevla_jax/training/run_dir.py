@@ -1,6 +1,7 @@
 """The output folder of a training run (SPEC §6):
 
-    OUT/config.json        {"scale", "model": ModelConfig, "train": TrainConfig, "data": {...}}
+    OUT/config.json        config.RunConfig (run_config_to_json): {"scale", "model", "train",
+                           "data", "eval", ["pretrained"], ["resumes"]} (docs/TRAINING.md)
     OUT/norm_stats.json    action / proprio normalization statistics (leevla_jax.data.NormStats)
     OUT/metrics.jsonl      one JSON object per logged step
     OUT/tensorboard/       TensorBoard event files (tensorboardX)
@@ -17,7 +18,7 @@ import math
 import os
 
 from leevla_jax import fileio
-from leevla_jax.config import (ModelConfig, TrainConfig, config_to_dict, model_config_from_dict,
+from leevla_jax.config import (ModelConfig, TrainConfig, model_config_from_dict,
                                train_config_from_dict)
 
 CONFIG = "config.json"
@@ -39,14 +40,29 @@ def prepare(out: str, *, resume: bool) -> None:
                           "that run, or choose another --out")
     if resume and not os.path.isfile(os.path.join(out, CONFIG)):
         raise RunDirError(f"--resume: {out} has no {CONFIG}; nothing to resume")
-    os.makedirs(out, exist_ok=True)
+    try:  # a read-only or full output fails here, before anything is collected or compiled
+        os.makedirs(out, exist_ok=True)
+        fileio.write_text(os.path.join(out, ".write-test"), "")
+        os.remove(os.path.join(out, ".write-test"))
+    except OSError as e:
+        raise RunDirError(f"--out {out}: not writable ({e.strerror or e})") from e
 
 
-def save_config(out: str, scale: str, model_cfg: ModelConfig, train_cfg: TrainConfig,
-                data: dict) -> None:
-    fileio.write_json(os.path.join(out, CONFIG), {
-        "scale": scale, "model": config_to_dict(model_cfg), "train": config_to_dict(train_cfg),
-        "data": data})
+def save_json_config(out: str, raw: dict) -> None:
+    """config.json from its JSON dict (config.run_config_to_json, plus "resumes")."""
+    fileio.write_json(os.path.join(out, CONFIG), raw)
+
+
+def load_raw_config(out: str) -> dict:
+    """OUT/config.json as a dict. Raises RunDirError naming the file."""
+    path = os.path.join(out, CONFIG)
+    if not os.path.isfile(path):
+        raise RunDirError(f"{out} is not a run folder: {CONFIG} is missing")
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except json.JSONDecodeError as e:
+        raise RunDirError(f"{path}: not JSON ({e})") from e
 
 
 def load_config(out: str) -> tuple[dict, ModelConfig, TrainConfig]:
@@ -61,15 +77,44 @@ def load_config(out: str) -> tuple[dict, ModelConfig, TrainConfig]:
         raise RunDirError(f"{path} does not match this code's config: {e}") from e
 
 
-class MetricsLog:
-    """metrics.jsonl (append; a resumed run continues the file) + TensorBoard scalars."""
+def truncate_metrics(out: str, step: int) -> int:
+    """Drop the rows of OUT/metrics.jsonl with step >= `step` (logged by a killed run after its
+    last checkpoint; the resumed run logs those steps again). Atomic (fileio): a crash leaves the
+    old file or the new one. A torn last line (killed mid-write) is dropped too. -> rows kept."""
+    path = os.path.join(out, METRICS)
+    if not os.path.isfile(path):
+        return 0
+    keep = []
+    with open(path) as f:
+        for line in f:
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(row, dict) and isinstance(row.get("step"), int) and row["step"] < step:
+                keep.append(line if line.endswith("\n") else line + "\n")
+    with open(path) as f:
+        unchanged = f.read() == "".join(keep)
+    if not unchanged:
+        fileio.write_text(path, "".join(keep))
+    return len(keep)
 
-    def __init__(self, out: str, tensorboard: bool = True):
+
+class MetricsLog:
+    """metrics.jsonl (append) + TensorBoard scalars.
+
+    resume_step: the step a resumed run continues from (its restored checkpoint): rows of later
+    steps are dropped from metrics.jsonl first, and TensorBoard is told to purge its events of
+    steps >= resume_step (tensorboardX `purge_step`), so every step appears exactly once."""
+
+    def __init__(self, out: str, tensorboard: bool = True, resume_step: int | None = None):
+        if resume_step is not None:
+            truncate_metrics(out, resume_step)
         self._file = open(os.path.join(out, METRICS), "a")
         self._tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter
-            self._tb = SummaryWriter(os.path.join(out, "tensorboard"))
+            self._tb = SummaryWriter(os.path.join(out, "tensorboard"), purge_step=resume_step)
 
     def log(self, step: int, metrics: dict) -> None:
         clean = {k: (v if math.isfinite(v) else str(v)) for k, v in metrics.items()}
