@@ -5,7 +5,7 @@ The episode table of a scene (its tasks × seeds × episodes, tasks mixed) is on
 `rollout.rollout_queue`: min(batch_size, episodes) slots, each slot given the next pending
 episode when its own ends (rollout.py's docstring), so one compiled call per scene group.
 `recycle=False` runs the table in fixed batches of `rollout.rollout_batch` instead (each to the
-longest horizon of its tasks; the reference the benchmark compares with; same outcomes). Videos
+longest horizon of its tasks; the reference the benchmark compares with; the same outcomes up to rounding). Videos
 always use `rollout_batch` (it records frames)."""
 
 from __future__ import annotations

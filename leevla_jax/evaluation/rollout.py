@@ -1,7 +1,9 @@
 """Closed-loop rollouts: the jitted evaluators and the plain Python-loop one (SPEC §7).
 
 All run the same `Controller` (the learned policy or the scripted expert) through the same env
-functions, so on the same initial states they give the same per-episode outcomes. An episode
+functions, so on the same initial states they give the same per-episode outcomes up to the
+last-bit rounding of two compiled programs (contact-rich physics and a policy reading u8 pixels
+can amplify it: docs/EVALUATION.md, "Slot recycling"). An episode
 ends after the control step at which its success latches, its simulation diverges, or it has run
 its own limit (wait_steps + the task's max_steps); its outcome is success, success_step (in its
 own control steps), diverged and final_qpos of that step.
