@@ -58,8 +58,13 @@ VARIANTS = {
     # The paper's claim at this budget: the same model and steps without P2P, MC, DPP, SDG.
     "conv4_compact_oft": Variant(_compact(_CONV4), "conv4_compact as the OFT baseline (no P2P, "
                                  "MC, DPP, SDG; same steps)", OFT_BASELINE, "conv4_compact"),
+    # Learning-rate and augmentation variants of the default: the same model, so the same steps.
     "conv4_compact_lr1e-3": Variant(_compact(_CONV4), "conv4_compact at peak lr 1e-3",
-                                    ("--lr", "1e-3")),
+                                    ("--lr", "1e-3"), "conv4_compact"),
+    "conv4_compact_lr2e-3": Variant(_compact(_CONV4), "conv4_compact at peak lr 2e-3",
+                                    ("--lr", "2e-3"), "conv4_compact"),
+    "conv4_compact_noaug": Variant(_compact(_CONV4), "conv4_compact without augmentation",
+                                   ("--train.no-augment",), "conv4_compact"),
 }
 
 
