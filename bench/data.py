@@ -25,6 +25,8 @@ import time
 
 import numpy as np
 
+from leevla_jax import fileio
+
 # Same XLA flag as the tests (SPEC §9), before JAX initializes (collect section).
 if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
@@ -160,8 +162,7 @@ def main():
     text = json.dumps(res, indent=1)
     print(text)
     if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text)
+        fileio.write_text(args.out, text + "\n")
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from mujoco import mjx, rollout  # noqa: E402
 
 import envs  # noqa: E402
 from envs import batching, tasks  # noqa: E402
+from leevla_jax import fileio  # noqa: E402
 
 try:
   from bench.common import machine
@@ -184,8 +185,7 @@ def main(argv=None):
       raise SystemExit(f"unknown section {sec!r}; valid: physics, experts, render")
     print(f"[{sec}] {time.perf_counter() - t0:.0f}s", json.dumps(res[sec], indent=1), flush=True)
   if a.out:
-    with open(a.out, "w") as fh:
-      json.dump(res, fh, indent=1)
+    fileio.write_json(a.out, res, sort_keys=False)
 
 
 if __name__ == "__main__":

@@ -48,6 +48,7 @@ sys.path.insert(0, ROOT)
 # before JAX starts). train.py trains WITHOUT it: its train-step figures are
 # bench/bench_train_step.py and bench/torch_train_step.py, which run without it by default.
 from envs.xla import set_mjx_flag  # noqa: E402
+from leevla_jax import fileio  # noqa: E402
 
 set_mjx_flag()
 
@@ -648,8 +649,7 @@ def write_outputs(report, args, final: bool, stamp: bool = True):
         report["wall_s"] = (finished - started).total_seconds()
         report["load_after"] = os.getloadavg()
     text = markdown(report)
-    with open(args.doc, "w") as fh:
-        fh.write(text)
+    fileio.write_text(args.doc, text)
     raw = dict(report)
     if _ok(raw["results"], "curves"):  # the curve's rows are in the run's own metrics.jsonl
         raw["results"] = dict(raw["results"], curves={k: v for k, v in raw["results"]["curves"].items()

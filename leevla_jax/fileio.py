@@ -5,30 +5,79 @@ library only, so every layer (data, training, evaluation, reference) can use it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-import tempfile
-from typing import Callable, IO
+import re
+import uuid
+from typing import Callable, IO, Iterator
 
 
-def write_atomic(path: str | os.PathLike, write: Callable[[IO[bytes]], object]) -> None:
-    """Calls `write(binary file)` on a temporary file next to `path` (created with its parent
-    folders), fsyncs it and renames it onto `path`."""
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: str | os.PathLike) -> None:
+    """Deletes the temporaries `atomic_path` left next to `path` when its writer died (SIGKILL,
+    power loss): those whose pid is not a live process. A live writer's temporary is kept."""
+    directory, name = os.path.split(os.path.abspath(os.fspath(path)))
+    pattern = re.compile(r"^\." + re.escape(name) + r"\.(\d+)\.[0-9a-f]+\.tmp")
+    for entry in os.listdir(directory):
+        m = pattern.match(entry)
+        if m and int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1))):
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(os.path.join(directory, entry))
+
+
+def _fsync_dir(directory: str) -> None:
+    """Makes a rename durable; not every file system lets a folder be opened (then skipped)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[str]:
+    """Yields a temporary path `.<name>.<pid>.<hex>.tmp<suffix>` next to `path` (its folders
+    created) for a writer that needs a file name (h5py, opencv); when the block ends without an
+    exception the file is fsynced and renamed onto `path`, else it is deleted. `suffix` keeps an
+    extension a writer dispatches on (".mp4")."""
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.splitext(path)[1])
+    remove_stale_temporaries(path)
+    tmp = os.path.join(directory, f".{os.path.basename(path)}.{os.getpid()}."
+                                  f"{uuid.uuid4().hex[:12]}.tmp{suffix}")
     try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
+        yield tmp
+        with open(tmp, "rb") as f:
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; outputs are meant to be shared
+        os.chmod(tmp, 0o644)  # outputs are meant to be shared
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    _fsync_dir(directory)
+
+
+def write_atomic(path: str | os.PathLike, write: Callable[[IO[bytes]], object]) -> None:
+    """Calls `write(binary file)` on a temporary file next to `path` and renames it onto `path`."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        write(f)
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:

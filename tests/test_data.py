@@ -515,3 +515,25 @@ def test_flip_auto_without_convention_attr(tmp_path):
         del f["data"].attrs["macros_image_convention"]
     b = LiberoDataset(p, LoaderConfig(image_size=None)).get_batch([0])
     np.testing.assert_array_equal(b["agentview_rgb"][0], upright[0][0][0])
+
+
+def test_atomic_path_keeps_old_file_and_cleans_temporaries(tmp_path):
+    """fileio.atomic_path: a failing writer leaves the old file and no temporary; temporaries of
+    a dead writer are removed by the next write, those of a live one are kept."""
+    from leevla_jax import fileio
+    target = tmp_path / "out.bin"
+    fileio.write_bytes(target, b"old")
+    with pytest.raises(RuntimeError, match="boom"):
+        with fileio.atomic_path(target) as tmp:
+            open(tmp, "wb").write(b"half")
+            raise RuntimeError("boom")
+    assert target.read_bytes() == b"old" and os.listdir(tmp_path) == ["out.bin"]
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    (tmp_path / f".out.bin.{dead}.0123abcd.tmp").write_bytes(b"stale")
+    (tmp_path / f".out.bin.{os.getppid()}.0123abcd.tmp").write_bytes(b"live")
+    with fileio.atomic_path(target, suffix=".mp4") as tmp:
+        assert tmp.endswith(".tmp.mp4") and os.path.dirname(tmp) == str(tmp_path)
+        open(tmp, "wb").write(b"new")
+    assert target.read_bytes() == b"new"
+    assert sorted(os.listdir(tmp_path)) == sorted(["out.bin", f".out.bin.{os.getppid()}.0123abcd.tmp"])

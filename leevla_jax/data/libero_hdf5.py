@@ -25,10 +25,10 @@ also puts `env_name` and `num_demos` there (the brief asks for them; LIBERO keep
 a `data` attribute, which we write too). Real LIBERO images are stored upside-down (OpenGL,
 `macros_image_convention == "opengl"`): `read_demo(..., flip=True)` rotates them by 180°.
 
-The writer is atomic: it writes `.<name>.<pid>.<hex>.tmp` in the destination directory, fsyncs it,
-and `os.replace`s it onto the destination, so a crash leaves either the old file or the new one,
-never a half-written file under the real name. Stale temporaries of dead writers are removed by
-the next write to the same destination.
+The writer is atomic (`fileio.atomic_path`): it writes `.<name>.<pid>.<hex>.tmp` in the
+destination directory, fsyncs it, and `os.replace`s it onto the destination, so a crash leaves
+either the old file or the new one, never a half-written file under the real name. Stale
+temporaries of dead writers are removed by the next write to the same destination.
 
 Validation reads only HDF5 metadata (shapes, dtypes, attributes), so opening a file is cheap; every
 error is a `DatasetError` that names the file, the demo and the key.
@@ -41,13 +41,14 @@ import difflib
 import json
 import os
 import re
-import uuid
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import cv2
 import h5py
 import numpy as np
+
+from leevla_jax import fileio
 
 # Observation keys under demo_i/obs and their trailing shapes (None = any size >= 1).
 IMAGE_KEYS = ("agentview_rgb", "eye_in_hand_rgb")
@@ -176,28 +177,6 @@ def validate_demo(demo: Mapping[str, np.ndarray], *, path="<demo>", name="demo_0
 # Writer.
 # --------------------------------------------------------------------------------------------
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _remove_stale_temporaries(path: str) -> None:
-    d, name = os.path.split(path)
-    pat = re.compile(r"^\." + re.escape(name) + r"\.(\d+)\.[0-9a-f]+\.tmp$")
-    for entry in os.listdir(d or "."):
-        m = pat.match(entry)
-        if m and int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1))):
-            try:
-                os.remove(os.path.join(d, entry))
-            except FileNotFoundError:
-                pass
-
-
 def write_task_file(
     path: str | os.PathLike,
     demos: Sequence[Mapping[str, np.ndarray]],
@@ -235,10 +214,6 @@ def write_task_file(
         raise ValueError(f"{path}: no demos to write")
     if demo_attrs is not None and len(demo_attrs) != len(demos):
         raise ValueError(f"{path}: demo_attrs has {len(demo_attrs)} entries for {len(demos)} demos")
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    _remove_stale_temporaries(os.path.abspath(path))
-    tmp = os.path.join(d, f".{os.path.basename(path)}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
     num_demos = len(demos)
     problem_info = {
         "problem_name": problem_name or env_name,
@@ -247,81 +222,63 @@ def write_task_file(
         "env_name": env_name,
         "num_demos": num_demos,
     }
-    try:
-        with h5py.File(tmp, "w") as f:
-            grp = f.create_group("data")
-            grp.attrs["env_name"] = env_name
-            grp.attrs["problem_info"] = json.dumps(problem_info)
-            grp.attrs["env_args"] = json.dumps({
-                "type": 1, "env_name": env_name, "problem_name": problem_info["problem_name"],
-                "bddl_file": "", "env_kwargs": dict(env_args or {})})
-            grp.attrs["macros_image_convention"] = image_convention
-            grp.attrs["bddl_file_name"] = ""
-            grp.attrs["bddl_file_content"] = ""
-            total = 0
-            ranges: dict[str, list] = {}
-            for i in range(num_demos):
-                demo = demos[i]  # a lazy Sequence may build demos one by one
-                name = f"demo_{i}"
-                demo = {k: np.asarray(v) for k, v in demo.items()}
-                if "actions" in demo and demo["actions"].ndim >= 1 and len(demo["actions"]):
-                    last = np.zeros(len(demo["actions"]), np.uint8)
-                    last[-1] = 1  # LIBERO's sparse success reward / done flag
-                    demo.setdefault("rewards", last)
-                    demo.setdefault("dones", last)
-                n = validate_demo(demo, path=path, name=name)
-                for key in ("actions", *(f"obs/{k}" for k in LOWDIM_OBS_KEYS)):
-                    if not np.all(np.isfinite(demo[key])):
-                        raise DatasetError(f"{_where(path, name, key)}: non-finite values")
-                g = grp.create_group(name)
-                obs = g.create_group("obs")
-                for key in IMAGE_KEYS:
-                    img = np.ascontiguousarray(demo[f"obs/{key}"])
-                    obs.create_dataset(key, data=img, compression=compression,
-                                       compression_opts=compression_opts if compression == "gzip" else None,
-                                       chunks=(min(n, chunk_frames), *img.shape[1:]),
-                                       fletcher32=True)
-                for key in LOWDIM_OBS_KEYS:
-                    obs.create_dataset(key, data=demo[f"obs/{key}"].astype(np.float64),
-                                       fletcher32=True)
-                    _widen(ranges, f"obs/{key}", demo[f"obs/{key}"])
-                obs.create_dataset("ee_states", data=np.concatenate(
-                    [demo["obs/ee_pos"], demo["obs/ee_ori"]], axis=1).astype(np.float64))
-                g.create_dataset("actions", data=demo["actions"].astype(np.float64),
-                                 fletcher32=True)
-                _widen(ranges, "actions", demo["actions"])
-                g.create_dataset("rewards", data=demo["rewards"])
-                g.create_dataset("dones", data=demo["dones"])
-                if "states" in demo:
-                    g.create_dataset("states", data=demo["states"].astype(np.float64))
-                    g.attrs["init_state"] = demo["states"][0].astype(np.float64)
-                if "robot_states" in demo:
-                    g.create_dataset("robot_states", data=demo["robot_states"].astype(np.float64))
-                g.attrs["num_samples"] = n
-                g.attrs["model_file"] = ""
-                for k, v in (demo_attrs[i] if demo_attrs is not None else {}).items():
-                    g.attrs[k] = v
-                total += n
-            grp.attrs["num_demos"] = num_demos
-            grp.attrs["total"] = total
-            grp.attrs[VALUE_RANGE_ATTR] = json.dumps(ranges)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        try:  # make the rename itself durable
-            dfd = os.open(d, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        except OSError:
-            pass
-    except BaseException:
-        try:
-            os.remove(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with fileio.atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        grp = f.create_group("data")
+        grp.attrs["env_name"] = env_name
+        grp.attrs["problem_info"] = json.dumps(problem_info)
+        grp.attrs["env_args"] = json.dumps({
+            "type": 1, "env_name": env_name, "problem_name": problem_info["problem_name"],
+            "bddl_file": "", "env_kwargs": dict(env_args or {})})
+        grp.attrs["macros_image_convention"] = image_convention
+        grp.attrs["bddl_file_name"] = ""
+        grp.attrs["bddl_file_content"] = ""
+        total = 0
+        ranges: dict[str, list] = {}
+        for i in range(num_demos):
+            demo = demos[i]  # a lazy Sequence may build demos one by one
+            name = f"demo_{i}"
+            demo = {k: np.asarray(v) for k, v in demo.items()}
+            if "actions" in demo and demo["actions"].ndim >= 1 and len(demo["actions"]):
+                last = np.zeros(len(demo["actions"]), np.uint8)
+                last[-1] = 1  # LIBERO's sparse success reward / done flag
+                demo.setdefault("rewards", last)
+                demo.setdefault("dones", last)
+            n = validate_demo(demo, path=path, name=name)
+            for key in ("actions", *(f"obs/{k}" for k in LOWDIM_OBS_KEYS)):
+                if not np.all(np.isfinite(demo[key])):
+                    raise DatasetError(f"{_where(path, name, key)}: non-finite values")
+            g = grp.create_group(name)
+            obs = g.create_group("obs")
+            for key in IMAGE_KEYS:
+                img = np.ascontiguousarray(demo[f"obs/{key}"])
+                obs.create_dataset(key, data=img, compression=compression,
+                                   compression_opts=compression_opts if compression == "gzip" else None,
+                                   chunks=(min(n, chunk_frames), *img.shape[1:]),
+                                   fletcher32=True)
+            for key in LOWDIM_OBS_KEYS:
+                obs.create_dataset(key, data=demo[f"obs/{key}"].astype(np.float64),
+                                   fletcher32=True)
+                _widen(ranges, f"obs/{key}", demo[f"obs/{key}"])
+            obs.create_dataset("ee_states", data=np.concatenate(
+                [demo["obs/ee_pos"], demo["obs/ee_ori"]], axis=1).astype(np.float64))
+            g.create_dataset("actions", data=demo["actions"].astype(np.float64),
+                             fletcher32=True)
+            _widen(ranges, "actions", demo["actions"])
+            g.create_dataset("rewards", data=demo["rewards"])
+            g.create_dataset("dones", data=demo["dones"])
+            if "states" in demo:
+                g.create_dataset("states", data=demo["states"].astype(np.float64))
+                g.attrs["init_state"] = demo["states"][0].astype(np.float64)
+            if "robot_states" in demo:
+                g.create_dataset("robot_states", data=demo["robot_states"].astype(np.float64))
+            g.attrs["num_samples"] = n
+            g.attrs["model_file"] = ""
+            for k, v in (demo_attrs[i] if demo_attrs is not None else {}).items():
+                g.attrs[k] = v
+            total += n
+        grp.attrs["num_demos"] = num_demos
+        grp.attrs["total"] = total
+        grp.attrs[VALUE_RANGE_ATTR] = json.dumps(ranges)
     return path
 
 

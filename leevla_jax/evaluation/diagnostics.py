@@ -86,8 +86,8 @@ def write_heatmaps(out_dir: str, model_cfg, train_cfg, params, target_params, ba
         fileio.write_bytes(path, buf.tobytes())
         paths.append(path)
     legend = os.path.join(out_dir, "README.txt")
-    with open(legend, "w") as f:
-        f.write("Each PNG: rows = agentview, eye_in_hand; columns = image, theta (DPP dynamism), "
-                "omega (SDG factor), beta (DGDP weight), instruction relevance r_t, k-means "
-                "clusters of the t+T target features. Colour maps are min-max normalized per map.\n")
+    fileio.write_text(legend, "Each PNG: rows = agentview, eye_in_hand; columns = image, theta (DPP "
+                      "dynamism), omega (SDG factor), beta (DGDP weight), instruction relevance "
+                      "r_t, k-means clusters of the t+T target features. Colour maps are min-max "
+                      "normalized per map.\n")
     return paths

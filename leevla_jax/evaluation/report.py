@@ -71,19 +71,16 @@ def write_results(out_dir: str, results: dict, title: str = "LEEVLA-JAX") -> Non
 
 
 def write_video(path: str, frames: np.ndarray, fps: int = 20) -> None:
-    """frames: u8[T, H, W, 3] RGB -> mp4 (opencv, mp4v), written to a temp file then renamed."""
+    """frames: u8[T, H, W, 3] RGB -> mp4 (opencv, mp4v), written atomically (fileio)."""
     import cv2
     frames = np.asarray(frames, np.uint8)
     if frames.ndim != 4 or frames.shape[-1] != 3:
         raise ValueError(f"frames must be [T, H, W, 3] uint8, got {frames.shape}")
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    tmp = os.path.join(directory, f".tmp-{os.path.basename(path)}")
     h, w = frames.shape[1:3]
-    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    if not writer.isOpened():
-        raise RuntimeError(f"opencv could not open a video writer for {path}")
-    for frame in frames:
-        writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
-    writer.release()
-    os.replace(tmp, path)
+    with fileio.atomic_path(path, suffix=".mp4") as tmp:  # opencv picks the container by extension
+        writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        if not writer.isOpened():
+            raise RuntimeError(f"opencv could not open a video writer for {path}")
+        for frame in frames:
+            writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+        writer.release()

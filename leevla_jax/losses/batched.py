@@ -6,7 +6,6 @@ Every single-sample function is vmapped; a batch loss is the mean over samples.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 
 import jax

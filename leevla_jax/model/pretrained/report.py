@@ -4,10 +4,10 @@ every problem at once, and the report of what was loaded / newly initialized / s
 from __future__ import annotations
 
 import dataclasses
-import json
 from typing import Callable
 
 import numpy as np
+from leevla_jax import fileio
 
 Path = tuple[str, ...]
 
@@ -81,5 +81,4 @@ class LoadReport:
                 "notes": self.notes}
 
     def save(self, path: str) -> None:
-        with open(path, "w") as f:
-            json.dump(self.to_dict(), f, indent=1, sort_keys=True)
+        fileio.write_json(path, self.to_dict())
