@@ -65,6 +65,8 @@ VARIANTS = {
                                     ("--lr", "2e-3"), "conv4_compact"),
     "conv4_compact_lr3e-4": Variant(_compact(_CONV4), "conv4_compact at peak lr 3e-4",
                                     ("--lr", "3e-4"), "conv4_compact"),
+    "conv4_compact_lr2e-4": Variant(_compact(_CONV4), "conv4_compact at peak lr 2e-4",
+                                    ("--lr", "2e-4"), "conv4_compact"),
     "conv4_compact_noaug": Variant(_compact(_CONV4), "conv4_compact without augmentation",
                                    ("--train.no-augment",), "conv4_compact"),
 }
