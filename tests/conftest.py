@@ -2,10 +2,26 @@
 
 The XLA CPU flag must be set before JAX initializes its backend (SPEC §9): it makes MJX 5-60x
 faster on CPU. Tests run on float32 CPU with a fixed number of host devices.
+
+Compiles dominate the suite's time, and many tests compile the same program (the `tiny` train
+step in-process and in train.py / worker subprocesses, each `train.main` call jitting anew). So
+the session gets JAX's persistent compilation cache in a fresh temporary folder, inherited by
+the subprocesses through the environment and deleted at exit: every distinct program is
+compiled once per session, nothing survives to the next one (a run times a fresh clone). A
+cached executable is the one XLA compiled, so results are bitwise those of a fresh compile.
+A JAX_COMPILATION_CACHE_DIR already set is used as it is and kept (docs/TESTING.md).
 """
 
+import atexit
 import os
+import shutil
+import tempfile
 
 from envs.xla import set_mjx_flag
 
 set_mjx_flag()
+
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    _cache = tempfile.mkdtemp(prefix="leevla-jax-test-cache-")
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache  # read when JAX is imported
