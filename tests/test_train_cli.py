@@ -12,6 +12,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import train  # noqa: E402
 
 TASK = "open_the_drawer"
+# The --steps of every 12-step run here (the resumed tiny run, the killed run, its resumption
+# and the uninterrupted reference): the step count is in the compiled train step (the LR
+# schedule), so one count lets these four runs share one compile (tests/conftest.py's cache).
+LONG_STEPS = 12
 
 
 def run_train(out, data, steps, *extra):
@@ -65,11 +69,11 @@ def test_load_run_by_step(tiny_run):
 
 def test_existing_out_refused_then_resumed(tiny_run, capsys):
     out, data = tiny_run
-    assert run_train(out, data, 6) == 2
+    assert run_train(out, data, LONG_STEPS) == 2
     assert "--resume" in capsys.readouterr().err
-    assert run_train(out, data, 6, "--resume") == 0  # data cached: no collection this time
+    assert run_train(out, data, LONG_STEPS, "--resume") == 0  # data cached: no collection now
     lines = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [l["step"] for l in lines] == [0, 1, 2, 3, 4, 5]
+    assert [l["step"] for l in lines] == list(range(LONG_STEPS))
     assert all(np.isfinite(l["loss"]) for l in lines)
 
 
@@ -94,14 +98,14 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
     import time
     _, data = tiny_run
     out = tmp_path / "killed"
-    steps = 24
+    steps, kill_at = LONG_STEPS, 6  # killed past its step-4 checkpoint: rows after it to drop
     flags = ["--scale", "tiny", "--tasks", TASK, "--demos", "1", "--steps", str(steps),
              "--save-every", "4", "--eval-episodes", "0", "--data", str(data), "--no-progress"]
-    # train.py with each logged step slowed to 0.2 s (patched here, in the child), so that the
-    # kill lands mid-run however fast the machine is.
+    # train.py with each logged step slowed to 0.5 s (patched here, in the child), so that the
+    # kill lands mid-run however fast the machine is (>= 3 s left when kill_at rows exist).
     slow = ("import sys, time; sys.path.insert(0, sys.argv[1]); import train; "
             "from leevla_jax.training import run_dir; log = run_dir.MetricsLog.log; "
-            "run_dir.MetricsLog.log = lambda self, *a: (log(self, *a), time.sleep(0.2)); "
+            "run_dir.MetricsLog.log = lambda self, *a: (log(self, *a), time.sleep(0.5)); "
             "sys.exit(train.main(sys.argv[2:]))")
     cmd = [sys.executable, "-c", slow, os.path.dirname(os.path.abspath(train.__file__)), *flags,
            "--out", str(out)]
@@ -110,7 +114,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
     deadline = time.time() + 600
     try:
         while time.time() < deadline and proc.poll() is None:
-            if metrics.exists() and len(metrics.read_text().splitlines()) >= 10:
+            if metrics.exists() and len(metrics.read_text().splitlines()) >= kill_at:
                 break
             time.sleep(0.05)
         assert proc.poll() is None, "train.py ended before it could be killed"
@@ -120,7 +124,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
         if proc.poll() is None:
             proc.kill()
     killed_rows = len(metrics.read_text().splitlines())
-    assert 10 <= killed_rows < steps
+    assert kill_at <= killed_rows < steps
     config = (out / "config.json").read_bytes()
     assert train.main(["--resume", str(out)]) == 0
     assert (out / "config.json").read_bytes() == config
