@@ -19,12 +19,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _run(coordinator, n, outs):
+def _start(coordinator, n, outs):
     # One CPU device per process (no forced host device count): the mesh spans the processes.
     env = dict(os.environ, XLA_FLAGS="--xla_cpu_use_fusion_emitters=false")
-    procs = [subprocess.Popen([sys.executable, WORKER, coordinator, str(n), str(i), str(outs[i])],
-                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-             for i in range(n)]
+    return [subprocess.Popen([sys.executable, WORKER, coordinator, str(n), str(i), str(outs[i])],
+                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+            for i in range(n)]
+
+
+def _finish(procs, outs):
     logs = []
     for p in procs:
         try:
@@ -40,8 +43,12 @@ def _run(coordinator, n, outs):
 
 
 def test_two_processes_train_identically(tmp_path):
-    two = _run(f"127.0.0.1:{_free_port()}", 2, [tmp_path / "p0.npz", tmp_path / "p1.npz"])
-    (one,) = _run("unused", 1, [tmp_path / "single.npz"])
+    # The single-process reference runs beside the pair (it shares nothing with them): the
+    # three processes' imports and compiles overlap instead of queueing.
+    outs_two, outs_one = [tmp_path / "p0.npz", tmp_path / "p1.npz"], [tmp_path / "single.npz"]
+    procs_two = _start(f"127.0.0.1:{_free_port()}", 2, outs_two)
+    procs_one = _start("unused", 1, outs_one)
+    *two, one = _finish(procs_two + procs_one, outs_two + outs_one)
     assert set(two[0]) == set(two[1]) == set(one)
     for name in one:
         np.testing.assert_array_equal(two[0][name], two[1][name], err_msg=name)
