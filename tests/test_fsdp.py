@@ -1,6 +1,7 @@
 """FSDP sharding rules (training/sharding.py, docs/PRETRAINED.md): every large-paper parameter's
-sharding from `jax.eval_shape` on 8 forced host devices, and a sharded `tiny` train step equal
-to the unsharded one. Runs in a subprocess: the device-count flag must precede JAX's start."""
+sharding from `jax.eval_shape` on 8 forced host devices, a sharded `tiny` train step equal
+to the unsharded one, and train.py's `--mesh fsdp` step of mini-paper lowered on 4 of them
+(shapes only). Runs in a subprocess: the device-count flag must precede JAX's start."""
 
 import json
 import os
@@ -94,6 +95,31 @@ _SCRIPT = textwrap.dedent("""
             "all_gather": "all-gather" in hlo,
             "reduce_scatter": "reduce-scatter" in hlo or "all-reduce" in hlo,
         }})
+
+    # 3. mini-paper: train.py's --mesh fsdp train step on 4 devices (make_run_mesh, the batch
+    # sharding), lowered from shapes only (nothing runs).
+    cfg, tc = SCALES["mini-paper"], TRAIN_DEFAULTS["mini-paper"]
+    mesh = shd.make_run_mesh("fsdp", devices=jax.devices()[:4])
+    abstract = abstract_train_state(cfg, tc)
+    sh = shd.fsdp_shardings(abstract, mesh)
+    state = jax.tree_util.tree_map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s),
+                                   abstract, sh)
+    b, s, m = 4, cfg.image_size, 16
+    bsh = shd.fsdp_batch_sharding(mesh)
+    spec = {{"agentview_rgb": ((b, s, s, 3), np.uint8), "eye_in_hand_rgb": ((b, s, s, 3), np.uint8),
+             "future_agentview_rgb": ((b, s, s, 3), np.uint8),
+             "future_eye_in_hand_rgb": ((b, s, s, 3), np.uint8),
+             "proprio": ((b, 8), np.float32), "actions": ((b, cfg.chunk, 7), np.float32),
+             "action_mask": ((b, cfg.chunk), bool), "tokens": ((b, m), np.int32),
+             "token_mask": ((b, m), bool)}}
+    batch = {{k: jax.ShapeDtypeStruct(shape, dt, sharding=bsh) for k, (shape, dt) in spec.items()}}
+    step = shd.shard_train_step_fsdp(make_train_step(cfg, tc, jit=False), mesh, abstract)
+    lowered = step.lower(state, batch, jax.random.key(0))
+    new_state, metrics = jax.eval_shape(step, state, batch, jax.random.key(0))
+    up = new_state.params["backbone"]["layer_0"]["mlp"]["up_proj"]["kernel"]
+    out["mini_paper"] = {{"hlo_chars": len(lowered.as_text()), "up_shape": list(up.shape),
+                         "up_shard": list(sh.params["backbone"]["layer_0"]["mlp"]["up_proj"]["kernel"].shard_shape(up.shape)),
+                         "mesh": dict(mesh.shape), "loss": list(metrics["loss"].shape)}}
     print(json.dumps(out))
 """)
 
@@ -161,3 +187,13 @@ def test_sharded_full_leevla_step(result):
     assert {"p2p", "mc", "beta_mean"} <= set(t["m2"])
     assert all(np.isfinite(v) for v in t["m2"].values())
     assert t["all_gather"] and t["kernel_shards"] == [[32, 16]]
+
+
+def test_mini_paper_fsdp_step_lowers(result):
+    """train.py's --mesh fsdp train step (make_run_mesh, fsdp_batch_sharding,
+    shard_train_step_fsdp) for mini-paper on 4 devices: it lowers, the up-projection is split 4
+    ways, the loss is a scalar. Its tiny run end to end is tests/test_mesh_cli.py's."""
+    r = result["mini_paper"]
+    assert r["mesh"] == {"data": 1, "fsdp": 4}
+    assert r["hlo_chars"] > 0 and r["loss"] == []
+    assert r["up_shape"] == [896, 4864] and r["up_shard"] == [896, 4864 // 4]

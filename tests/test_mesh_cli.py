@@ -1,7 +1,9 @@
-"""train.py's --mesh on 4 host-platform CPU devices (a subprocess: the device-count flag must
-precede JAX's start): `--mesh fsdp` trains the same tiny run as one device (action loss only:
-k-means++ seeding would amplify float summation-order noise), and mini-paper's FSDP train step
-lowers to HLO with its parameters sharded (shapes only, nothing runs)."""
+"""train.py's --mesh: the choices, and (LEEVLA_SLOW_TESTS=1) on 4 host-platform CPU devices (a
+subprocess: the device-count flag must precede JAX's start) `--mesh fsdp` trains the same tiny
+run as one device (action loss only: k-means++ seeding would amplify float summation-order
+noise). By default the same property is checked a step down, in tests/test_fsdp.py's 8-device
+subprocess (already paid for there): the sharded tiny step equals the unsharded one, and
+mini-paper's `--mesh fsdp` step lowers with its parameters sharded (docs/TESTING.md)."""
 
 import json
 import os
@@ -37,32 +39,6 @@ _SCRIPT = textwrap.dedent("""
     out["param_diff"] = max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(
         jax.tree_util.tree_leaves(params["single"]), jax.tree_util.tree_leaves(params["fsdp"])))
 
-    # mini-paper: the sharded train step, lowered from shapes only.
-    from leevla_jax.config import SCALES, TRAIN_DEFAULTS
-    from leevla_jax.training import abstract_train_state, make_train_step
-    from leevla_jax.training import sharding as shd
-    cfg, tc = SCALES["mini-paper"], TRAIN_DEFAULTS["mini-paper"]
-    mesh = shd.make_run_mesh("fsdp")
-    abstract = abstract_train_state(cfg, tc)
-    sh = shd.fsdp_shardings(abstract, mesh)
-    state = jax.tree_util.tree_map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s),
-                                   abstract, sh)
-    b, s, m = 4, cfg.image_size, 16
-    bsh = shd.fsdp_batch_sharding(mesh)
-    spec = {{"agentview_rgb": ((b, s, s, 3), np.uint8), "eye_in_hand_rgb": ((b, s, s, 3), np.uint8),
-             "future_agentview_rgb": ((b, s, s, 3), np.uint8),
-             "future_eye_in_hand_rgb": ((b, s, s, 3), np.uint8),
-             "proprio": ((b, 8), np.float32), "actions": ((b, cfg.chunk, 7), np.float32),
-             "action_mask": ((b, cfg.chunk), bool), "tokens": ((b, m), np.int32),
-             "token_mask": ((b, m), bool)}}
-    batch = {{k: jax.ShapeDtypeStruct(shape, dt, sharding=bsh) for k, (shape, dt) in spec.items()}}
-    step = shd.shard_train_step_fsdp(make_train_step(cfg, tc, jit=False), mesh, abstract)
-    lowered = step.lower(state, batch, jax.random.key(0))
-    new_state, metrics = jax.eval_shape(step, state, batch, jax.random.key(0))
-    up = new_state.params["backbone"]["layer_0"]["mlp"]["up_proj"]["kernel"]
-    out["mini_paper"] = {{"hlo_chars": len(lowered.as_text()), "up_shape": list(up.shape),
-                         "up_shard": list(sh.params["backbone"]["layer_0"]["mlp"]["up_proj"]["kernel"].shard_shape(up.shape)),
-                         "loss": list(metrics["loss"].shape)}}
     print(json.dumps(out))
 """)
 
@@ -81,17 +57,14 @@ def result(tmp_path_factory):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
+                    reason="two train.py runs in a 4-device subprocess (~40 s on 2 cores); the "
+                           "sharded step is tests/test_fsdp.py's; set LEEVLA_SLOW_TESTS=1")
 def test_fsdp_run_equals_single_device(result):
     assert len(result["fsdp_loss"]) == len(result["single_loss"]) == 2
     for a, b in zip(result["fsdp_loss"], result["single_loss"]):
         assert abs(a - b) <= 1e-5 * max(1.0, abs(b))
     assert result["param_diff"] < 1e-5
-
-
-def test_mini_paper_fsdp_step_lowers(result):
-    r = result["mini_paper"]
-    assert r["hlo_chars"] > 0 and r["loss"] == []
-    assert r["up_shape"] == [896, 4864] and r["up_shard"] == [896, 4864 // 4]
 
 
 def test_make_run_mesh_choices():
