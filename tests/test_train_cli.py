@@ -28,7 +28,12 @@ def run_train(out, data, steps, *extra):
 def tiny_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
     out, data = root / "run", root / "data"
-    assert run_train(out, data, 4) == 0
+    with pytest.MonkeyPatch.context() as mp:
+        # One demo takes at most 4 attempts (envs/collect.py's max_attempts_factor): 8 vmapped
+        # slots start them all at once as train.py's 64 do, at an eighth of the physics per step,
+        # and a demo does not depend on the slot or batch it ran in (envs/collect.py).
+        mp.setattr(train, "COLLECT_BATCH", 8)
+        assert run_train(out, data, 4) == 0
     return out, data
 
 
