@@ -17,11 +17,12 @@ import os
 import shutil
 import tempfile
 
-from envs.xla import set_mjx_flag
-
-set_mjx_flag()
-
+# Before any import of JAX (importing the envs package imports it): JAX reads the variable then.
 if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     _cache = tempfile.mkdtemp(prefix="leevla-jax-test-cache-")
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache  # read when JAX is imported
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+
+from envs.xla import set_mjx_flag  # noqa: E402
+
+set_mjx_flag()
