@@ -7,16 +7,42 @@ Writes DIR/results.json, DIR/results.md (the paper's table layout) and DIR/video
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import os
 import sys
+from typing import Literal
 
 from envs.xla import set_mjx_flag
 
 set_mjx_flag()  # SPEC §9: MJX on CPU; before anything initializes JAX
 
 
-def check_args(args) -> str | None:
+@dataclasses.dataclass(frozen=True)
+class EvalArgs:
+    """Evaluate a trained run in closed loop, the LIBERO way: `python eval.py --checkpoint RUN
+    --suite goal --episodes 50 --seeds 3`. Writes OUT/results.json, results.md, videos/."""
+    checkpoint: str  # a run folder written by train.py
+    suite: Literal["spatial", "object", "goal", "long", "all"] = "goal"  # suite to evaluate
+    episodes: int = 50  # episodes per task and seed
+    seeds: int = 3  # seeds FIRST..FIRST+N-1
+    first_seed: int = 0  # first evaluation seed (design searches use 100+, the headline 0..2)
+    tasks: tuple[str, ...] | None = None  # only these tasks of the suite
+    videos: int = 2  # videos per task
+    out: str | None = None  # output folder (default RUN/eval-<suite>[-step<S>])
+    step: int | None = None  # evaluate this checkpoint step of the run (default: the latest)
+    progress: bool = True  # progress bar
+    replan_every: int | None = None  # re-query the policy every K steps, 1 <= K <= chunk T (default: the whole chunk, the LIBERO protocol; 1 with --temporal-ensemble)
+    temporal_ensemble: float | None = None  # ACT temporal ensembling of overlapping chunks, weights exp(-M*i), i = 0 the oldest prediction (M >= 0; default: off)
+
+
+def parse_args(argv=None) -> EvalArgs:
+    """The command line -> EvalArgs. Raises cli.UsageError (one line) on a bad flag."""
+    from leevla_jax.cli import parse
+    return parse(EvalArgs, list(sys.argv[1:] if argv is None else argv), prog="eval.py",
+                 description=EvalArgs.__doc__)
+
+
+def check_args(args: EvalArgs) -> str | None:
     """The first flag outside its range, as a one-line message (before anything is loaded)."""
     for flag, value, ok, allowed in (
             ("--episodes", args.episodes, args.episodes >= 1, ">= 1"),
@@ -32,26 +58,12 @@ def check_args(args) -> str | None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", required=True, help="a run folder written by train.py")
-    p.add_argument("--suite", default="goal", choices=["spatial", "object", "goal", "long", "all"])
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--seeds", type=int, default=3, help="seeds FIRST..FIRST+N-1")
-    p.add_argument("--first-seed", type=int, default=0,
-                   help="first evaluation seed (design searches use 100+, the headline 0..2)")
-    p.add_argument("--tasks", nargs="*", default=None, help="only these tasks of the suite")
-    p.add_argument("--videos", type=int, default=2, help="videos per task")
-    p.add_argument("--out", default=None, help="default RUN_DIR/eval-<suite>")
-    p.add_argument("--step", type=int, default=None,
-                   help="evaluate this checkpoint step of the run (default: the latest)")
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--replan-every", type=int, default=None, metavar="K",
-                   help="re-query the policy every K steps, 1 <= K <= chunk T (default: execute "
-                        "the whole chunk, the LIBERO protocol; 1 with --temporal-ensemble)")
-    p.add_argument("--temporal-ensemble", type=float, default=None, metavar="M",
-                   help="ACT temporal ensembling of overlapping chunks, weights exp(-M*i), i = 0 "
-                        "for the oldest prediction (M >= 0; default: off)")
-    args = p.parse_args(argv)
+    from leevla_jax.cli import UsageError
+    try:
+        args = parse_args(argv)
+    except UsageError as e:
+        print(f"eval.py: {e}", file=sys.stderr)
+        return 2
     bad = check_args(args)
     if bad:
         print(f"eval.py: {bad}", file=sys.stderr)
@@ -75,8 +87,9 @@ def main(argv=None) -> int:
     out = args.out or os.path.join(
         args.checkpoint, f"eval-{args.suite}" + ("" if args.step is None else f"-step{args.step}"))
     seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
-    run_evaluation(run, suites, episodes=args.episodes, seeds=seeds, out_dir=out, tasks=args.tasks,
-                   videos_per_task=args.videos, progress=not args.no_progress,
+    run_evaluation(run, suites, episodes=args.episodes, seeds=seeds, out_dir=out,
+                   tasks=list(args.tasks) if args.tasks is not None else None,
+                   videos_per_task=args.videos, progress=args.progress,
                    replan_every=args.replan_every, temporal_ensemble=args.temporal_ensemble)
     print(open(os.path.join(out, "results.md")).read())
     print(f"results: {out}/results.json")

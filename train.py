@@ -12,7 +12,6 @@ dense training (envs/xla.py, SPEC §9): they run as subprocesses (`python -m env
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -20,10 +19,11 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Annotated, Literal
+from typing import Annotated
 
 import tyro
 
+from leevla_jax.cli import UsageError, parse
 from leevla_jax.config import DATA_DEFAULTS, SCALES, RunConfig  # noqa: F401 (DATA_DEFAULTS: API)
 
 COLLECT_BATCH = 64
@@ -38,17 +38,23 @@ class TrainArgs:
     run: Annotated[RunConfig, tyro.conf.arg(name="")]
     out: str | None = None  # run folder (default runs/<scale>-<time>)
     resume: bool = False  # continue the run in --out (or `--resume RUN`) with its config.json
-    model_config: str | None = None  # JSON ModelConfig (bare or a run's config.json) replacing the scale's model
-    mesh: Literal["auto", "single", "data", "fsdp"] = "auto"  # device mesh: auto (data parallel when several devices), single, data, fsdp
-    fsdp: int | None = None  # with --mesh fsdp: devices per FSDP group (default all)
+    model_config: str | None = None  # JSON ModelConfig (bare or a run's config.json) replacing the scale's model; --model.* flags then change it
     progress: bool = True  # progress bar
     coordinator: str | None = None  # multi-host: coordinator HOST:PORT
     num_processes: int = 1  # multi-host: number of processes
     process_id: int = 0  # multi-host: this process's index
 
 
-class UsageError(ValueError):
-    """A bad flag, config or input file: train.py prints it as one line and exits with 2."""
+def _flag(argv: list[str], name: str) -> str | None:
+    """The value of `--name V` / `--name=V` in argv (the last one, as tyro takes), else None (a
+    missing value is left for tyro to report)."""
+    value = None
+    for i, a in enumerate(argv):
+        if a == name and i + 1 < len(argv) and not argv[i + 1].startswith("--"):
+            value = argv[i + 1]
+        elif a.startswith(name + "="):
+            value = a[len(name) + 1:]
+    return value
 
 
 def _prepass(argv: list[str]) -> tuple[list[str], str | None, str | None, bool]:
@@ -59,21 +65,18 @@ def _prepass(argv: list[str]) -> tuple[list[str], str | None, str | None, bool]:
         i = argv.index("--resume")
         if i + 1 < len(argv) and not argv[i + 1].startswith("-"):
             run = argv.pop(i + 1)
-            if "--out" in argv and os.path.abspath(argv[argv.index("--out") + 1]) != os.path.abspath(run):
-                raise UsageError(f"--resume {run} and --out {argv[argv.index('--out') + 1]} "
-                                 "name different run folders")
+            out = _flag(argv, "--out")
+            if out is not None and os.path.abspath(out) != os.path.abspath(run):
+                raise UsageError(f"--resume {run} and --out {out} name different run folders")
             argv += ["--out", run]
     # SDG only modulates DPP's θ: --no-dpp turns SDG off too (as config.with_ablations does).
     if {"--no-dpp", "--train.aux.no-use-dpp"} & set(argv) and not {
             "--sdg", "--no-sdg", "--train.aux.use-sdg", "--train.aux.no-use-sdg"} & set(argv):
         argv.append("--no-sdg")
-    p = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
-    p.add_argument("--scale", default=None)
-    p.add_argument("--out", default=None)
-    known, _ = p.parse_known_args(argv)
-    if known.scale is not None and known.scale not in SCALES:
-        raise UsageError(f"--scale {known.scale!r}: no such scale; valid: {', '.join(SCALES)}")
-    return argv, known.scale, known.out, "--resume" in argv
+    scale = _flag(argv, "--scale")
+    if scale is not None and scale not in SCALES:
+        raise UsageError(f"--scale {scale!r}: no such scale; valid: {', '.join(SCALES)}")
+    return argv, scale, _flag(argv, "--out"), "--resume" in argv
 
 
 def _normalized(run: RunConfig) -> RunConfig:
@@ -88,15 +91,21 @@ def _normalized(run: RunConfig) -> RunConfig:
 
 
 def parse_args(argv=None, default: RunConfig | None = None) -> TrainArgs:
-    """The command line -> TrainArgs (its `run`: the preset of --scale, or `default`, with the
-    flags applied). Raises UsageError."""
-    from leevla_jax.config import run_preset
+    """The command line -> TrainArgs (its `run`: `default`, or else the preset of --scale with
+    the model of --model-config FILE, with the flags applied). Raises UsageError (one line:
+    a type error, an unknown flag or a config's own check included)."""
+    from leevla_jax.config import model_config_from_file, run_preset
     argv, scale, _, _ = _prepass(sys.argv[1:] if argv is None else argv)
     if default is None:
         default = run_preset(scale or "mini")
-    # Type errors and the configs' own checks: tyro's message, exit code 2.
-    args = tyro.cli(TrainArgs, args=argv, default=TrainArgs(run=default),
-                    prog="train.py", description=TrainArgs.__doc__)
+        path = _flag(argv, "--model-config")
+        if path is not None:  # the file's model is the default the --model.* flags change
+            try:
+                default = dataclasses.replace(default, model=model_config_from_file(path))
+            except (OSError, ValueError) as e:
+                raise UsageError(f"--model-config {path}: {e}") from e
+    args = parse(TrainArgs, argv, default=TrainArgs(run=default), prog="train.py",
+                 description=TrainArgs.__doc__)
     return dataclasses.replace(args, run=_normalized(args.run))
 
 
@@ -187,16 +196,10 @@ def check_data_folder(run: RunConfig, image_size: int) -> None:
 
 
 def build_run(argv=None) -> tuple[TrainArgs, RunConfig]:
-    """A new run: the preset of --scale with the flags, --model-config applied."""
-    from leevla_jax.config import model_config_from_file
+    """A new run: the preset of --scale (its model replaced by --model-config FILE's), the
+    flags applied."""
     args = parse_args(argv)
-    run = args.run
-    if args.model_config:
-        try:
-            run = dataclasses.replace(run, model=model_config_from_file(args.model_config))
-        except (OSError, ValueError) as e:
-            raise UsageError(f"--model-config {args.model_config}: {e}")
-    return args, run
+    return args, args.run
 
 
 def build_configs(argv=None):
@@ -209,7 +212,7 @@ def resume_run(argv, out: str) -> tuple[TrainArgs, RunConfig, dict, dict]:
     """The config of the run in OUT (its config.json) with the accepted changes of the flags.
     -> (args, run, raw config.json, {field: [old, new]}). A flag that contradicts config.json
     raises run_dir.RunDirError naming the field."""
-    from leevla_jax.config import config_to_dict, model_config_from_file, run_config_from_json
+    from leevla_jax.config import model_config_from_file, run_config_from_json
     from leevla_jax.training import run_dir
     raw = run_dir.load_raw_config(out)
     try:
@@ -219,8 +222,9 @@ def resume_run(argv, out: str) -> tuple[TrainArgs, RunConfig, dict, dict]:
     args = parse_args(argv, default=recorded)
     if "pretrained" not in raw:  # written before the pretrained sources were recorded
         recorded = dataclasses.replace(recorded, pretrained=args.run.pretrained)
-    new, old = (dotted(config_to_dict(dataclasses.replace(r, model=None)))
-                for r in (args.run, recorded))
+    if "mesh" not in raw:  # written before the mesh was recorded: the flags' mesh
+        recorded = dataclasses.replace(recorded, mesh=args.run.mesh)
+    new, old = (dotted(dataclasses.asdict(r)) for r in (args.run, recorded))  # every field
     if args.model_config:
         try:
             model = model_config_from_file(args.model_config)
@@ -364,13 +368,13 @@ def main(argv=None) -> int:
         from leevla_jax.training.sharding import make_run_mesh, mesh_size
         check_run(run, jax.process_count())
         try:
-            mesh = make_run_mesh(args.mesh, args.fsdp)
+            mesh = make_run_mesh(run.mesh.kind, run.mesh.fsdp)
         except ValueError as e:
             raise UsageError(str(e)) from e
         if run.train.batch_size % mesh_size(mesh):
             raise UsageError(f"--batch-size {run.train.batch_size}: must be a multiple of the "
-                             f"{mesh_size(mesh)} devices of --mesh {args.mesh}")
-        if args.mesh == "fsdp" and run.pretrained.used:
+                             f"{mesh_size(mesh)} devices of --mesh {run.mesh.kind}")
+        if run.mesh.kind == "fsdp" and run.pretrained.used:
             raise UsageError("--mesh fsdp: not with --backbone / --vision / --lora-rank (their "
                              "step-0 checkpoint and LoRA step are data parallel only)")
         check_data_folder(run, run.model.image_size)

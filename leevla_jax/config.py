@@ -1,6 +1,6 @@
 """Frozen dataclass configs of the LEEVLA model and its training, and the named scales (SPEC §3, §6).
 
-`RunConfig` is a whole run (model, train with its `aux` losses, data, eval, pretrained; each
+`RunConfig` is a whole run (model, train with its `aux` losses, data, eval, pretrained, mesh; each
 field in one place, docs/TRAINING.md); train.py's command line is generated from it (tyro).
 `SCALES[name]` gives a `ModelConfig`; `TRAIN_DEFAULTS[name]` the matching `TrainConfig`;
 `run_preset(name)` the RunConfig of `--scale name`. `config_to_dict` / `model_config_from_dict`
@@ -23,7 +23,7 @@ The paper scales are for accelerators; on CPU they are only shape-checked (`jax.
 from __future__ import annotations
 
 import dataclasses
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import tyro
 from tyro.conf import arg
@@ -171,7 +171,7 @@ class DecoderConfig:
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
     name: str
-    vision: VisionConfig
+    vision: tyro.conf.Suppress[VisionConfig]  # not flags (a tuple of towers): --model-config
     backbone: BackboneConfig
     decoder: DecoderConfig
     chunk: int = 8        # T
@@ -432,14 +432,23 @@ class PretrainedConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class MeshConfig:
+    """The device mesh of training (training/sharding.py `make_run_mesh`); config.json
+    records it, a resume that contradicts it is refused."""
+    kind: Annotated[Literal["auto", "single", "data", "fsdp"], _alias("--mesh")] = "auto"  # auto (data parallel when several devices), single, data, fsdp
+    fsdp: Annotated[int | None, _alias("--fsdp")] = None  # with --mesh fsdp: devices per FSDP group (default all)
+
+
+@dataclasses.dataclass(frozen=True)
 class RunConfig:
     """Everything a training run's result depends on; config.json records it."""
     scale: str = "mini"  # preset: tiny, mini, mini-paper, large-paper
-    model: tyro.conf.Suppress[ModelConfig] = SCALES["mini"]  # the scale's, or --model-config
+    model: ModelConfig = SCALES["mini"]  # the scale's (or --model-config FILE's), then --model.* flags
     train: TrainConfig = TrainConfig()
     data: DataConfig = DataConfig()
     eval: EvalConfig = EvalConfig()
     pretrained: PretrainedConfig = PretrainedConfig()
+    mesh: MeshConfig = MeshConfig()
 
 
 def run_preset(scale: str) -> RunConfig:
@@ -553,7 +562,8 @@ def train_config_from_dict(d: dict) -> TrainConfig:
 
 def run_config_to_json(run: RunConfig, dataset: dict | None = None) -> dict:
     """config.json's dict: {"scale", "model", "train", "data": {root, suite, tasks,
-    demos_per_task, **dataset (dir, frames, max_tokens)}, "eval", "pretrained" (when used)}."""
+    demos_per_task, **dataset (dir, frames, max_tokens)}, "eval", "pretrained" (when used),
+    "mesh"}."""
     d = config_to_dict(run)
     d["data"] = dict(d["data"], tasks=list(run.data.tasks) if run.data.tasks else None,
                      **(dataset or {}))
@@ -580,7 +590,8 @@ def _old_data_root(data: dict) -> tuple[str, tuple[str, ...] | None]:
 def run_config_from_json(raw: dict) -> RunConfig:
     """The RunConfig of a config.json dict. Older files load: a flat "train" (aux fields
     beside the others, train_config_from_dict migrates it), no data.root / data.tasks (derived
-    from data.dir), no "eval" (the scale's default episodes), no "pretrained" (from scratch).
+    from data.dir), no "eval" (the scale's default episodes), no "pretrained" (from scratch),
+    no "mesh" (MeshConfig(); train.py's resume then takes the flags' mesh).
     Raises KeyError / ValueError naming what is missing."""
     data = raw["data"]
     if "root" in data:
@@ -589,6 +600,10 @@ def run_config_from_json(raw: dict) -> RunConfig:
         root, tasks = _old_data_root(data)
     eval_default = DATA_DEFAULTS.get(raw["scale"], (0, EvalConfig().episodes))[1]
     pre = raw.get("pretrained") or {}
+    mesh = raw.get("mesh") or {}
+    unknown = sorted(set(mesh) - {f.name for f in dataclasses.fields(MeshConfig)})
+    if unknown:
+        raise ValueError(f"unknown mesh keys: {unknown}")
     return RunConfig(
         scale=raw["scale"], model=model_config_from_dict(raw["model"]),
         train=train_config_from_dict(raw["train"]),
@@ -597,4 +612,5 @@ def run_config_from_json(raw: dict) -> RunConfig:
         eval=EvalConfig(**raw.get("eval", {"episodes": eval_default})),
         pretrained=PretrainedConfig(backbone=pre.get("backbone"),
                                     vision=tuple(pre.get("vision", ())),
-                                    lora_rank=pre.get("lora_rank", 0)))
+                                    lora_rank=pre.get("lora_rank", 0)),
+        mesh=MeshConfig(**mesh))

@@ -365,3 +365,202 @@ def test_recollected_cache_file_says_so(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"recollecting {a}: " in err and f"recollecting {b}: " in err and "actions" in err
     assert not any(t.skipped for t in again.tasks) and all(t.complete for t in again.tasks)
+
+
+# --- issue 18's remaining gaps: the mesh in config.json, tyro's errors as one line, eval.py's
+# typed CLI, the model fields as flags, a full disk during training.
+import dataclasses
+
+
+def test_mesh_recorded_and_a_contradicting_resume_refused(cache, tmp_path, capsys):
+    """config.json records --mesh / --fsdp; a resume that contradicts them is refused by name
+    (run folder unchanged); a config.json without "mesh" (older) takes the flags' mesh."""
+    root, _ = cache
+    run = make_run(str(tmp_path / "run"), root)
+    raw = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert raw["mesh"] == {"kind": "auto", "fsdp": None}
+    before = snapshot(run)
+    for flags, culprit in (
+            (["--mesh", "fsdp"], "--mesh.kind 'fsdp' contradicts mesh.kind = 'auto'"),
+            (["--mesh.fsdp", "1"], "--mesh.fsdp 1 contradicts mesh.fsdp = None")):
+        assert train.main(["--resume", run, *flags]) == 2
+        assert culprit in one_line(capsys)
+    assert snapshot(run) == before
+    _, resumed, _, changes = train.resume_run(["--resume", run], run)
+    assert resumed.mesh == run_config_from_json(raw).mesh and changes == {}
+    del raw["mesh"]
+    (tmp_path / "run" / "config.json").write_text(json.dumps(raw))
+    _, resumed, _, changes = train.resume_run(["--resume", run, "--mesh", "data"], run)
+    assert resumed.mesh.kind == "data" and changes == {}
+    raw["mesh"] = {"kind": "data", "devices": 4}
+    with pytest.raises(ValueError, match=r"unknown mesh keys: \['devices'\]"):
+        run_config_from_json(raw)
+
+
+# (flags, culprit): tyro's own errors (type, unknown flag, choice, a config's __post_init__)
+TYRO_ROWS = {
+    "wrong_type": (["--steps", "abc"], "--steps/--train.steps: invalid literal for int()"),
+    "unknown_flag": (["--bogus", "1"], "Unrecognized options: --bogus"),
+    "typo": (["--save-evry", "3"], "perhaps you meant --save-every"),
+    "choice": (["--mesh", "ring"], "invalid choice 'ring' for argument '--mesh"),
+    "missing_value": (["--lr"], "Missing value for argument '--lr"),
+    "post_init": (["--train.aux.mc-logits", "x"], "mc_logits must be 'pred' or 'pred_target'"),
+    "model_post_init": (["--model.lang-group", "3"], "lang_group must be 1, 2, 4, 8 or 16"),
+}
+
+
+@pytest.mark.parametrize("row", sorted(TYRO_ROWS))
+def test_tyro_errors_are_one_line(row, cache, tmp_path, capsys):
+    root, _ = cache
+    flags, culprit = TYRO_ROWS[row]
+    out = tmp_path / "run"
+    assert train.main([*TINY, "--data", root, "--out", str(out), *flags]) == 2
+    err = one_line(capsys)
+    assert err.startswith("train.py: ") and culprit in err and "╭" not in err, err
+    assert not out.exists()
+
+
+def test_tyro_error_on_resume_is_one_line(cache, tmp_path, capsys):
+    root, _ = cache
+    run = make_run(str(tmp_path / "run"), root)
+    before = snapshot(run)
+    assert train.main(["--resume", run, "--steps", "x"]) == 2
+    assert "--steps/--train.steps: invalid literal" in one_line(capsys)
+    assert snapshot(run) == before
+
+
+def test_model_fields_are_flags(cache, tmp_path, capsys):
+    """--model.* sets ModelConfig fields of the scale's model (or of --model-config FILE's);
+    the towers stay the preset's; a resume that contradicts the recorded model is refused."""
+    from leevla_jax.config import SCALES, config_to_dict
+    tiny = SCALES["tiny"]
+    _, run = train.build_run(["--scale", "tiny", "--model.chunk", "4",
+                              "--model.backbone.layers", "3", "--model.decoder.ffn", "32"])
+    assert (run.model.chunk, run.model.backbone.layers, run.model.decoder.ffn) == (4, 3, 32)
+    assert run.model.vision == tiny.vision and run.model.backbone.hidden == tiny.backbone.hidden
+    path = tmp_path / "model.json"
+    path.write_text(json.dumps(config_to_dict(dataclasses.replace(tiny, head_blocks=1))))
+    _, run = train.build_run(["--scale", "mini", "--model-config", str(path), "--model.chunk", "3"])
+    assert run.model == dataclasses.replace(tiny, head_blocks=1, chunk=3)
+    root, _ = cache
+    folder = make_run(str(tmp_path / "run"), root)
+    assert train.main(["--resume", folder, "--model.backbone.layers", "3"]) == 2
+    assert "--model.backbone.layers 3 contradicts model.backbone.layers = 2" in one_line(capsys)
+    _, resumed, _, changes = train.resume_run(["--resume", folder, "--model.chunk", "2"], folder)
+    assert resumed.model == tiny and changes == {}  # the recorded value: no change
+
+
+def test_eval_flags_keep_their_names():
+    """eval.py's typed CLI (EvalArgs): every flag of the former argparse CLI, and the commands
+    that train.py, bench/learning_curve.py, bench/design_search.py and ablate.py run."""
+    args = eval_cli.parse_args(
+        ["--checkpoint", "R", "--suite", "all", "--episodes", "4", "--seeds", "2",
+         "--first-seed", "100", "--tasks", "a", "b", "--videos", "0", "--out", "O", "--step",
+         "7", "--no-progress", "--replan-every", "2", "--temporal-ensemble", "0.5"])
+    assert args == eval_cli.EvalArgs(checkpoint="R", suite="all", episodes=4, seeds=2,
+                                     first_seed=100, tasks=("a", "b"), videos=0, out="O",
+                                     step=7, progress=False, replan_every=2,
+                                     temporal_ensemble=0.5)
+    assert eval_cli.parse_args(["--checkpoint", "R"]) == eval_cli.EvalArgs(checkpoint="R")
+    from leevla_jax import ablate
+    cmd = ablate.eval_command("baseline", 0, argparse_ns(out="O", suite="goal", episodes=3))
+    assert eval_cli.parse_args(cmd[cmd.index("--checkpoint"):]).episodes == 3
+    for script in ("learning_curve.py", "design_search.py"):  # their eval.py flags
+        with open(os.path.join(os.path.dirname(__file__), "..", "bench", script)) as f:
+            text = f.read()
+        flags = {f for f in re_flags(text[text.index('eval.py"'):]) if f}
+        known = {"--" + f.name.replace("_", "-") for f in dataclasses.fields(eval_cli.EvalArgs)}
+        assert flags <= known | {"--no-progress"}, (script, flags - known)
+
+
+def argparse_ns(**kw):
+    import argparse
+    return argparse.Namespace(**kw)
+
+
+def re_flags(text):
+    """The "--flag" strings of the first command list in `text` (up to its closing bracket)."""
+    import re
+    return re.findall(r'"(--[a-z-]+)"', text[:text.index("]")])
+
+
+# (eval.py flags, culprit)
+EVAL_TYRO_ROWS = {
+    "suite": (["--checkpoint", "R", "--suite", "nope"],
+              "invalid choice 'nope' for argument '--suite'"),
+    "type": (["--checkpoint", "R", "--episodes", "x"], "--episodes: invalid literal for int()"),
+    "unknown": (["--checkpoint", "R", "--bogus"], "Unrecognized options: --bogus"),
+    "required": (["--episodes", "3"], "missing --checkpoint"),
+}
+
+
+@pytest.mark.parametrize("row", sorted(EVAL_TYRO_ROWS))
+def test_eval_tyro_errors_are_one_line(row, capsys):
+    flags, culprit = EVAL_TYRO_ROWS[row]
+    assert eval_cli.main(flags) == 2
+    err = one_line(capsys)
+    assert err.startswith("eval.py: ") and culprit in err, err
+
+
+def test_full_disk_during_training(cache, tmp_path, capsys, monkeypatch):
+    """train.py when the disk fills: the checkpoint of step 4 (ENOSPC while orbax finalizes),
+    then in a second run the metrics row of step 3 (half of it written). Each: one line naming
+    the write and the last complete checkpoint (step 2), exit 2, no temporary folder or torn
+    row left, the step-2 checkpoint restores. The train step is a stub (no compile): what is
+    tested is the writers and train.py's handler."""
+    from orbax.checkpoint._src.path import atomicity
+
+    from leevla_jax.training import loop, run_dir
+    root, _ = cache
+
+    def stub_step(state, batch, key):
+        return state.replace(step=state.step + 1), {"loss": np.float32(0.5),
+                                                     "action": np.float32(0.5)}
+    monkeypatch.setattr(loop, "make_train_step", lambda *a, **kw: stub_step)
+    finalize = atomicity.AtomicRenameTemporaryPath.finalize
+
+    async def no_space_at_4(self, *a, **kw):
+        if os.path.basename(str(self.get_final())) == "4":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return await finalize(self, *a, **kw)
+    monkeypatch.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", no_space_at_4)
+    write = run_dir.MetricsLog._write
+
+    def half_row_at_3(self, data):
+        if data.startswith(b'{"step": 3,'):
+            os.write(self._fd, data[:len(data) // 2])
+            raise OSError(errno.ENOSPC, "No space left on device")
+        write(self, data)
+    flags = [*TINY, "--data", root, "--steps", "6", "--save-every", "2"]
+    for name, culprit, rows in (("ckpt", "checkpoint of step 4 not written", 4),
+                                ("metrics", "metrics.jsonl: row of step 3 not written", 3)):
+        if name == "metrics":
+            monkeypatch.setattr(run_dir.MetricsLog, "_write", half_row_at_3)
+        out = tmp_path / name
+        assert train.main([*flags, "--out", str(out)]) == 2
+        err = one_line(capsys)
+        assert culprit in err and "No space left on device" in err, err
+        assert err.endswith("the last complete checkpoint is step 2"), err
+        assert os.listdir(out / "checkpoints") == ["2"]
+        assert not [n for n in os.listdir(out) if n.startswith(".tmp")]
+        lines = (out / "metrics.jsonl").read_text().splitlines(keepends=True)
+        assert [json.loads(x)["step"] for x in lines] == list(range(rows))
+        assert all(x.endswith("\n") for x in lines)
+    from leevla_jax.evaluation.checkpoint import load_run
+    assert load_run(str(out)).step == 2
+
+
+def test_flatten_box_utf8_and_ascii():
+    """Both of tyro's drawings (UTF-8 when stdout is UTF-8, ASCII otherwise) flatten alike."""
+    from leevla_jax.cli import flatten_box
+    utf8 = ("╭─ Unrecognized options ─────────────╮\n│ Unrecognized options: --stepz, 3 │\n"
+            "│ ──────────────────────────────── │\n│ Perhaps you meant:               │\n"
+            "│     --steps, --train.steps INT   │\n│ ──────────────────────────────── │\n"
+            "│ For full helptext, run train.py --help │\n╰────────────────────────────────╯\n")
+    ascii_ = (" Unrecognized options      \n ------------------------- \n"
+              "  Unrecognized options: --stepz, 3\n  -----------------------\n"
+              "  Perhaps you meant:\n      --steps, --train.steps INT\n  ---------------\n"
+              "  For full helptext, run train.py --help\n")
+    for text in (utf8, ascii_):
+        assert flatten_box(text) == ("Unrecognized options: --stepz, 3 (perhaps you meant "
+                                     "--steps, --train.steps INT)")

@@ -105,26 +105,37 @@ class MetricsLog:
 
     resume_step: the step a resumed run continues from (its restored checkpoint): rows of later
     steps are dropped from metrics.jsonl first, and TensorBoard is told to purge its events of
-    steps >= resume_step (tensorboardX `purge_step`), so every step appears exactly once."""
+    steps >= resume_step (tensorboardX `purge_step`), so every step appears exactly once.
+    A row that cannot be written (full disk) is cut off again: no torn last line."""
 
     def __init__(self, out: str, tensorboard: bool = True, resume_step: int | None = None):
         if resume_step is not None:
             truncate_metrics(out, resume_step)
-        self._file = open(os.path.join(out, METRICS), "a")
+        self.path = os.path.join(out, METRICS)
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         self._tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter
             self._tb = SummaryWriter(os.path.join(out, "tensorboard"), purge_step=resume_step)
 
+    def _write(self, data: bytes) -> None:
+        while data:  # os.write may write part of it
+            data = data[os.write(self._fd, data):]
+
     def log(self, step: int, metrics: dict) -> None:
         clean = {k: (v if math.isfinite(v) else str(v)) for k, v in metrics.items()}
-        self._file.write(json.dumps({"step": step, **clean}) + "\n")
-        self._file.flush()
+        size = os.fstat(self._fd).st_size
+        try:
+            self._write((json.dumps({"step": step, **clean}) + "\n").encode())
+        except OSError as e:
+            os.ftruncate(self._fd, size)  # drop what part of the row was written
+            raise OSError(e.errno, f"row of step {step} not written ({e.strerror or e})",
+                          self.path) from e
         if self._tb is not None:
             for k, v in metrics.items():
                 self._tb.add_scalar(f"train/{k}", v, step)
 
     def close(self) -> None:
-        self._file.close()
+        os.close(self._fd)
         if self._tb is not None:
             self._tb.close()
