@@ -56,7 +56,8 @@ def flatten_box(text: str) -> str:
 
 @contextlib.contextmanager
 def _wide_terminal():
-    """No line wrapping inside tyro's box (it wraps at the terminal's COLUMNS)."""
+    """No line wrapping inside tyro's error box (it wraps at the terminal's COLUMNS; not for
+    --help, which is meant to wrap)."""
     old = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = "10000"
     try:
@@ -74,8 +75,9 @@ def parse(f: Callable[..., Any] | type, argv: list[str], *, default: Any = None,
     (one line). `--help` prints and exits (code 0) as tyro does."""
     err = io.StringIO()
     kwargs = {} if default is None else {"default": default}
+    wide = _wide_terminal() if not {"-h", "--help"} & set(argv) else contextlib.nullcontext()
     try:
-        with _wide_terminal(), contextlib.redirect_stderr(err):
+        with wide, contextlib.redirect_stderr(err):
             out = tyro.cli(f, args=argv, prog=prog, description=description, **kwargs)
     except SystemExit as e:
         if e.code in (0, None):
