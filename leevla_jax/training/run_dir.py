@@ -1,7 +1,7 @@
 """The output folder of a training run (SPEC §6):
 
     OUT/config.json        config.RunConfig (run_config_to_json): {"scale", "model", "train",
-                           "data", "eval", ["pretrained"], ["resumes"]} (docs/TRAINING.md)
+                           "data", "eval", "mesh", ["pretrained"], ["resumes"]} (docs/TRAINING.md)
     OUT/norm_stats.json    action / proprio normalization statistics (leevla_jax.data.NormStats)
     OUT/metrics.jsonl      one JSON object per logged step
     OUT/tensorboard/       TensorBoard event files (tensorboardX)
