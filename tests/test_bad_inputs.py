@@ -395,6 +395,9 @@ def test_mesh_recorded_and_a_contradicting_resume_refused(cache, tmp_path, capsy
     raw["mesh"] = {"kind": "data", "devices": 4}
     with pytest.raises(ValueError, match=r"unknown mesh keys: \['devices'\]"):
         run_config_from_json(raw)
+    _, fsdp = train.build_run(["--scale", "tiny", "--mesh", "fsdp", "--fsdp", "2"])
+    assert run_config_to_json(fsdp)["mesh"] == {"kind": "fsdp", "fsdp": 2}
+    assert run_config_from_json(json.loads(json.dumps(run_config_to_json(fsdp)))) == fsdp
 
 
 # (flags, culprit): tyro's own errors (type, unknown flag, choice, a config's __post_init__)
