@@ -1,7 +1,10 @@
 """The env API (SPEC §4, interfaces (A)): `reset(key) -> State`, `step(state, action) -> State`.
 
-Brax / MuJoCo Playground style: a `State` pytree of (data, obs, reward, done, metrics, info), pure
-functions that work under `jax.jit` and `jax.vmap`. One `step` = one 20 Hz control step:
+`Env` is a `brax.envs.base.Env` and `State` a `brax.envs.base.State` (pipeline_state = the
+mjx.Data, obs, reward, done, metrics, info), so brax's wrappers (`VmapWrapper`, `EpisodeWrapper`)
+and trainers take our tasks; every task is registered as `leevla_<suite>_<task>`
+(`envs.register_brax_envs`, docs/ENVS.md). Pure functions that work under `jax.jit` and
+`jax.vmap`. One `step` = one 20 Hz control step:
 
   1. sanitize the action (non-finite -> 0, clip to [-1, 1]; `envs.robot`),
   2. DLS IK -> arm servo targets, gripper command -> finger servo target,
@@ -12,19 +15,22 @@ functions that work under `jax.jit` and `jax.vmap`. One `step` = one 20 Hz contr
      (`done = True`, `success = False`, `info["diverged"] = True`) and the physics state is rolled
      back to the last finite one, so NaNs never reach other envs of a vmapped batch or the obs.
 
-`done` = success | diverged | steps >= max_steps; stepping a done env keeps simulating (callers
-mask, as LIBERO's evaluation does).  Do not vmap more than 128 envs in one call on CPU (SPEC §9
-deadlock); `envs.batching.chunked_vmap` splits larger batches.
+`done` = success | diverged | step_count >= max_steps, as f32 0/1 (brax's convention: its trainers
+compute `1 - done`); stepping a done env keeps simulating (callers mask, as LIBERO's evaluation
+does). Observations: `observation="pixels"` (default) gives the two camera images + proprio,
+`observation="state"` a flat f32 vector for RL (`Env.state_obs`). Do not vmap more than 128 envs
+in one call on CPU (SPEC §9 deadlock); `envs.batching.chunked_vmap` splits larger batches.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import dataclasses
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from brax.envs import base as brax_base
 from flax import struct
 from mujoco import mjx
 
@@ -35,29 +41,41 @@ CAMERAS = ("agentview", "eye_in_hand")
 # Geom groups drawn per camera (scene.py): the wrist camera sits inside the palm (group 2).
 GEOMGROUPS = {"agentview": (1, 1, 1, 0, 0, 0), "eye_in_hand": (1, 1, 0, 0, 0, 0)}
 MAX_QVEL = 1e3
+OBSERVATIONS = ("pixels", "state")
 
 
 @struct.dataclass
-class State:
-  data: mjx.Data
-  obs: dict[str, jax.Array]
-  reward: jax.Array
-  done: jax.Array
-  metrics: dict[str, jax.Array] = struct.field(default_factory=dict)
-  info: dict[str, Any] = struct.field(default_factory=dict)
+class State(brax_base.State):
+  """brax's State (pipeline_state: mjx.Data); `data` names the same field, as collection and
+  evaluation (which also drive toy envs whose state has a `data` field) read it."""
 
   @property
-  def pipeline_state(self) -> mjx.Data:  # brax.envs.State naming
-    return self.data
+  def data(self) -> mjx.Data:
+    return self.pipeline_state
 
 
-class Env:
+def _replace(self: State, **updates) -> State:
+  """flax's `replace`, also taking `data=` for `pipeline_state` (the `data` alias above)."""
+  if "data" in updates:
+    if "pipeline_state" in updates:
+      raise ValueError("replace: give data= or pipeline_state=, not both (the same field)")
+    updates["pipeline_state"] = updates.pop("data")
+  return dataclasses.replace(self, **updates)
+
+
+State.replace = _replace  # set after @struct.dataclass, which installs its own `replace`
+
+
+class Env(brax_base.Env):
   """One task of a suite in the shared scene. Build with `envs.make(name)`."""
 
   def __init__(self, spec: tasks.TaskSpec, *, image_size: int = 64, expert_noise: float = 0.0,
-               ik_iters: int = 2, render: bool = True):
+               ik_iters: int = 2, render: bool = True, observation: str = "pixels"):
     if int(image_size) <= 0:
       raise ValueError(f"image_size must be a positive int, got {image_size!r}")
+    if observation not in OBSERVATIONS:
+      raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+    self.observation = observation
     self.spec = spec
     self.name = spec.name
     self.instruction = spec.instruction
@@ -75,6 +93,10 @@ class Env:
     self._qadr = lambda n: int(m.jnt_qposadr[scene.name2id(m, "joint", n)])
     self.params = tasks.to_params(spec, self._site, self._qadr)
     self.cam_ids = {c: scene.name2id(m, "camera", c) for c in CAMERAS}
+    # The scene's own joints (drawer, button, the objects' free joints: position + quaternion),
+    # i.e. every qpos entry that is not the robot's, in model order (`state_obs`).
+    robot_qpos = set(self.ids.arm_qpos.tolist()) | set(self.ids.finger_qpos.tolist())
+    self._scene_qpos = np.array([i for i in range(m.nq) if i not in robot_qpos], np.int32)
     # Template data at the home pose (fingers open, servos holding it).
     q0 = m.qpos0.copy()
     q0[self.ids.arm_qpos] = robot.home_qpos()
@@ -107,7 +129,15 @@ class Env:
       raise ValueError(f"camera must be one of {CAMERAS}, got {camera!r}")
     return self.cam_ids[camera]
 
-  def _obs(self, data: mjx.Data) -> dict[str, jax.Array]:
+  def state_obs(self, data: mjx.Data) -> jax.Array:
+    """f32[8 + n] = proprio (8) + the scene's joint positions: drawer, button, then per object
+    its position (3) and quaternion (4) (goal scene: n = 23; clutter: n = 86). No rendering."""
+    return jnp.concatenate([robot.proprio(data, self.ids),
+                            data.qpos[self._scene_qpos].astype(jnp.float32)])
+
+  def _obs(self, data: mjx.Data):
+    if self.observation == "state":
+      return self.state_obs(data)
     s = self.image_size
     obs = {}
     for c in CAMERAS:
@@ -157,7 +187,7 @@ class Env:
     """Expert phase tracker: advance when the tool is within tol of the target (and min_steps
     spent) or the phase timed out; capture the new phase's reference positions on entry."""
     phase, t = info["phase"], info["phase_t"] + 1
-    tmp = State(data, {}, jnp.zeros(()), jnp.zeros((), bool), {}, info)
+    tmp = State(data, {}, jnp.zeros(()), jnp.zeros(()), {}, info)
     dist = jnp.linalg.norm(self.expert_target_with(params, tmp) - ik.tool_pose(data, self.ids.tool_site)[0])
     done = (((dist < params.wp_tol[phase]) & (t >= params.wp_min[phase])) | (t >= params.wp_max[phase]))
     new_phase = jnp.where(done, jnp.minimum(phase + 1, params.n_phases - 1), phase)
@@ -195,13 +225,14 @@ class Env:
 
   def reset_with(self, params, key: jax.Array) -> State:
     d = self.data_from_qpos(self.init_qpos(params, key))
+    # The step counter is not called "steps": brax's EpisodeWrapper owns info["steps"].
     info = {"success": jnp.array(False), "diverged": jnp.array(False),
-            "steps": jnp.array(0, jnp.int32), "phase": jnp.array(0, jnp.int32),
+            "step_count": jnp.array(0, jnp.int32), "phase": jnp.array(0, jnp.int32),
             "phase_t": jnp.array(0, jnp.int32), "phase_ref": self._refs(params, d, jnp.array(0))}
     # Strongly typed float32 zeros: a weak-typed reward here would make the first jitted step
     # on a reset state compile a second variant.
     zero = jnp.zeros((), jnp.float32)
-    return State(d, self._obs(d), zero, jnp.array(False), {"success": zero}, info)
+    return State(d, self._obs(d), zero, zero, {"success": zero}, info)
 
   def physics_step(self, d: mjx.Data, action: jax.Array) -> mjx.Data:
     """Sanitized action [7] -> next mjx.Data (with fresh kinematics)."""
@@ -225,23 +256,32 @@ class Env:
                           qvel=jnp.zeros_like(d_prev.qvel))
     d = jax.tree_util.tree_map(lambda new, old: jnp.where(finite, new, old), d, safe)
     success = (state.info["success"] | tasks.success(params, d)) & ~diverged
-    steps = state.info["steps"] + 1
+    steps = state.info["step_count"] + 1
     info = self._advance_phase(params, {**state.info, "success": success, "diverged": diverged,
-                                        "steps": steps}, d)
+                                        "step_count": steps}, d)
     done = success | diverged | (steps >= params.max_steps)
-    return State(d, self._obs(d), success.astype(jnp.float32), done,
+    return State(d, self._obs(d), success.astype(jnp.float32), done.astype(jnp.float32),
                  {"success": success.astype(jnp.float32)}, info)
 
-  # brax.envs.Env-style metadata
+  # -- brax.envs.base.Env metadata -----------------------------------------------------------
   @property
   def action_size(self) -> int:
     return 7
 
   @property
-  def observation_size(self) -> dict:
+  def observation_size(self) -> int | dict:
+    """int (the state vector's length) or {name: shape} of the pixel observation."""
+    if self.observation == "state":
+      return 8 + len(self._scene_qpos)
     s = self.image_size
     return {"agentview_rgb": (s, s, 3), "eye_in_hand_rgb": (s, s, 3), "proprio": (8,)}
 
   @property
-  def unwrapped(self) -> "Env":
-    return self
+  def backend(self) -> str:
+    return "mjx"
+
+
+# Importing the env registers every task with brax (`brax.envs.get_environment`).
+import envs as _envs  # noqa: E402  (the package is initialized before this module)
+
+_envs.register_brax_envs()
