@@ -12,12 +12,17 @@ that slot's first initial state, and our env's latched `info` (success, divergen
 expert phase) would carry into the next episode, where a latched success pays reward 1 and ends
 the episode at every step. `FreshResetWrapper` resets from a new key instead, the env's `info`
 included.
+
+brax 0.14.2 (the newest) still calls `jax.device_put_replicated` in `ppo.train`, which jax 0.10
+removed (google/brax#671); `wrap_for_training` puts back an equivalent made of public jax APIs
+when it is missing (`_device_put_replicated`).
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 
@@ -63,16 +68,33 @@ class FreshResetWrapper(Wrapper):
     return jax.lax.cond(jnp.any(done), reset_ended, lambda: state)
 
 
+def _device_put_replicated(x, devices):
+  """`jax.device_put_replicated` from public APIs: every leaf of `x` stacked len(devices) times
+  along a new leading axis, one slice on each device (the layout `jax.pmap` takes)."""
+  devices = list(devices)
+  sharding = jax.sharding.NamedSharding(jax.sharding.Mesh(np.array(devices), ("replica",)),
+                                        jax.sharding.PartitionSpec("replica"))
+  return jax.tree_util.tree_map(
+      lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+
+
+def _restore_device_put_replicated() -> None:
+  if not hasattr(jax, "device_put_replicated"):  # removed in jax 0.10, still used by brax 0.14.2
+    jax.device_put_replicated = _device_put_replicated
+
+
 def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int = 1,
                       randomization_fn=None) -> Wrapper:
   """brax's `envs.training.wrap` with `FreshResetWrapper` (module docstring); the signature of
-  `ppo.train(wrap_env_fn=...)`."""
+  `ppo.train(wrap_env_fn=...)`. Also restores `jax.device_put_replicated` for brax's trainers
+  where jax no longer has it (module docstring)."""
   if randomization_fn is not None:
     raise ValueError("randomization_fn: domain randomization edits a brax System; the LEEVLA envs "
                      "have none (their physics is an mjx.Model)")
   if int(episode_length) < 1 or int(action_repeat) < 1:
     raise ValueError(f"episode_length and action_repeat must be >= 1, got {episode_length}, "
                      f"{action_repeat}")
+  _restore_device_put_replicated()
   return FreshResetWrapper(EpisodeWrapper(VmapWrapper(env), int(episode_length), int(action_repeat)))
 
 
