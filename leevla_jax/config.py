@@ -393,10 +393,11 @@ TRAIN_DEFAULTS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(steps=20, batch_size=4, warmup_steps=2, save_every=5, log_every=1,
                         aux=AuxLossConfig(num_clusters=4, k=3, m=2, kmeans_iters=3)),
     # The 45-minute budget on the slowest machine measured (docs/RESULTS.md, session 8): two-
-    # process collection ~5 min and the final evaluation ~7 min leave ~32 min of training at
-    # ~0.35 s per B=16 step there (0.27 s on session 6's machine), so 5,300 steps. Peak lr 3e-4:
-    # lower held-out L1 than 5e-4, 1e-3 and 2e-4 at equal steps in the design search.
-    "mini": TrainConfig(batch_size=16, steps=5300, warmup_steps=50, lr=3e-4, save_every=1000),
+    # process collection ~5 min and the final evaluation ~7 min leave ~32 min of training; that
+    # VM's step drifted between 0.23 and 0.39 s (0.35 s over a whole run), so 5,000 steps fit at
+    # its slowest. Peak lr 3e-4: lower held-out L1 than 5e-4, 1e-3 and 2e-4 at equal steps in
+    # the design search.
+    "mini": TrainConfig(batch_size=16, steps=5000, warmup_steps=50, lr=3e-4, save_every=1000),
     "mini-paper": TrainConfig(lr=2e-5, steps=20000, batch_size=64, ema_decay=1.0),
     "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
 }
