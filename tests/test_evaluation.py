@@ -23,10 +23,11 @@ def goal_envs():
 
 @pytest.fixture(scope="module")
 def expert_outcome(goal_envs):
-    # 20 episodes through 8 recycled slots: most episodes run in a slot another one has freed
-    proto = protocol.EvalProtocol(episodes=2, seeds=(0,), batch_size=8)
+    # 20 episodes through 10 recycled slots, the first 10 (one per task) filmed by the queue
+    proto = protocol.EvalProtocol(episodes=2, seeds=(0,), batch_size=10)
     return proto, evaluator.evaluate_suite("goal", rollout.expert_controller, proto,
-                                           image_size=IMAGE, envs_list=goal_envs, progress=False)
+                                           image_size=IMAGE, envs_list=goal_envs, progress=False,
+                                           videos_per_task=1)
 
 
 def test_expert_scores_through_the_evaluator(expert_outcome):
@@ -38,10 +39,27 @@ def test_expert_scores_through_the_evaluator(expert_outcome):
     assert not outcome.diverged.any()
 
 
+def test_queue_order_and_videos(expert_outcome):
+    """The video episodes go first in the queue when they fit in its slots, and the queue films
+    each to its end: as many frames as the episode's steps, the robot moving."""
+    proto, outcome = expert_outcome
+    table, filmed = evaluator.episode_queue([3, 4], 2, 2, 1, 8)
+    assert filmed == 2 and table[:2] == [(3, 0, 0), (4, 0, 0)]
+    assert sorted(table) == [(i, s, e) for i in (3, 4) for s in range(2) for e in range(2)]
+    assert evaluator.episode_queue([3, 4], 2, 2, 3, 2)[1] == 0  # 4 videos > 2 slots: not filmed
+    assert sorted(outcome.videos) == sorted(outcome.tasks)
+    for i, task in enumerate(outcome.tasks):
+        (clip,) = outcome.videos[task]
+        assert outcome.success[i, 0, 0]  # so the episode ended at its success step
+        assert clip.shape == (outcome.success_step[i, 0, 0] + 1, IMAGE, IMAGE, 3), task
+        assert clip.dtype == np.uint8 and np.abs(clip[-1].astype(int) - clip[0]).max() > 0
+
+
 def test_python_loop_matches_jitted(goal_envs, expert_outcome):
     proto, outcome = expert_outcome
-    # The quickest success among the episodes loaded into a freed slot (queue position >= 8).
-    later = [(i, 0, e) for i in range(10) for e in range(2) if 2 * i + e >= proto.batch_size]
+    # The quickest success among the episodes loaded into a freed slot (queue position >= slots).
+    table, _ = evaluator.episode_queue(list(range(10)), 1, 2, 1, proto.batch_size)
+    later = table[proto.batch_size:]
     picks = [min(later, key=lambda p: outcome.success_step[p] if outcome.success[p] else 10**6)]
     for (i, s, e), res in zip(picks, evaluator.evaluate_python_loop(
             goal_envs, rollout.expert_controller, proto, picks)):
@@ -287,6 +305,11 @@ class ToyEnv:
         return ToyState(ToyData(x), {"success": success, "diverged": diverged},
                         success.astype(jnp.float32))
 
+    def render(self, data, camera):
+        """A 2x2 picture of the position (for the filmed queue)."""
+        pixel = jnp.clip(jnp.concatenate([data.qpos, data.qpos[:1]]) * 40 + 128, 0, 255)
+        return (jnp.broadcast_to(pixel.astype(jnp.uint8), (2, 2, 3)),)
+
 
 TOY_CALLS = []  # one entry per controller call (a host callback in the toy controller)
 
@@ -331,13 +354,26 @@ def test_recycled_slots_match_batch_and_python_loop(replan_every, temporal_ensem
     queue = jax.device_get(rollout.rollout_queue(TOY_ENV, controller, params, keys, tokens, mask,
                                                  limits, act_key, batch=2, **opts))
     calls = len(TOY_CALLS)
+    horizon = int(limits.max())
     batch = jax.device_get(rollout.rollout_batch(TOY_ENV, controller, params, keys, tokens, mask,
-                                                 limits, act_key, horizon=int(limits.max()),
+                                                 limits, act_key, horizon=horizon, record=2,
                                                  **opts))
+    # the same queue filming its first 2 episodes: same outcomes, the batch's frames to each end
+    filmed = jax.device_get(rollout.rollout_queue(TOY_ENV, controller, params, keys, tokens, mask,
+                                                  limits, act_key, batch=2, record=2,
+                                                  record_steps=horizon, **opts))
+    for name in ("success", "success_step", "diverged", "final_qpos", "steps"):
+        np.testing.assert_array_equal(filmed[name], queue[name], err_msg=name)
+    assert filmed["frames"].shape == (horizon, 2, 2, 2, 3)
     for j in range(5):
         loop = rollout.rollout_python_loop(
             TOY_ENV, controller, jax.tree_util.tree_map(lambda x: x[j], params), keys[j],
             tokens[j], mask[j], int(limits[j]), act_key, **opts)
+        if j < 2:
+            n = int(filmed["frame_count"][j])
+            assert n == loop["steps"], (j, n, loop["steps"])
+            np.testing.assert_array_equal(filmed["frames"][:n, j], batch["frames"][:n, j])
+            assert not filmed["frames"][n:, j].any()
         for name, out in (("queue", queue), ("batch", batch)):
             assert bool(out["success"][j]) == loop["success"], (name, j)
             assert int(out["success_step"][j]) == loop["success_step"], (name, j)

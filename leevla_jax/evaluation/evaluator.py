@@ -5,8 +5,9 @@ The episode table of a scene (its tasks × seeds × episodes, tasks mixed) is on
 `rollout.rollout_queue`: min(batch_size, episodes) slots, each slot given the next pending
 episode when its own ends (rollout.py's docstring), so one compiled call per scene group.
 `recycle=False` runs the table in fixed batches of `rollout.rollout_batch` instead (each to the
-longest horizon of its tasks; the reference the benchmark compares with; the same outcomes up to rounding). Videos
-always use `rollout_batch` (it records frames)."""
+longest horizon of its tasks; the reference the benchmark compares with; the same outcomes up to
+rounding). Videos are filmed by the queue itself (their episodes first, `record`) when they fit in
+its slots, else, and without recycling, by a separate recording `rollout_batch`."""
 
 from __future__ import annotations
 
@@ -35,7 +36,9 @@ class SuiteOutcome:
     diverged: np.ndarray       # bool[tasks, seeds, episodes]
     final_qpos: np.ndarray     # f32[tasks, seeds, episodes, nq]
     seconds: float
-    videos: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # task -> u8[R,T,H,W,3]
+    # task -> clips u8[T, H, W, 3]: episodes 0.. of the first seed, to their end (T: their steps)
+    # when filmed in the evaluation's own rollout, else to the longest horizon of their scene
+    videos: dict[str, list[np.ndarray]] = dataclasses.field(default_factory=dict)
 
 
 def make_suite_envs(suite: str, image_size: int, tasks: list[str] | None = None):
@@ -91,17 +94,21 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
         protocol.query_interval(controller.chunk)  # replan_every <= the chunk, before any work
         tokens, token_mask = token_table(instructions, controller)
         horizon = protocol.wait_steps + max(envs_list[i].max_steps for i in task_ids)
-        # The episode table: (task, seed, episode) for every task of this scene.
-        table = [(i, s, e) for i in task_ids for s in range(n_seeds) for e in range(n_eps)]
+        size = min(protocol.batch_size, n_seeds * n_eps * len(task_ids))
+        table, filmed = episode_queue(task_ids, n_seeds, n_eps, videos_per_task,
+                                      size if recycle else 0)
         keys = {(i, s): initial_state_keys(tasks[i], protocol.seeds[s], n_eps)
                 for i in task_ids for s in range(n_seeds)}
         arrays = _episode_arrays(envs_list, keys, tokens, token_mask, protocol)
-        size = min(protocol.batch_size, len(table))
         if recycle:
-            parts = [(table, jax.device_get(rollout_queue(
+            out = jax.device_get(rollout_queue(
                 env, controller, *arrays(table), jax.random.key(17), batch=size,
                 wait_steps=protocol.wait_steps, replan_every=protocol.replan_every,
-                temporal_ensemble=protocol.temporal_ensemble)))]
+                temporal_ensemble=protocol.temporal_ensemble, record=filmed,
+                record_steps=horizon if filmed else 0))
+            parts = [(table, out)]
+            for j, (i, _, _) in enumerate(table[:filmed]):
+                videos.setdefault(tasks[i], []).append(out["frames"][:out["frame_count"][j], j])
         else:
             parts = ((table[lo:lo + size], _run_batch(env, controller, arrays, protocol, horizon,
                                                       table[lo:lo + size], size))
@@ -113,19 +120,33 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
                 diverged[i, s, e] = out["diverged"][j]
                 final_qpos[i, s, e] = out["final_qpos"][j]
             bar.update(len(rows))
-        if videos_per_task:
-            rows = [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
-            for lo in range(0, len(rows), protocol.batch_size):
-                part = rows[lo:lo + protocol.batch_size]
+        video_rows = [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
+        if video_rows and not filmed:  # a separate recording rollout (the horizon's frames)
+            for lo in range(0, len(video_rows), protocol.batch_size):
+                part = video_rows[lo:lo + protocol.batch_size]
                 out = _run_batch(env, controller, arrays, protocol, horizon, part, len(part),
                                  record=len(part))
                 frames = np.asarray(out["frames"])  # [T, R, H, W, 3]
                 for j, (i, _, e) in enumerate(part):
                     videos.setdefault(tasks[i], []).append(frames[:, j])
     bar.close()
-    videos = {t: np.stack(v) for t, v in videos.items()}
     return SuiteOutcome(suite, tasks, instructions, success, success_step, diverged, final_qpos,
                         time.perf_counter() - start, videos)
+
+
+def episode_queue(task_ids: list[int], n_seeds: int, n_eps: int, videos_per_task: int,
+                  slots: int) -> tuple[list[tuple[int, int, int]], int]:
+    """The episode table of a scene, (task, seed index, episode) for each of its tasks, and how
+    many of its first rows the queue films. The video episodes (the first `videos_per_task` of
+    each task, first seed) go first when they fit in the `slots` (0: not filmed by the queue):
+    they start at step 0 in slots 0.. (rollout_queue's `record`); the order changes no episode's
+    outcome, only its slot."""
+    table = [(i, s, e) for i in task_ids for s in range(n_seeds) for e in range(n_eps)]
+    videos = [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
+    if not 0 < len(videos) <= slots:
+        return table, 0
+    first = set(videos)
+    return videos + [row for row in table if row not in first], len(videos)
 
 
 def _episode_arrays(envs_list, keys, tokens, token_mask, protocol):

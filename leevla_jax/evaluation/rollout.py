@@ -20,7 +20,9 @@ global steps, and the controller (rendering both cameras + the model, the expens
 called once per k global steps for all slots together, as in one batch. A freed slot idles (its
 outputs masked) until the next multiple of k.
 
-Jitted, one batch (`rollout_batch`, for videos and as the reference): one `lax.scan` over the
+The queue can film its first episodes (`record`: the evaluator puts the video episodes first).
+
+Jitted, one batch (`rollout_batch`, the reference, and videos that do not fit in the slots): one `lax.scan` over the
 longest horizon of its episodes; an episode's outcome is taken at its end, later steps are
 ignored. Python loop: one episode at a time, one jitted controller call per chunk and one jitted
 env step per control step, as LIBERO's client does; it stops at the episode's end.
@@ -168,10 +170,11 @@ def _take(tree, index):
 
 
 @functools.partial(jax.jit, static_argnames=("env", "controller", "batch", "wait_steps",
-                                             "replan_every", "temporal_ensemble"))
+                                             "replan_every", "temporal_ensemble", "record",
+                                             "record_steps"))
 def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, token_mask, limits,
                   act_key, *, batch: int, wait_steps: int, replan_every: int | None = None,
-                  temporal_ensemble: float | None = None):
+                  temporal_ensemble: float | None = None, record: int = 0, record_steps: int = 0):
     """Run a queue of N episodes through `batch` <= N recycled slots (module docstring).
 
     task_params: TaskParams pytree with leading axis N; reset_keys: [N] keys; tokens/token_mask:
@@ -179,10 +182,18 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
     order. Returns {"success": bool[N], "success_step": i32[N] (the episode's control step at
     which success latched, -1 if none), "diverged": bool[N], "final_qpos": f32[N, nq]} (each at
     the episode's end), plus "steps": i32, the global control steps the loop ran.
+
+    record > 0 (<= batch) also films the first `record` episodes of the queue (videos without a
+    second rollout: they start in slots 0..record-1 at step 0): "frames": u8[record_steps,
+    record, H, W, 3], the agentview after each of their steps, and "frame_count": i32[record],
+    the steps each ran (its frames past that are zeros). record_steps must be >= their limits.
     """
     n = reset_keys.shape[0]
     if not 1 <= batch <= n:
         raise ValueError(f"rollout_queue: batch must be in [1, {n}] (the queue length), got {batch}")
+    if not 0 <= record <= batch or (record and record_steps < 1):
+        raise ValueError(f"rollout_queue: record must be in [0, {batch}] (the slots) with "
+                         f"record_steps >= 1, got record={record}, record_steps={record_steps}")
     k = query_interval(controller.chunk, replan_every, temporal_ensemble)
     first = jnp.arange(batch)
     state = jax.vmap(env.reset_with)(_take(task_params, first), reset_keys[:batch])
@@ -193,6 +204,23 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
             "success": jnp.zeros(batch, bool), "success_step": jnp.full(batch, -1, jnp.int32)}
     buffer = empty_buffer(batch, buffer_slots(controller.chunk, replan_every, temporal_ensemble),
                           controller.chunk)
+    film = {}
+    if record:
+        frame = jax.eval_shape(lambda d: render_views(env, d)[0], _take(state.data, first[:record]))
+        film = {"frames": jnp.zeros((record_steps,) + frame.shape, frame.dtype),
+                "frame_count": jnp.zeros(record, jnp.int32)}
+
+    def film_step(g, film, slot, state):
+        """Slot j < record still running queue episode j (its first): store its frame at g."""
+        on = slot["active"][:record] & (slot["episode"][:record] == jnp.arange(record))
+
+        def store():
+            views = render_views(env, _take(state.data, jnp.arange(record)))[0]
+            frames = film["frames"].at[g].set(
+                jnp.where(on[:, None, None, None], views, film["frames"][g]), mode="drop")
+            return {"frames": frames, "frame_count": film["frame_count"] + on}
+
+        return jax.lax.cond(jnp.any(on), store, lambda: film)
 
     def load(g, pending, slot, state, buffer):
         """Free slots take the next pending episodes in slot order, at multiples of k only."""
@@ -208,7 +236,7 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
         return pending + jnp.sum(fill), slot, state, clear_buffer(buffer, fill)
 
     def body(carry):
-        g, pending, slot, state, buffer, results = carry
+        g, pending, slot, state, buffer, results, film = carry
         pending, slot, state, buffer = load(g, pending, slot, state, buffer)
         ep, t, active = slot["episode"], slot["t"], slot["active"]
         params = _take(task_params, ep)
@@ -223,6 +251,8 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
         # An active slot has t < its limit, so a success now counts (as in rollout_batch).
         now = active & state.info["success"] & ~slot["success"]
         success, success_step = slot["success"] | now, jnp.where(now, t, slot["success_step"])
+        if record:  # before the slot's state is updated below: `active` is this step's
+            film = film_step(g, film, slot, state)
         t = t + active
         end = active & (success | state.info["diverged"] | (t >= limits[ep]))
         out = jnp.where(end, ep, n)  # index n: dropped (slot still running, or idle)
@@ -232,15 +262,15 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
                    "final_qpos": results["final_qpos"].at[out].set(state.data.qpos, mode="drop")}
         slot = {"episode": ep, "t": t, "active": active & ~end, "success": success,
                 "success_step": success_step}
-        return g + 1, pending, slot, state, buffer, results
+        return g + 1, pending, slot, state, buffer, results, film
 
     def running(carry):
-        _, pending, slot, _, _, _ = carry
+        _, pending, slot = carry[:3]
         return (pending < n) | jnp.any(slot["active"])
 
-    g, *_, results = jax.lax.while_loop(
-        running, body, (jnp.int32(0), jnp.int32(batch), slot, state, buffer, results))
-    return {**results, "steps": g}
+    g, *_, results, film = jax.lax.while_loop(
+        running, body, (jnp.int32(0), jnp.int32(batch), slot, state, buffer, results, film))
+    return {**results, **film, "steps": g}
 
 
 @functools.partial(jax.jit, static_argnames=("env", "controller", "horizon", "wait_steps", "record",
@@ -302,7 +332,8 @@ def rollout_python_loop(env, controller: Controller, task_params, reset_key, tok
                         temporal_ensemble: float | None = None) -> dict:
     """One episode, one jitted call per control step (the LIBERO-client way), until its end
     (module docstring) or `horizon` steps (None: its limit). Unbatched params, key and tokens
-    [M]; returns the same fields as rollout_batch for one episode."""
+    [M]; returns the same fields as rollout_batch for one episode and "steps", the control
+    steps it ran."""
     jitted = _python_loop_fns(env, controller)
     k = query_interval(controller.chunk, replan_every, temporal_ensemble)
     add = lambda x: jnp.asarray(x)[None]
@@ -331,7 +362,8 @@ def rollout_python_loop(env, controller: Controller, task_params, reset_key, tok
         if success or bool(state.info["diverged"]):
             break
     return {"success": success, "success_step": success_step,
-            "diverged": bool(state.info["diverged"]), "final_qpos": np.asarray(state.data.qpos)}
+            "diverged": bool(state.info["diverged"]), "final_qpos": np.asarray(state.data.qpos),
+            "steps": t + 1}
 
 
 def ensemble_reference(actions: list[np.ndarray], m: float) -> np.ndarray:
