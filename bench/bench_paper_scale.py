@@ -35,15 +35,15 @@ import resource
 import sys
 import time
 
-if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + " --xla_cpu_use_fusion_emitters=false").strip()
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from envs.xla import set_mjx_flag  # noqa: E402  (SPEC §9: before JAX starts its backend)
+
+set_mjx_flag()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bench.common import machine  # noqa: E402
 from leevla_jax.config import TRAIN_DEFAULTS, get_scale  # noqa: E402
 from leevla_jax.model import LEEVLA, abstract_params, count, inference_params  # noqa: E402

@@ -33,7 +33,7 @@ from leevla_jax.training import create_train_state, make_train_step  # noqa: E40
 
 
 def make_batch(mc, batch_size: int, num_tokens: int, seed: int = 0) -> dict:
-    """A random training batch (train_step's BATCH_KEYS) as NumPy arrays: uint8 images
+    """A random training batch (leevla_jax.data.BATCH_KEYS) as NumPy arrays: uint8 images
     [B, S, S, 3], proprio [B, 8], actions [B, T, F], tokens [B, M] (last third padded)."""
     rng = np.random.default_rng(seed)
     b, s = batch_size, mc.image_size

@@ -1,6 +1,6 @@
 """Benchmark of the MJX scenes (issue 3): physics throughput, expert success, renderer frames/s.
 
-    XLA_FLAGS=--xla_cpu_use_fusion_emitters=false python -m bench.envs --out docs/envs_bench.json
+    python -m bench.envs --out docs/envs_bench.json
 
 Sections (all on the goal-suite scene, CPU):
   physics  MJX physics steps/s under jax.vmap (batch 128, the largest safe vmap, SPEC §9) for the
@@ -21,7 +21,9 @@ import os
 import statistics
 import time
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+from envs.xla import set_mjx_flag  # noqa: E402  (SPEC §9: before JAX starts its backend)
+
+set_mjx_flag()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -41,16 +41,16 @@ import statistics
 import sys
 import time
 
-if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):  # SPEC §9, before JAX
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + " --xla_cpu_use_fusion_emitters=false").strip()
-
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from envs.xla import set_mjx_flag  # noqa: E402  (SPEC §9: before JAX starts its backend)
+
+set_mjx_flag()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from envs.batching import stack_trees  # noqa: E402
 from leevla_jax.evaluation import evaluator, rollout  # noqa: E402
 from leevla_jax import fileio  # noqa: E402
 from leevla_jax.evaluation.protocol import EvalProtocol, MAX_BATCH, initial_state_keys  # noqa: E402
@@ -119,7 +119,7 @@ def bench_eval(checkpoint: str | None = None, *, suite: str = "goal", batch: int
     for i, s, _ in rows:
         if (i, s) not in keys:
             keys[(i, s)] = initial_state_keys(envs_list[i].name, protocol.seeds[s], protocol.episodes)
-    args = (rollout.stack_trees([envs_list[i].params for i, _, _ in rows]),
+    args = (stack_trees([envs_list[i].params for i, _, _ in rows]),
             jnp.stack([keys[(i, s)][e] for i, s, e in rows]),
             jnp.asarray(tokens[[i for i, _, _ in rows]]),
             jnp.asarray(token_mask[[i for i, _, _ in rows]]),

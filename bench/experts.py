@@ -1,6 +1,6 @@
 """Expert success and episode lengths of the spatial / object / long suites (issue 4).
 
-    XLA_FLAGS=--xla_cpu_use_fusion_emitters=false python -m bench.experts \
+    python -m bench.experts \
         --suites spatial,object,long --episodes 100 --out docs/experts_bench.json
 
 Every task's episodes start from initial states `fold_in(PRNGKey(seed), k)` for k in
@@ -22,7 +22,9 @@ import os
 import statistics
 import time
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+from envs.xla import set_mjx_flag  # noqa: E402  (SPEC §9: before JAX starts its backend)
+
+set_mjx_flag()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -16,24 +16,23 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import os
 import pathlib
 import sys
 import time
 
-os.environ.setdefault("XLA_FLAGS", "")
-if "--xla_cpu_use_fusion_emitters" not in os.environ["XLA_FLAGS"]:  # SPEC §9, before JAX starts
-    os.environ["XLA_FLAGS"] = (os.environ["XLA_FLAGS"] + " --xla_cpu_use_fusion_emitters=false").strip()
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from envs.xla import set_mjx_flag  # noqa: E402  (SPEC §9: before JAX starts its backend)
+
+set_mjx_flag()
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 from envs import render as R  # noqa: E402
+from envs.batching import stack_trees  # noqa: E402
 
 
 def _median_time(fn, arg, repeats, compile_times=None):
@@ -69,7 +68,7 @@ def bench_render(mj_model, mj_datas, *, camera_ids, geomgroups=None, height=64, 
     b = len(mj_datas)
     batch = mjx_batch
     if batch is None:
-        batch = jax.tree.map(lambda *x: jnp.stack(x), *[mjx.put_data(mj_model, d) for d in mj_datas])
+        batch = stack_trees([mjx.put_data(mj_model, d) for d in mj_datas])
     out = {"batch": b, "height": height, "width": width, "config": str(config),
            "device": str(jax.devices()[0]), "cameras": {}}
     for cam, group in zip(camera_ids, geomgroups):

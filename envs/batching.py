@@ -9,9 +9,10 @@ memory, and the configuration that was verified).
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable, Sequence
 
 import jax
+import jax.numpy as jnp
 
 MAX_VMAP = 128
 
@@ -35,3 +36,9 @@ def chunked_vmap(fn: Callable, chunk: int = MAX_VMAP) -> Callable:
     return jax.tree_util.tree_map(lambda x: x.reshape((b,) + x.shape[2:]), out)
 
   return wrapped
+
+
+def stack_trees(trees: Sequence[Any]):
+  """Stacks equally-shaped pytrees along a new leading axis (leaf [..] -> [len(trees), ..]): the
+  per-task params of a suite, to vmap over them. The project's one pytree stacker."""
+  return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)

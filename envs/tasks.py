@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import zlib
 from typing import Mapping
 
 import jax
@@ -34,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs import scene, skills
+from envs import batching, scene, skills
 from envs.skills import Waypoint
 
 # Default initial-state ranges: name -> ((x_lo, x_hi), (y_lo, y_hi)) for objects, (lo, hi) joints.
@@ -480,6 +481,13 @@ def success(params: TaskParams, d) -> jax.Array:
   return jnp.all(ok)
 
 
-def stack_params(ps) -> TaskParams:
-  """Stacks TaskParams along a new leading axis (to vmap over the tasks of a suite)."""
-  return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *ps)
+# TaskParams along a new leading axis (to vmap over the tasks of a suite): the one stacker.
+stack_params = batching.stack_trees
+
+
+def task_key_id(task: str) -> int:
+  """crc32 of the task name as a non-negative int32: the integer folded into a seed's key to give
+  a task its own key stream, whatever its position in a suite (collection's `replay_key`, the
+  evaluation protocol's initial states). Changing it changes every collected demo and every
+  evaluation's initial states."""
+  return zlib.crc32(task.encode("utf-8")) & 0x7FFFFFFF

@@ -21,8 +21,7 @@ from tqdm.auto import tqdm
 
 from leevla_jax.data import tokenizer
 from leevla_jax.evaluation.protocol import EvalProtocol, initial_state_keys
-from leevla_jax.evaluation.rollout import (Controller, rollout_batch, rollout_python_loop,
-                                           rollout_queue, stack_trees)
+from leevla_jax.evaluation.rollout import Controller, rollout_batch, rollout_python_loop, rollout_queue
 
 
 @dataclasses.dataclass
@@ -131,6 +130,7 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
 def _episode_arrays(envs_list, keys, tokens, token_mask, protocol):
     """rows [(task, seed, episode)] -> (task_params, reset_keys, tokens, token_mask, limits), each
     with a leading axis over the rows."""
+    from envs.batching import stack_trees
     params = {i: e.params for i, e in enumerate(envs_list)}
     limits = {i: protocol.wait_steps + e.max_steps for i, e in enumerate(envs_list)}
     return lambda rows: (

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import zlib
 
 import jax
 import numpy as np
@@ -102,11 +101,8 @@ def query_interval(chunk: int, replan_every: int | None = None,
     return int(replan_every)
 
 
-def task_key_id(task: str) -> int:
-    return zlib.crc32(task.encode("utf-8")) & 0x7FFFFFFF
-
-
 def initial_state_keys(task: str, seed: int, episodes: int):
     """Reset keys [episodes] of one task under one seed (the fixed per-seed initial states)."""
+    from envs.tasks import task_key_id  # lazily: envs imports mujoco
     base = jax.random.fold_in(jax.random.key(seed), task_key_id(task))
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(np.arange(episodes))

@@ -22,13 +22,10 @@ import optax
 
 from leevla_jax import losses
 from leevla_jax.config import ModelConfig, TrainConfig
+from leevla_jax.data.loader import BATCH_KEYS  # the batch the loader builds (interface C)
 from leevla_jax.model import LEEVLA
 from leevla_jax.training.augment import augment_batch
 from leevla_jax.training.state import TrainState, ema_update, lr_schedule, make_optimizer
-
-BATCH_KEYS = ("agentview_rgb", "eye_in_hand_rgb", "future_agentview_rgb",
-              "future_eye_in_hand_rgb", "proprio", "actions", "action_mask", "tokens",
-              "token_mask")
 
 
 def check_batch(batch, model_cfg: ModelConfig):
