@@ -6,8 +6,8 @@ computes normalization statistics, trains with a progress bar, writes the run fo
 a short batched closed-loop evaluation whose success table it prints.
 
 Collection and the final evaluation step MJX physics, which needs an XLA CPU flag that slows
-dense training (envs/xla.py, SPEC §9): they run as subprocesses (`python -m envs.collect`,
-`eval.py`) with the flag, and this process trains without it.
+dense training (envs/xla.py, SPEC §9): they run as subprocesses (`python -m
+leevla_jax.data.collect`, `eval.py`) with the flag, and this process trains without it.
 """
 
 from __future__ import annotations
@@ -254,18 +254,18 @@ def run_mjx_subprocess(cmd: list[str]) -> int:
 
 def cached_data(run: RunConfig, image_size: int):
     """The task files if every one of them is already complete in the cache (the check
-    `python -m envs.collect` makes before skipping a task), else None. Saves starting the
-    collection process (MJX import and model build) when nothing is to be collected."""
+    `python -m leevla_jax.data.collect` makes before skipping a task), else None. Saves starting
+    the collection process (MJX import and model build) when nothing is to be collected."""
     import envs
     from envs import tasks as env_tasks
-    from envs.collect import _incomplete_reason, task_file_name
+    from leevla_jax.data.collection import incomplete_reason, task_file_name
     folder = os.path.join(run.data.root, f"{image_size}px")
     suites = list(envs.SUITES) if run.data.suite == "all" else [run.data.suite]
     paths = [os.path.join(folder, s, task_file_name(t)) for s in suites for t in envs.SUITES[s]
              if run.data.tasks is None or t in run.data.tasks]
     for path, task in zip(paths, [t for s in suites for t in envs.SUITES[s]
                                   if run.data.tasks is None or t in run.data.tasks]):
-        if _incomplete_reason(path, run.data.demos_per_task, image_size,
+        if incomplete_reason(path, run.data.demos_per_task, image_size,
                               env_tasks.TASKS[task].instruction) is not None:
             return None
     print(f"data: all {len(paths)} task files complete in {folder}", flush=True)
@@ -275,16 +275,16 @@ def cached_data(run: RunConfig, image_size: int):
 
 
 def collect_data(run: RunConfig, image_size: int):
-    """`python -m envs.collect` into DATA/<size>px/<suite>/ (complete task files are reused);
-    -> the suite folder, or the task files with --tasks."""
+    """`python -m leevla_jax.data.collect` into DATA/<size>px/<suite>/ (complete task files are
+    reused); -> the suite folder, or the task files with --tasks."""
     folder = os.path.join(run.data.root, f"{image_size}px")
     tasks, demos = run.data.tasks, run.data.demos_per_task
     with tempfile.TemporaryDirectory() as tmp:
         summary_path = os.path.join(tmp, "summary.json")
         # 64 envs per vmapped call: a 128-env collection hung here in JAX's batched LAPACK
         # kernels (the SPEC §9 deadlock), 64 has not.
-        cmd = ["-m", "envs.collect", "--suite", run.data.suite, "--episodes", str(demos), "--out",
-               folder, "--seed", "0", "--image-size", str(image_size), "--batch",
+        cmd = ["-m", "leevla_jax.data.collect", "--suite", run.data.suite, "--episodes", str(demos),
+               "--out", folder, "--seed", "0", "--image-size", str(image_size), "--batch",
                str(COLLECT_BATCH), "--summary-json", summary_path] + (["--tasks", *tasks] if tasks else [])
         rc = run_mjx_subprocess(cmd)
         if not os.path.isfile(summary_path):

@@ -4,13 +4,13 @@
     python -m bench.data collect [--suite goal --tasks-n 2 --episodes 4 --image-size 64]
 
 loader: batches/s of `LiberoDataset.batches` at the mini shape (batch 32, 64x64, T = 8) on a
-synthetic dataset written in our layout (gzip-1 images like `envs.collect` writes), in "memory"
+synthetic dataset written in our layout (gzip-1 images like collection writes), in "memory"
 mode and in "stream" mode (cache budget forced small), with and without the prefetch thread;
 median over repeats. The train step's time is measured elsewhere (SPEC §9: ~400 ms per step for a
 d=128 4-layer transformer at batch 32, i.e. ~2.5 steps/s): the loader must deliver more
 batches/s than that.
 
-collect: a scaled-down real `envs.collect.collect_suite` run (10 demos per task; the JSON says
+collect: a scaled-down real `leevla_jax.data.collection.collect_suite` run (10 demos per task; the JSON says
 `scaled_down`), extrapolated to 50 demos per task: compile once + the rest scaled linearly.
 """
 
@@ -27,9 +27,9 @@ import numpy as np
 
 from leevla_jax import fileio
 
-# Same XLA flag as the tests (SPEC §9), before JAX initializes (collect section).
-if "--xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+from envs.xla import set_mjx_flag  # noqa: E402
+
+set_mjx_flag()  # same flag as the tests (SPEC §9), before JAX initializes (collect section)
 
 
 def _synthetic_demo(rng, T, hw):
@@ -105,13 +105,13 @@ def bench_collect(args) -> dict:
     once) + the rest of the measured time scaled linearly in demos. Slightly pessimistic: the
     small run's tail (slots idle while the last stragglers finish) is scaled up too."""
     import envs
-    from envs import collect
+    from leevla_jax.data import collection
     tasks = envs.SUITES[args.suite][: args.tasks_n] if args.tasks_n else envs.SUITES[args.suite]
     root = tempfile.mkdtemp(prefix="bench_collect_")
     t0 = time.perf_counter()
-    summary = collect.collect_suite(args.suite, args.episodes, root, seed=0,
-                                    image_size=args.image_size, tasks=tasks, progress=True,
-                                    batch=args.batch)
+    summary = collection.collect_suite(args.suite, args.episodes, root, seed=0,
+                                       image_size=args.image_size, tasks=tasks, progress=True,
+                                       batch=args.batch)
     total = time.perf_counter() - t0
     j = summary.to_json()
     tm = summary.timings[0]

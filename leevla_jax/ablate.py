@@ -105,7 +105,7 @@ def heldout_dir(args) -> str:
 
 def collect_heldout_command(args) -> list[str]:
     from leevla_jax.config import get_scale
-    return [sys.executable, "-m", "envs.collect", "--suite", args.suite, "--episodes",
+    return [sys.executable, "-m", "leevla_jax.data.collect", "--suite", args.suite, "--episodes",
             str(args.heldout_demos), "--out", heldout_dir(args), "--seed", str(HELDOUT_SEED),
             "--image-size", str(get_scale(args.scale).image_size), "--batch", "64"]
 

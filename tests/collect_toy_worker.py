@@ -1,5 +1,5 @@
-"""A `--workers` child for tests/test_collect_parallel.py: `envs.collect.main` on the toy point-mass
-env of tests/test_collect.py (task "broken" has no env, to make a worker fail)."""
+"""A `--workers` child for tests/test_collect_parallel.py: `leevla_jax.data.collect.main` on the toy
+point-mass env of tests/test_collect.py (task "broken" has no env, to make a worker fail)."""
 
 import os
 import sys
@@ -10,7 +10,7 @@ from envs.xla import set_mjx_flag  # noqa: E402
 
 set_mjx_flag()
 
-from envs import collect  # noqa: E402
+from leevla_jax.data import collect  # noqa: E402
 from test_collect import SUITES, _make  # noqa: E402  (this script's folder is on sys.path)
 
 

@@ -22,7 +22,7 @@ def test_dry_run_commands(capsys):
                         "--out", "/tmp/x"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 7  # held-out collection, then train + eval + held-out L1 per seed
-    assert "envs.collect" in lines[0] and "--seed 1" in lines[0]
+    assert "leevla_jax.data.collect" in lines[0] and "--seed 1" in lines[0]
     train0 = lines[1].split()
     for flag in ("--no-mc", "--no-dpp", "--no-sdg", "--no-reorder"):
         assert flag in train0
@@ -136,10 +136,10 @@ def test_rerun_skips_finished_steps_and_adds_up_their_time(tmp_path, monkeypatch
     monkeypatch.setattr(ablate.subprocess, "call", fake_call)
     argv = ["--rows", "baseline,full", "--out", str(out), "--doc", str(tmp_path / "A.md")]
     assert ablate.main(argv) == 0
-    assert ["envs.collect" in c for c in calls] == [True, False]
+    assert ["leevla_jax.data.collect" in c for c in calls] == [True, False]
     assert "full-s0" in " ".join(calls[1]) and "leevla_jax.evaluation.heldout" in calls[1]
     assert ablate.main(argv) == 0                    # nothing left but the collection check
-    assert len(calls) == 3 and "envs.collect" in calls[2]
+    assert len(calls) == 3 and "leevla_jax.data.collect" in calls[2]
     study = json.loads((out / "study.json").read_text())
     assert len(study["invocations"]) == 2 and set(study["runs"]) == {"heldout-demos", "full-s0"}
     assert study["runs"]["heldout-demos"]["collect_s"] >= 0

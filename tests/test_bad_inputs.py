@@ -14,10 +14,10 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import eval as eval_cli  # noqa: E402
 import train  # noqa: E402
-from envs import collect  # noqa: E402
 from envs import tasks as env_tasks  # noqa: E402
 from leevla_jax.config import DATA_DEFAULTS, run_config_from_json, run_config_to_json  # noqa: E402
-from leevla_jax.data import LiberoDataset, LoaderConfig, compute_stats, write_task_file  # noqa: E402
+from leevla_jax.data import LiberoDataset, LoaderConfig, collection, compute_stats, write_task_file  # noqa: E402
+from leevla_jax.data import collect as collect_cli  # noqa: E402
 from leevla_jax.data.libero_hdf5 import VALUE_RANGE_ATTR, DatasetError  # noqa: E402
 
 TASK = "open_the_drawer"
@@ -37,12 +37,12 @@ def write_cache(root, demos=2):
     """A cache collection would reuse: DATA/16px/goal/<task>_demo.hdf5 with the task's
     instruction and this code's collection version."""
     rng = np.random.default_rng(0)
-    path = os.path.join(root, f"{SIZE}px", "goal", collect.task_file_name(TASK))
+    path = os.path.join(root, f"{SIZE}px", "goal", collection.task_file_name(TASK))
     write_task_file(path, [task_demo(rng) for _ in range(demos)],
                     language_instruction=env_tasks.TASKS[TASK].instruction, env_name=TASK,
-                    env_args={"image_size": SIZE, "collection_version": collect.COLLECTION_VERSION},
+                    env_args={"image_size": SIZE, "collection_version": collection.COLLECTION_VERSION},
                     chunk_frames=4)
-    assert collect._is_complete(path, demos, SIZE, env_tasks.TASKS[TASK].instruction)
+    assert collection.is_complete(path, demos, SIZE, env_tasks.TASKS[TASK].instruction)
     return path
 
 
@@ -344,7 +344,7 @@ COLLECT_ROWS = {
 @pytest.mark.parametrize("row", sorted(COLLECT_ROWS))
 def test_collect_rows(row, tmp_path, capsys):
     flags, culprit = COLLECT_ROWS[row]
-    assert collect.main([*flags, "--out", str(tmp_path / "data")]) == 2
+    assert collect_cli.main([*flags, "--out", str(tmp_path / "data")]) == 2
     assert culprit in one_line(capsys)
     assert not (tmp_path / "data").exists()
 
@@ -352,7 +352,7 @@ def test_collect_rows(row, tmp_path, capsys):
 def test_recollected_cache_file_says_so(tmp_path, capsys):
     """A truncated or key-less cached file is recollected, with a line naming it and why."""
     from test_collect import SUITES, _make
-    first = collect.collect_suite("toy", 2, str(tmp_path), seed=1, image_size=6, batch=8,
+    first = collection.collect_suite("toy", 2, str(tmp_path), seed=1, image_size=6, batch=8,
                                   make_env=_make, suites=SUITES, progress=False, segment=4)
     a, b = (t.path for t in first.tasks)
     with open(a, "r+b") as f:
@@ -360,7 +360,7 @@ def test_recollected_cache_file_says_so(tmp_path, capsys):
     with h5py.File(b, "r+") as f:
         del f["data/demo_0/actions"]
     capsys.readouterr()
-    again = collect.collect_suite("toy", 2, str(tmp_path), seed=1, image_size=6, batch=8,
+    again = collection.collect_suite("toy", 2, str(tmp_path), seed=1, image_size=6, batch=8,
                                   make_env=_make, suites=SUITES, progress=False, segment=4)
     err = capsys.readouterr().err
     assert f"recollecting {a}: " in err and f"recollecting {b}: " in err and "actions" in err

@@ -1,5 +1,6 @@
-"""envs/collect.py: vmapped expert rollouts -> LIBERO-layout files -> loader, checked against a
-plain per-step Python loop over the same env; success filtering, bounded retries, rerun skips.
+"""envs/collect.py (vmapped expert rollouts) + leevla_jax/data/collection.py (-> LIBERO-layout
+files) -> loader, checked against a plain per-step Python loop over the same env; success
+filtering, bounded retries, rerun skips.
 
 A tiny point-mass env implementing the env API (shared interface (A)) keeps this fast; the real
 scenes are exercised by `test_collect_real_env_round_trip` once `envs.SUITES` exists."""
@@ -18,8 +19,8 @@ import numpy as np
 import pytest
 from flax import struct
 
-from envs import collect
-from leevla_jax.data import LiberoDataset, LoaderConfig, inspect_task_file, read_demo
+from envs.collect import replay_key, task_key
+from leevla_jax.data import LiberoDataset, LoaderConfig, collection, inspect_task_file, read_demo
 
 _XML = """<mujoco><worldbody><body><joint name="j0" type="hinge"/><geom size=".1"/>
 <body><joint name="j1" type="hinge"/><geom size=".1"/></body></body></worldbody></mujoco>"""
@@ -148,7 +149,7 @@ def _make_generic(task, image_size=6):
 
 def replay_episode(env, seed, noise, task, attempt):
     """Plain Python loop, one step at a time, through interface (A) only."""
-    k_reset, k = jax.random.split(jax.random.fold_in(collect.task_key(seed, task), attempt))
+    k_reset, k = jax.random.split(jax.random.fold_in(task_key(seed, task), attempt))
     state = env.reset(k_reset)
     frames = []
     for _ in range(env.max_steps):
@@ -168,7 +169,7 @@ def collected(request, tmp_path_factory):
     out = tmp_path_factory.mktemp("collect_" + request.param)
     make = _make if request.param == "shared" else _make_generic
     # segment=4 < max_steps=6: episodes span segments while finished slots are recycled.
-    summary = collect.collect_suite("toy", 5, str(out), seed=1, image_size=6, batch=8,
+    summary = collection.collect_suite("toy", 5, str(out), seed=1, image_size=6, batch=8,
                                     action_noise=0.1, make_env=make, suites=SUITES, progress=False,
                                     segment=4)
     return out, summary, request.param
@@ -215,35 +216,35 @@ def test_rerun_skips_complete_tasks(collected):
     out, first, kind = collected
     make = _make if kind == "shared" else _make_generic
     mtimes = {t.path: os.path.getmtime(t.path) for t in first.tasks}
-    again = collect.collect_suite("toy", 5, str(out), seed=1, image_size=6, batch=8,
+    again = collection.collect_suite("toy", 5, str(out), seed=1, image_size=6, batch=8,
                                   make_env=make, suites=SUITES, progress=False)
     assert all(t.skipped for t in again.tasks)
     assert {t.path: os.path.getmtime(t.path) for t in again.tasks} == mtimes
     # Asking for more demos than a file holds makes it incomplete -> recollected.
-    more = collect.collect_suite("toy", 6, str(out), seed=1, image_size=6, batch=8, tasks=["reach_a"],
+    more = collection.collect_suite("toy", 6, str(out), seed=1, image_size=6, batch=8, tasks=["reach_a"],
                                  make_env=make, suites=SUITES, progress=False)
     assert not more.tasks[0].skipped and len(inspect_task_file(more.tasks[0].path).demos) == 6
     # A file of an older collection (other noise / proprio semantics) is not reused.
     path = more.tasks[0].path
-    assert collect._is_complete(path, 6, 6, inspect_task_file(path).language_instruction)
+    assert collection.is_complete(path, 6, 6, inspect_task_file(path).language_instruction)
     with h5py.File(path, "r+") as f:
         args = json.loads(f["data"].attrs["env_args"])
-        args["env_kwargs"]["collection_version"] = collect.COLLECTION_VERSION - 1
+        args["env_kwargs"]["collection_version"] = collection.COLLECTION_VERSION - 1
         f["data"].attrs["env_args"] = json.dumps(args)
-    assert not collect._is_complete(path, 6, 6, inspect_task_file(path).language_instruction)
+    assert not collection.is_complete(path, 6, 6, inspect_task_file(path).language_instruction)
 
 
 def test_bounded_attempts_and_errors(tmp_path):
     hard = {"toy": ["reach_a"]}
     make = lambda task, image_size=6, render=True: PointEnv(max_steps=1, render=render)
-    res = collect.collect_suite("toy", 4, str(tmp_path), batch=8, make_env=make, suites=hard,
+    res = collection.collect_suite("toy", 4, str(tmp_path), batch=8, make_env=make, suites=hard,
                                 progress=False, max_attempts_factor=4.0).tasks[0]
     assert res.attempts == 16 and not res.complete and res.demos < 4
     with pytest.raises(ValueError, match="128"):
-        collect.collect_suite("toy", 2, str(tmp_path / "b"), batch=129, make_env=_make,
+        collection.collect_suite("toy", 2, str(tmp_path / "b"), batch=129, make_env=_make,
                               suites=SUITES, progress=False)
     with pytest.raises(ValueError, match="unknown suite 'nope'"):
-        collect.collect_suite("nope", 1, str(tmp_path), make_env=_make, suites=SUITES)
+        collection.collect_suite("nope", 1, str(tmp_path), make_env=_make, suites=SUITES)
 
 
 @pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
@@ -255,7 +256,7 @@ def test_collect_real_env_round_trip(tmp_path):
     import envs
     suite = "goal" if "goal" in envs.SUITES else next(iter(envs.SUITES))
     task = envs.SUITES[suite][0]
-    summary = collect.collect_suite(suite, 2, str(tmp_path), image_size=16, batch=4, tasks=[task],
+    summary = collection.collect_suite(suite, 2, str(tmp_path), image_size=16, batch=4, tasks=[task],
                                     progress=False, max_attempts_factor=2.0)
     res = summary.tasks[0]
     assert res.demos >= 1, f"expert never succeeded on {task}: {res}"
@@ -263,7 +264,7 @@ def test_collect_real_env_round_trip(tmp_path):
     got = read_demo(res.path, 0)
     with h5py.File(res.path, "r") as f:
         attempt = int(f["data/demo_0"].attrs["attempt"])
-    k_reset, _ = collect.replay_key(0, task, attempt)
+    k_reset, _ = replay_key(0, task, attempt)
     state = jax.jit(env.reset)(k_reset)
     step = jax.jit(env.step)
     for t in range(len(got["actions"])):

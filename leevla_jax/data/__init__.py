@@ -3,10 +3,13 @@
   libero_hdf5   the HDF5 layout (SPEC §5): atomic writer, validating reader, image flip/resize
   normalize     q01/q99 action/proprio normalization, JSON save/load, exact inverse
   chunking      action-chunk / future-frame index arithmetic (last action repeated, t+T clamped)
-  loader        LiberoDataset: samples, batch dict (interface C), seeded shuffling iterator
+  loader        LiberoDataset: samples, batch dict (interface C, `BATCH_KEYS`), seeded shuffling iterator
   tokenizer     byte-level instruction tokenizer Ψ
+  collection    collection driver: runs `envs.collect` rollouts for the tasks that need demos and
+                writes their episodes; `collect` its CLI, `workers` its worker processes
 
-This package never imports `envs` (data flows one way: envs/collect.py writes through here).
+Only the collection modules import `envs` (and are not imported here): data flows one way,
+envs returns episodes, this package writes them.
 """
 
 from leevla_jax.data.chunking import chunk_indices

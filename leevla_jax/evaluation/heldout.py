@@ -4,7 +4,7 @@
 
 Closed-loop success at small compute is coarse (a task is 0/5 until the policy is nearly right)
 and binomially noisy; the same Eq. (l1_loss) that training minimizes, measured on fresh expert
-demonstrations (`envs.collect.collect_suite` with another seed than the training data), moves
+demonstrations (`leevla_jax.data.collection.collect_suite` with another seed than the training data), moves
 smoothly with policy quality and has a small standard error over thousands of frames. The
 ablation study reports it beside success (docs/ABLATION.md).
 
