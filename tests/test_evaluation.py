@@ -55,6 +55,12 @@ def test_queue_order_and_videos(expert_outcome):
         assert clip.dtype == np.uint8 and np.abs(clip[-1].astype(int) - clip[0]).max() > 0
 
 
+SLOW = pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
+                          reason="compiles other jitted rollouts (~1 min each on 2 cores); the slot "
+                                 "and buffer logic is test_recycled_slots_match_batch_and_python_loop"
+                                 " (toy env); set LEEVLA_SLOW_TESTS=1")
+
+@SLOW
 def test_python_loop_matches_jitted(goal_envs, expert_outcome):
     proto, outcome = expert_outcome
     # The quickest success among the episodes loaded into a freed slot (queue position >= slots).
@@ -83,11 +89,6 @@ def chunked_expert(env, chunk: int = 3) -> rollout.Controller:
 
     return rollout.Controller(chunk, act, "chunked-expert")
 
-
-SLOW = pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
-                          reason="compiles other jitted rollouts (~1 min each on 2 cores); the slot "
-                                 "and buffer logic is test_recycled_slots_match_batch_and_python_loop"
-                                 " (toy env); set LEEVLA_SLOW_TESTS=1")
 
 
 @SLOW
