@@ -21,6 +21,7 @@ set_mjx_flag()  # SPEC §9: MJX on CPU; before anything initializes JAX
 class EvalArgs:
     """Evaluate a trained run in closed loop, the LIBERO way: `python eval.py --checkpoint RUN
     --suite goal --episodes 50 --seeds 3`. Writes OUT/results.json, results.md, videos/."""
+
     checkpoint: str  # a run folder written by train.py
     suite: Literal["spatial", "object", "goal", "long", "all"] = "goal"  # suite to evaluate
     episodes: int = 50  # episodes per task and seed
@@ -31,27 +32,45 @@ class EvalArgs:
     out: str | None = None  # output folder (default RUN/eval-<suite>[-step<S>])
     step: int | None = None  # evaluate this checkpoint step of the run (default: the latest)
     progress: bool = True  # progress bar
-    replan_every: int | None = None  # re-query the policy every K steps, 1 <= K <= chunk T (default: the whole chunk, the LIBERO protocol; 1 with --temporal-ensemble)
-    temporal_ensemble: float | None = None  # ACT temporal ensembling of overlapping chunks, weights exp(-M*i), i = 0 the oldest prediction (M >= 0; default: off)
+    replan_every: int | None = (
+        None  # re-query the policy every K steps, 1 <= K <= chunk T (default: the whole chunk, the LIBERO protocol; 1 with --temporal-ensemble)
+    )
+    temporal_ensemble: float | None = (
+        None  # ACT temporal ensembling of overlapping chunks, weights exp(-M*i), i = 0 the oldest prediction (M >= 0; default: off)
+    )
 
 
 def parse_args(argv=None) -> EvalArgs:
     """The command line -> EvalArgs. Raises cli.UsageError (one line) on a bad flag."""
     from leevla_jax.cli import parse
-    return parse(EvalArgs, list(sys.argv[1:] if argv is None else argv), prog="eval.py",
-                 description=EvalArgs.__doc__)
+
+    return parse(
+        EvalArgs,
+        list(sys.argv[1:] if argv is None else argv),
+        prog="eval.py",
+        description=EvalArgs.__doc__,
+    )
 
 
 def check_args(args: EvalArgs) -> str | None:
     """The first flag outside its range, as a one-line message (before anything is loaded)."""
     for flag, value, ok, allowed in (
-            ("--episodes", args.episodes, args.episodes >= 1, ">= 1"),
-            ("--seeds", args.seeds, args.seeds >= 1, ">= 1"),
-            ("--videos", args.videos, args.videos >= 0, ">= 0"),
-            ("--replan-every", args.replan_every,
-             args.replan_every is None or args.replan_every >= 1, ">= 1"),
-            ("--temporal-ensemble", args.temporal_ensemble,
-             args.temporal_ensemble is None or args.temporal_ensemble >= 0, ">= 0")):
+        ("--episodes", args.episodes, args.episodes >= 1, ">= 1"),
+        ("--seeds", args.seeds, args.seeds >= 1, ">= 1"),
+        ("--videos", args.videos, args.videos >= 0, ">= 0"),
+        (
+            "--replan-every",
+            args.replan_every,
+            args.replan_every is None or args.replan_every >= 1,
+            ">= 1",
+        ),
+        (
+            "--temporal-ensemble",
+            args.temporal_ensemble,
+            args.temporal_ensemble is None or args.temporal_ensemble >= 0,
+            ">= 0",
+        ),
+    ):
         if not ok:
             return f"{flag} {value}: must be {allowed}"
     return None
@@ -59,6 +78,7 @@ def check_args(args: EvalArgs) -> str | None:
 
 def main(argv=None) -> int:
     from leevla_jax.cli import UsageError
+
     try:
         args = parse_args(argv)
     except UsageError as e:
@@ -77,7 +97,10 @@ def main(argv=None) -> int:
     suites = list(envs.SUITES) if args.suite == "all" else [args.suite]
     missing = [s for s in suites if s not in envs.SUITES]
     if missing:
-        print(f"eval.py: suite(s) {missing} not available; have {sorted(envs.SUITES)}", file=sys.stderr)
+        print(
+            f"eval.py: suite(s) {missing} not available; have {sorted(envs.SUITES)}",
+            file=sys.stderr,
+        )
         return 2
     try:
         run = load_run(args.checkpoint, args.step)
@@ -85,12 +108,21 @@ def main(argv=None) -> int:
         print(f"eval.py: {e}", file=sys.stderr)
         return 2
     out = args.out or os.path.join(
-        args.checkpoint, f"eval-{args.suite}" + ("" if args.step is None else f"-step{args.step}"))
+        args.checkpoint, f"eval-{args.suite}" + ("" if args.step is None else f"-step{args.step}")
+    )
     seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
-    run_evaluation(run, suites, episodes=args.episodes, seeds=seeds, out_dir=out,
-                   tasks=list(args.tasks) if args.tasks is not None else None,
-                   videos_per_task=args.videos, progress=args.progress,
-                   replan_every=args.replan_every, temporal_ensemble=args.temporal_ensemble)
+    run_evaluation(
+        run,
+        suites,
+        episodes=args.episodes,
+        seeds=seeds,
+        out_dir=out,
+        tasks=list(args.tasks) if args.tasks is not None else None,
+        videos_per_task=args.videos,
+        progress=args.progress,
+        replan_every=args.replan_every,
+        temporal_ensemble=args.temporal_ensemble,
+    )
     print(open(os.path.join(out, "results.md")).read())
     print(f"results: {out}/results.json")
     return 0

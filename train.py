@@ -35,10 +35,13 @@ class TrainArgs:
     """Train LEEVLA: `python train.py --scale mini` (collect, train, evaluate). Every field of
     the run config is a flag (`--train.lr 3e-4`, short aliases `--lr`, `--steps`, ...);
     `--scale` picks the preset the flags start from. docs/TRAINING.md."""
+
     run: Annotated[RunConfig, tyro.conf.arg(name="")]
     out: str | None = None  # run folder (default runs/<scale>-<time>)
     resume: bool = False  # continue the run in --out (or `--resume RUN`) with its config.json
-    model_config: str | None = None  # JSON ModelConfig (bare or a run's config.json) replacing the scale's model; --model.* flags then change it
+    model_config: str | None = (
+        None  # JSON ModelConfig (bare or a run's config.json) replacing the scale's model; --model.* flags then change it
+    )
     progress: bool = True  # progress bar
     coordinator: str | None = None  # multi-host: coordinator HOST:PORT
     num_processes: int = 1  # multi-host: number of processes
@@ -53,7 +56,7 @@ def _flag(argv: list[str], name: str) -> str | None:
         if a == name and i + 1 < len(argv) and not argv[i + 1].startswith("--"):
             value = argv[i + 1]
         elif a.startswith(name + "="):
-            value = a[len(name) + 1:]
+            value = a[len(name) + 1 :]
     return value
 
 
@@ -71,7 +74,11 @@ def _prepass(argv: list[str]) -> tuple[list[str], str | None, str | None, bool]:
             argv += ["--out", run]
     # SDG only modulates DPP's θ: --no-dpp turns SDG off too (as config.with_ablations does).
     if {"--no-dpp", "--train.aux.no-use-dpp"} & set(argv) and not {
-            "--sdg", "--no-sdg", "--train.aux.use-sdg", "--train.aux.no-use-sdg"} & set(argv):
+        "--sdg",
+        "--no-sdg",
+        "--train.aux.use-sdg",
+        "--train.aux.no-use-sdg",
+    } & set(argv):
         argv.append("--no-sdg")
     scale = _flag(argv, "--scale")
     if scale is not None and scale not in SCALES:
@@ -82,11 +89,16 @@ def _prepass(argv: list[str]) -> tuple[list[str], str | None, str | None, bool]:
 def _normalized(run: RunConfig) -> RunConfig:
     """Absolute paths; `--tasks a,b` / `--vision d,s` (comma-separated, as before) split."""
     split = lambda xs: tuple(x for v in xs for x in v.split(",") if x)  # noqa: E731
-    data = dataclasses.replace(run.data, root=os.path.abspath(run.data.root),
-                               tasks=split(run.data.tasks) if run.data.tasks else None)
+    data = dataclasses.replace(
+        run.data,
+        root=os.path.abspath(run.data.root),
+        tasks=split(run.data.tasks) if run.data.tasks else None,
+    )
     pre = dataclasses.replace(
-        run.pretrained, vision=tuple(os.path.abspath(v) for v in split(run.pretrained.vision)),
-        backbone=os.path.abspath(run.pretrained.backbone) if run.pretrained.backbone else None)
+        run.pretrained,
+        vision=tuple(os.path.abspath(v) for v in split(run.pretrained.vision)),
+        backbone=os.path.abspath(run.pretrained.backbone) if run.pretrained.backbone else None,
+    )
     return dataclasses.replace(run, data=data, pretrained=pre)
 
 
@@ -95,6 +107,7 @@ def parse_args(argv=None, default: RunConfig | None = None) -> TrainArgs:
     the model of --model-config FILE, with the flags applied). Raises UsageError (one line:
     a type error, an unknown flag or a config's own check included)."""
     from leevla_jax.config import model_config_from_file, run_preset
+
     argv, scale, _, _ = _prepass(sys.argv[1:] if argv is None else argv)
     if default is None:
         default = run_preset(scale or "mini")
@@ -104,27 +117,39 @@ def parse_args(argv=None, default: RunConfig | None = None) -> TrainArgs:
                 default = dataclasses.replace(default, model=model_config_from_file(path))
             except (OSError, ValueError) as e:
                 raise UsageError(f"--model-config {path}: {e}") from e
-    args = parse(TrainArgs, argv, default=TrainArgs(run=default), prog="train.py",
-                 description=TrainArgs.__doc__)
+    args = parse(
+        TrainArgs,
+        argv,
+        default=TrainArgs(run=default),
+        prog="train.py",
+        description=TrainArgs.__doc__,
+    )
     return dataclasses.replace(args, run=_normalized(args.run))
 
 
 def init_distributed(args: TrainArgs) -> None:
     if args.num_processes > 1:
         import jax
+
         if args.coordinator is None:
             raise UsageError("--num-processes > 1 needs --coordinator HOST:PORT")
         if jax.devices()[0].platform == "cpu":
             jax.config.update("jax_cpu_collectives_implementation", "gloo")
-        jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
-                                   process_id=args.process_id)
+        jax.distributed.initialize(
+            args.coordinator, num_processes=args.num_processes, process_id=args.process_id
+        )
 
 
 # Fields that may differ on --resume (accepted, recorded in config.json's "resumes"): they
 # change how long the run goes on, how often it saves / logs and the final evaluation, not the
 # steps already taken. Every other field must agree with config.json.
-RESUMABLE = ("train.steps", "train.save_every", "train.keep_checkpoints", "train.log_every",
-             "eval.episodes")
+RESUMABLE = (
+    "train.steps",
+    "train.save_every",
+    "train.keep_checkpoints",
+    "train.log_every",
+    "eval.episodes",
+)
 
 
 def dotted(d: dict, prefix: str = "") -> dict:
@@ -155,22 +180,27 @@ def check_run(run: RunConfig, process_count: int = 1) -> None:
     """Raises UsageError naming the first flag outside its range, or an unknown suite / task."""
     import envs
     from leevla_jax.config import config_to_dict
+
     values = dotted(config_to_dict(dataclasses.replace(run, model=None)))
     for field, flag, ok, allowed in CHECKS:
         if not ok(values[field]):
             raise UsageError(f"{flag} {values[field]}: must be {allowed}")
     suite, tasks = run.data.suite, run.data.tasks
     if suite != "all" and suite not in envs.SUITES:
-        raise UsageError(f"--suite {suite!r}: no such suite; valid: {', '.join(envs.SUITES)} "
-                         "or 'all'")
+        raise UsageError(
+            f"--suite {suite!r}: no such suite; valid: {', '.join(envs.SUITES)} or 'all'"
+        )
     known = [t for s in (envs.SUITES if suite == "all" else [suite]) for t in envs.SUITES[s]]
     unknown = [t for t in tasks or () if t not in known]
     if unknown:
-        raise UsageError(f"--tasks: {', '.join(unknown)} not in suite {suite!r}; valid: "
-                         f"{', '.join(known)}")
+        raise UsageError(
+            f"--tasks: {', '.join(unknown)} not in suite {suite!r}; valid: {', '.join(known)}"
+        )
     if run.train.batch_size % process_count:
-        raise UsageError(f"--batch-size {run.train.batch_size}: must be a multiple of the "
-                         f"{process_count} processes")
+        raise UsageError(
+            f"--batch-size {run.train.batch_size}: must be a multiple of the "
+            f"{process_count} processes"
+        )
 
 
 def check_data_folder(run: RunConfig, image_size: int) -> None:
@@ -181,7 +211,8 @@ def check_data_folder(run: RunConfig, image_size: int) -> None:
         return  # the loader reads only the task files
     import envs
     from leevla_jax.data.libero_hdf5 import DatasetError, inspect_task_file
-    for suite in (envs.SUITES if run.data.suite == "all" else [run.data.suite]):
+
+    for suite in envs.SUITES if run.data.suite == "all" else [run.data.suite]:
         folder = os.path.join(run.data.root, f"{image_size}px", suite)
         if not os.path.isdir(folder):
             continue
@@ -191,8 +222,9 @@ def check_data_folder(run: RunConfig, image_size: int) -> None:
                 try:
                     inspect_task_file(os.path.join(folder, name))
                 except DatasetError as e:
-                    raise UsageError(f"{e} (not a task file of suite {suite!r}: move it out of "
-                                     f"{folder})") from e
+                    raise UsageError(
+                        f"{e} (not a task file of suite {suite!r}: move it out of {folder})"
+                    ) from e
 
 
 def build_run(argv=None) -> tuple[TrainArgs, RunConfig]:
@@ -214,6 +246,7 @@ def resume_run(argv, out: str) -> tuple[TrainArgs, RunConfig, dict, dict]:
     raises run_dir.RunDirError naming the field."""
     from leevla_jax.config import model_config_from_file, run_config_from_json
     from leevla_jax.training import run_dir
+
     raw = run_dir.load_raw_config(out)
     try:
         recorded = run_config_from_json(raw)
@@ -231,8 +264,10 @@ def resume_run(argv, out: str) -> tuple[TrainArgs, RunConfig, dict, dict]:
         except (OSError, ValueError) as e:
             raise run_dir.RunDirError(f"--model-config {args.model_config}: {e}") from e
         if model != recorded.model:
-            raise run_dir.RunDirError(f"--resume {out}: --model-config {args.model_config} "
-                                      f"contradicts the model recorded in {run_dir.CONFIG}")
+            raise run_dir.RunDirError(
+                f"--resume {out}: --model-config {args.model_config} "
+                f"contradicts the model recorded in {run_dir.CONFIG}"
+            )
     changes = {}
     for field, value in new.items():
         if value == old.get(field):
@@ -241,7 +276,8 @@ def resume_run(argv, out: str) -> tuple[TrainArgs, RunConfig, dict, dict]:
             raise run_dir.RunDirError(
                 f"--resume {out}: --{field} {value!r} contradicts {field} = {old.get(field)!r} "
                 f"in {run_dir.CONFIG}; drop the flag (the run keeps its config) or start a new "
-                f"--out. May change on resume: {', '.join(RESUMABLE)}")
+                f"--out. May change on resume: {', '.join(RESUMABLE)}"
+            )
         changes[field] = [old.get(field), value]
     return args, dataclasses.replace(args.run, pretrained=recorded.pretrained), raw, changes
 
@@ -249,7 +285,10 @@ def resume_run(argv, out: str) -> tuple[TrainArgs, RunConfig, dict, dict]:
 def run_mjx_subprocess(cmd: list[str]) -> int:
     """Run a physics phase (collection, evaluation) in its own process, with the MJX flag."""
     from envs.xla import with_mjx_flag
-    return subprocess.run([sys.executable, *cmd], env=with_mjx_flag(os.environ), cwd=HERE).returncode
+
+    return subprocess.run(
+        [sys.executable, *cmd], env=with_mjx_flag(os.environ), cwd=HERE
+    ).returncode
 
 
 def cached_data(run: RunConfig, image_size: int):
@@ -259,14 +298,30 @@ def cached_data(run: RunConfig, image_size: int):
     import envs
     from envs import tasks as env_tasks
     from leevla_jax.data.collection import incomplete_reason, task_file_name
+
     folder = os.path.join(run.data.root, f"{image_size}px")
     suites = list(envs.SUITES) if run.data.suite == "all" else [run.data.suite]
-    paths = [os.path.join(folder, s, task_file_name(t)) for s in suites for t in envs.SUITES[s]
-             if run.data.tasks is None or t in run.data.tasks]
-    for path, task in zip(paths, [t for s in suites for t in envs.SUITES[s]
-                                  if run.data.tasks is None or t in run.data.tasks]):
-        if incomplete_reason(path, run.data.demos_per_task, image_size,
-                              env_tasks.TASKS[task].instruction) is not None:
+    paths = [
+        os.path.join(folder, s, task_file_name(t))
+        for s in suites
+        for t in envs.SUITES[s]
+        if run.data.tasks is None or t in run.data.tasks
+    ]
+    for path, task in zip(
+        paths,
+        [
+            t
+            for s in suites
+            for t in envs.SUITES[s]
+            if run.data.tasks is None or t in run.data.tasks
+        ],
+    ):
+        if (
+            incomplete_reason(
+                path, run.data.demos_per_task, image_size, env_tasks.TASKS[task].instruction
+            )
+            is not None
+        ):
             return None
     print(f"data: all {len(paths)} task files complete in {folder}", flush=True)
     if run.data.tasks:
@@ -283,17 +338,34 @@ def collect_data(run: RunConfig, image_size: int):
         summary_path = os.path.join(tmp, "summary.json")
         # 64 envs per vmapped call: a 128-env collection hung here in JAX's batched LAPACK
         # kernels (the SPEC §9 deadlock), 64 has not.
-        cmd = ["-m", "leevla_jax.data.collect", "--suite", run.data.suite, "--episodes", str(demos),
-               "--out", folder, "--seed", "0", "--image-size", str(image_size), "--batch",
-               str(COLLECT_BATCH), "--summary-json", summary_path] + (["--tasks", *tasks] if tasks else [])
+        cmd = [
+            "-m",
+            "leevla_jax.data.collect",
+            "--suite",
+            run.data.suite,
+            "--episodes",
+            str(demos),
+            "--out",
+            folder,
+            "--seed",
+            "0",
+            "--image-size",
+            str(image_size),
+            "--batch",
+            str(COLLECT_BATCH),
+            "--summary-json",
+            summary_path,
+        ] + (["--tasks", *tasks] if tasks else [])
         rc = run_mjx_subprocess(cmd)
         if not os.path.isfile(summary_path):
             raise SystemExit(f"train.py: collection failed (exit code {rc}); see its output above")
         with open(summary_path) as f:
             summary = json.load(f)
     if summary["incomplete"]:
-        raise SystemExit(f"train.py: collection fell short of {demos} successful demos for "
-                         f"{summary['incomplete']}; not training on a partial suite")
+        raise SystemExit(
+            f"train.py: collection fell short of {demos} successful demos for "
+            f"{summary['incomplete']}; not training on a partial suite"
+        )
     if tasks:
         return [t["path"] for t in summary["tasks"]]
     return os.path.join(folder, run.data.suite) if run.data.suite != "all" else folder
@@ -303,12 +375,17 @@ def make_batches(dataset, batch_size: int, seed: int, process_index: int, proces
     """step -> batch: a seeded draw of frames per step, so a resumed run sees the same batches.
     Each process takes its slice of the global batch (multi-host data parallelism)."""
     import numpy as np
+
     local = batch_size // process_count
 
     def batch(step: int):
         rng = np.random.default_rng([seed, step])
-        frames = rng.choice(dataset.num_frames, size=batch_size, replace=dataset.num_frames < batch_size)
-        return dataset.get_batch(np.sort(frames[process_index * local:(process_index + 1) * local]))
+        frames = rng.choice(
+            dataset.num_frames, size=batch_size, replace=dataset.num_frames < batch_size
+        )
+        return dataset.get_batch(
+            np.sort(frames[process_index * local : (process_index + 1) * local])
+        )
 
     return batch
 
@@ -318,6 +395,7 @@ def write_run_files(out, run, dataset, pre, raw, changes, resume_step, dataset_i
     changed."""
     from leevla_jax.config import run_config_to_json
     from leevla_jax.training import run_dir
+
     stats_path = os.path.join(out, run_dir.NORM_STATS)
     # A resumed run rewrites nothing it does not produce anew: stats and tokenizer are the
     # run's own, config.json changes only by the accepted changes (recorded).
@@ -326,13 +404,20 @@ def write_run_files(out, run, dataset, pre, raw, changes, resume_step, dataset_i
     tok_path = os.path.join(out, run_dir.TOKENIZER)
     if pre is not None and pre.tokenizer is not None and not os.path.isfile(tok_path):
         from leevla_jax import fileio
+
         with open(pre.tokenizer.file, "rb") as f:
             fileio.write_bytes(tok_path, f.read())
     if raw is None:
         run_dir.save_json_config(out, run_config_to_json(run, dataset_info))
     elif changes:
-        new = dict(raw, **{k: v for k, v in run_config_to_json(run, dataset_info).items()
-                           if k in ("train", "eval")})
+        new = dict(
+            raw,
+            **{
+                k: v
+                for k, v in run_config_to_json(run, dataset_info).items()
+                if k in ("train", "eval")
+            },
+        )
         new["resumes"] = raw.get("resumes", []) + [{"step": resume_step, "changes": changes}]
         run_dir.save_json_config(out, new)
 
@@ -344,19 +429,23 @@ def _oserror_line(e: OSError) -> str:
 def _latest_step(out: str):
     from leevla_jax.training import run_dir
     from leevla_jax.training.checkpoint import latest_complete_step
+
     return latest_complete_step(os.path.join(out, run_dir.CHECKPOINTS))
 
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     from leevla_jax.training import run_dir
+
     changes: dict = {}
     raw = None
     try:
         _, _, out, resume = _prepass(argv)
         if resume:
             if out is None:
-                raise run_dir.RunDirError("--resume needs the run folder: --resume RUN or --out RUN")
+                raise run_dir.RunDirError(
+                    "--resume needs the run folder: --resume RUN or --out RUN"
+                )
             run_dir.prepare(out, resume=True)
             args, run, raw, changes = resume_run(argv, out)
         else:
@@ -366,17 +455,22 @@ def main(argv=None) -> int:
         import jax
 
         from leevla_jax.training.sharding import make_run_mesh, mesh_size
+
         check_run(run, jax.process_count())
         try:
             mesh = make_run_mesh(run.mesh.kind, run.mesh.fsdp)
         except ValueError as e:
             raise UsageError(str(e)) from e
         if run.train.batch_size % mesh_size(mesh):
-            raise UsageError(f"--batch-size {run.train.batch_size}: must be a multiple of the "
-                             f"{mesh_size(mesh)} devices of --mesh {run.mesh.kind}")
+            raise UsageError(
+                f"--batch-size {run.train.batch_size}: must be a multiple of the "
+                f"{mesh_size(mesh)} devices of --mesh {run.mesh.kind}"
+            )
         if run.mesh.kind == "fsdp" and run.pretrained.used:
-            raise UsageError("--mesh fsdp: not with --backbone / --vision / --lora-rank (their "
-                             "step-0 checkpoint and LoRA step are data parallel only)")
+            raise UsageError(
+                "--mesh fsdp: not with --backbone / --vision / --lora-rank (their "
+                "step-0 checkpoint and LoRA step are data parallel only)"
+            )
         check_data_folder(run, run.model.image_size)
         if not resume:
             run_dir.prepare(out, resume=False)
@@ -393,15 +487,24 @@ def main(argv=None) -> int:
     pre = None
     if run.pretrained.used:
         from leevla_jax.model.pretrained import PretrainedRun
+
         try:
-            pre = PretrainedRun(model_cfg, train_cfg, backbone=run.pretrained.backbone,
-                                lora_rank=run.pretrained.lora_rank, vision=run.pretrained.vision)
+            pre = PretrainedRun(
+                model_cfg,
+                train_cfg,
+                backbone=run.pretrained.backbone,
+                lora_rank=run.pretrained.lora_rank,
+                vision=run.pretrained.vision,
+            )
         except (OSError, ValueError) as e:  # PretrainedLoadError lists every problem
             print(f"train.py: {e}", file=sys.stderr)
             return 2
         if raw is not None and pre.model_cfg != model_cfg:
-            print(f"train.py: --resume {out}: the pretrained folders no longer give the model of "
-                  f"{run_dir.CONFIG}", file=sys.stderr)
+            print(
+                f"train.py: --resume {out}: the pretrained folders no longer give the model of "
+                f"{run_dir.CONFIG}",
+                file=sys.stderr,
+            )
             return 2
         model_cfg, train_cfg = pre.model_cfg, pre.train_cfg
         run = dataclasses.replace(run, model=model_cfg, train=train_cfg)  # what config.json records
@@ -414,24 +517,34 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     stats_path = os.path.join(out, run_dir.NORM_STATS)
     from leevla_jax.data import NormStats
+
     try:
-        stats = (NormStats.load(stats_path) if resume and os.path.isfile(stats_path)
-                 else None)
-        dataset = LiberoDataset(data_dir, LoaderConfig(batch_size=train_cfg.batch_size,
-                                                       chunk=model_cfg.chunk,
-                                                       image_size=model_cfg.image_size,
-                                                       prefetch=0), stats=stats)
+        stats = NormStats.load(stats_path) if resume and os.path.isfile(stats_path) else None
+        dataset = LiberoDataset(
+            data_dir,
+            LoaderConfig(
+                batch_size=train_cfg.batch_size,
+                chunk=model_cfg.chunk,
+                image_size=model_cfg.image_size,
+                prefetch=0,
+            ),
+            stats=stats,
+        )
     except (ValueError, OSError) as e:  # DatasetError names file / demo / key
         print(f"train.py: {e}", file=sys.stderr)
         return 2
     if pre is not None:
         pre.tokenize_dataset(dataset)  # the backbone's tokenizer.json instead of bytes
     dataset_info = {"dir": data_dir, "frames": dataset.num_frames, "max_tokens": dataset.max_tokens}
-    if raw is not None and any(raw["data"].get(k) != v for k, v in dataset_info.items()
-                               if k in ("frames", "max_tokens")):
-        print(f"train.py: --resume {out}: the demonstrations changed since the run started "
-              f"({dataset.num_frames} frames, {dataset.max_tokens} tokens now; {run_dir.CONFIG} "
-              f"has {raw['data'].get('frames')}, {raw['data'].get('max_tokens')})", file=sys.stderr)
+    if raw is not None and any(
+        raw["data"].get(k) != v for k, v in dataset_info.items() if k in ("frames", "max_tokens")
+    ):
+        print(
+            f"train.py: --resume {out}: the demonstrations changed since the run started "
+            f"({dataset.num_frames} frames, {dataset.max_tokens} tokens now; {run_dir.CONFIG} "
+            f"has {raw['data'].get('frames')}, {raw['data'].get('max_tokens')})",
+            file=sys.stderr,
+        )
         return 2
     resume_step = None
     if resume:  # the checkpoint train() will restore; later metrics rows are dropped
@@ -445,21 +558,33 @@ def main(argv=None) -> int:
         print(f"train.py: writing the run folder failed: {_oserror_line(e)}", file=sys.stderr)
         return 2
     phases["dataset_s"] = time.perf_counter() - t0
-    print(f"dataset: {dataset.num_frames} frames from {len(dataset.files)} tasks ({dataset.mode})",
-          flush=True)
+    print(
+        f"dataset: {dataset.num_frames} frames from {len(dataset.files)} tasks ({dataset.mode})",
+        flush=True,
+    )
     if resume:
-        print(f"resuming {out} from step {resume_step}"
-              + (f"; changed: {changes}" if changes else ""), flush=True)
+        print(
+            f"resuming {out} from step {resume_step}"
+            + (f"; changed: {changes}" if changes else ""),
+            flush=True,
+        )
 
     train_kwargs = {"resume": bool(resume)}
     if pre is not None:  # loaded weights -> the run's step-0 checkpoint (model/pretrained)
-        train_kwargs = pre.prepare(os.path.join(out, run_dir.CHECKPOINTS), resume=bool(resume),
-                                   num_tokens=dataset.max_tokens, mesh=mesh,
-                                   report_path=os.path.join(out, "pretrained_load.json"))
-    log = (run_dir.MetricsLog(out, resume_step=resume_step) if jax.process_index() == 0
-           else None)
-    bar = tqdm(total=train_cfg.steps, desc=f"train {run.scale}", unit="step",
-               disable=not args.progress or jax.process_index() != 0)
+        train_kwargs = pre.prepare(
+            os.path.join(out, run_dir.CHECKPOINTS),
+            resume=bool(resume),
+            num_tokens=dataset.max_tokens,
+            mesh=mesh,
+            report_path=os.path.join(out, "pretrained_load.json"),
+        )
+    log = run_dir.MetricsLog(out, resume_step=resume_step) if jax.process_index() == 0 else None
+    bar = tqdm(
+        total=train_cfg.steps,
+        desc=f"train {run.scale}",
+        unit="step",
+        disable=not args.progress or jax.process_index() != 0,
+    )
     t_train = time.perf_counter()
 
     def on_metrics(step, metrics):
@@ -472,11 +597,21 @@ def main(argv=None) -> int:
 
     try:
         state, metrics = train(
-            model_cfg, train_cfg,
-            make_batches(dataset, train_cfg.batch_size, train_cfg.seed, jax.process_index(),
-                         jax.process_count()),
-            checkpoint_dir=os.path.join(out, run_dir.CHECKPOINTS), **train_kwargs,
-            num_tokens=dataset.max_tokens, mesh=mesh, on_metrics=on_metrics)
+            model_cfg,
+            train_cfg,
+            make_batches(
+                dataset,
+                train_cfg.batch_size,
+                train_cfg.seed,
+                jax.process_index(),
+                jax.process_count(),
+            ),
+            checkpoint_dir=os.path.join(out, run_dir.CHECKPOINTS),
+            **train_kwargs,
+            num_tokens=dataset.max_tokens,
+            mesh=mesh,
+            on_metrics=on_metrics,
+        )
     except NonFiniteLossError as e:
         print(f"train.py: {e}", file=sys.stderr)
         return 3
@@ -484,29 +619,52 @@ def main(argv=None) -> int:
         print(f"train.py: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # read-only or full output: the last complete checkpoint is intact
-        print(f"train.py: writing the run folder failed: {_oserror_line(e)}; the last complete "
-              f"checkpoint is step {_latest_step(out)}", file=sys.stderr)
+        print(
+            f"train.py: writing the run folder failed: {_oserror_line(e)}; the last complete "
+            f"checkpoint is step {_latest_step(out)}",
+            file=sys.stderr,
+        )
         return 2
     finally:
         bar.close()
         if log is not None:
             log.close()
     phases["train_s"] = time.perf_counter() - t_train
-    print(f"trained {int(state.step)} steps in {phases['train_s']:.0f} s; final loss "
-          f"{metrics.get('loss', float('nan')):.4f}, action L1 {metrics.get('action', float('nan')):.4f}",
-          flush=True)
+    print(
+        f"trained {int(state.step)} steps in {phases['train_s']:.0f} s; final loss "
+        f"{metrics.get('loss', float('nan')):.4f}, action L1 {metrics.get('action', float('nan')):.4f}",
+        flush=True,
+    )
 
     if run.eval.episodes > 0 and jax.process_index() == 0:
         t0 = time.perf_counter()
         eval_dir = os.path.join(out, "eval")
-        suite = ["--suite", run.data.suite] + (["--tasks", *run.data.tasks] if run.data.tasks else [])
-        rc = run_mjx_subprocess([os.path.join(HERE, "eval.py"), "--checkpoint", out, *suite,
-                                 "--episodes", str(run.eval.episodes), "--seeds", "1",
-                                 "--videos", "1", "--out", eval_dir]
-                                + (["--no-progress"] if not args.progress else []))
+        suite = ["--suite", run.data.suite] + (
+            ["--tasks", *run.data.tasks] if run.data.tasks else []
+        )
+        rc = run_mjx_subprocess(
+            [
+                os.path.join(HERE, "eval.py"),
+                "--checkpoint",
+                out,
+                *suite,
+                "--episodes",
+                str(run.eval.episodes),
+                "--seeds",
+                "1",
+                "--videos",
+                "1",
+                "--out",
+                eval_dir,
+            ]
+            + (["--no-progress"] if not args.progress else [])
+        )
         if rc != 0:
-            print(f"train.py: the final evaluation failed (exit code {rc}); the trained run is in "
-                  f"{out}", file=sys.stderr)
+            print(
+                f"train.py: the final evaluation failed (exit code {rc}); the trained run is in "
+                f"{out}",
+                file=sys.stderr,
+            )
             return rc
         phases["eval_s"] = time.perf_counter() - t0
     print("phases: " + ", ".join(f"{k} {v:.0f}" for k, v in phases.items()), flush=True)

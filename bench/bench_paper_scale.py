@@ -49,20 +49,26 @@ from leevla_jax.config import TRAIN_DEFAULTS, get_scale  # noqa: E402
 from leevla_jax.model import LEEVLA, abstract_params, count, inference_params  # noqa: E402
 from leevla_jax.training.step import make_loss_fn  # noqa: E402
 
-PAPER = {"LEEVLA-mini": {"infer_gb": 5.088, "infer_ms": 48.61},
-         "LEEVLA-large": {"infer_gb": 15.639, "infer_ms": 124.36},
-         "OpenVLA-OFT": {"infer_gb": 15.639, "infer_ms": 124.03}}
+PAPER = {
+    "LEEVLA-mini": {"infer_gb": 5.088, "infer_ms": 48.61},
+    "LEEVLA-large": {"infer_gb": 15.639, "infer_ms": 124.36},
+    "OpenVLA-OFT": {"infer_gb": 15.639, "infer_ms": 124.03},
+}
 
 
 def at_depth(cfg, k):
     """The scale with k backbone layers and k feature blocks per tower (k=None: as is)."""
     if k is None:
         return cfg
-    towers = tuple(dataclasses.replace(t, layers=k + 1, feature_layers=k)
-                   for t in cfg.vision.towers)
-    return dataclasses.replace(cfg, name=f"{cfg.name}-depth{k}",
-                               backbone=dataclasses.replace(cfg.backbone, layers=k),
-                               vision=dataclasses.replace(cfg.vision, towers=towers))
+    towers = tuple(
+        dataclasses.replace(t, layers=k + 1, feature_layers=k) for t in cfg.vision.towers
+    )
+    return dataclasses.replace(
+        cfg,
+        name=f"{cfg.name}-depth{k}",
+        backbone=dataclasses.replace(cfg.backbone, layers=k),
+        vision=dataclasses.replace(cfg.vision, towers=towers),
+    )
 
 
 def random_params(cfg, seed=0):
@@ -76,6 +82,7 @@ def random_params(cfg, seed=0):
         if name == "bias":
             return jnp.zeros(x.shape, x.dtype)
         return jnp.asarray(rng.standard_normal(x.shape, np.float32) * 0.02)
+
     return jax.tree_util.tree_map_with_path(leaf, abstract_params(cfg))
 
 
@@ -83,21 +90,29 @@ def make_batch(cfg, b: int, m: int, rng):
     s = cfg.image_size
     img = lambda: rng.integers(0, 256, (b, s, s, 3), dtype=np.uint8)
     mask = np.ones((b, m), bool)
-    mask[:, m * 3 // 4:] = False
-    return {"agentview_rgb": img(), "eye_in_hand_rgb": img(), "future_agentview_rgb": img(),
-            "future_eye_in_hand_rgb": img(),
-            "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32),
-            "actions": rng.uniform(-1, 1, (b, cfg.chunk, cfg.action_dim)).astype(np.float32),
-            "action_mask": np.ones((b, cfg.chunk), bool),
-            "tokens": rng.integers(1, min(1000, cfg.backbone.vocab), (b, m)).astype(np.int32),
-            "token_mask": mask}
+    mask[:, m * 3 // 4 :] = False
+    return {
+        "agentview_rgb": img(),
+        "eye_in_hand_rgb": img(),
+        "future_agentview_rgb": img(),
+        "future_eye_in_hand_rgb": img(),
+        "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (b, cfg.chunk, cfg.action_dim)).astype(np.float32),
+        "action_mask": np.ones((b, cfg.chunk), bool),
+        "tokens": rng.integers(1, min(1000, cfg.backbone.vocab), (b, m)).astype(np.int32),
+        "token_mask": mask,
+    }
 
 
 def peak_bytes(compiled) -> int:
     """XLA's buffer-assignment peak of one call: arguments + outputs + temporaries."""
     m = compiled.memory_analysis()
-    return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
-               - m.alias_size_in_bytes)
+    return int(
+        m.argument_size_in_bytes
+        + m.output_size_in_bytes
+        + m.temp_size_in_bytes
+        - m.alias_size_in_bytes
+    )
 
 
 def gflop(compiled) -> float:
@@ -117,30 +132,39 @@ def measure(fn, args, repeats):
         out = jax.block_until_ready(compiled(*args))
         times.append(time.perf_counter() - t0)
     median = round(float(np.median(times)), 3) if times else None
-    return out, {"compile_s": round(compile_s, 1), "median_s": median,
-                 "times_s": [round(t, 3) for t in times],
-                 "xla_peak_gib": round(peak_bytes(compiled) / 2**30, 3),
-                 "gflop": gflop(compiled)}
+    return out, {
+        "compile_s": round(compile_s, 1),
+        "median_s": median,
+        "times_s": [round(t, 3) for t in times],
+        "xla_peak_gib": round(peak_bytes(compiled) / 2**30, 3),
+        "gflop": gflop(compiled),
+    }
 
 
 def emit(record):
-    record.update(machine=machine(), load_avg=round(os.getloadavg()[0], 2),
-                  peak_rss_gib=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-                                     2))
+    record.update(
+        machine=machine(),
+        load_avg=round(os.getloadavg()[0], 2),
+        peak_rss_gib=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2),
+    )
     print(json.dumps(record), flush=True)
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--scale", default="mini-paper")
     p.add_argument("--depths", default="1,2", help="comma-separated k, or 'full'")
     p.add_argument("--batch-sizes", default="1,2", help="for the grad phase")
     p.add_argument("--phases", default="infer,grad")
     p.add_argument("--tokens", type=int, default=16, help="instruction length M")
     p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--compile-only", action="store_true",
-                   help="XLA's peak bytes and FLOPs without allocating or running anything")
+    p.add_argument(
+        "--compile-only",
+        action="store_true",
+        help="XLA's peak bytes and FLOPs without allocating or running anything",
+    )
     args = p.parse_args(argv)
     if args.compile_only:
         args.repeats = 0
@@ -154,25 +178,48 @@ def main(argv=None):
         model = LEEVLA(cfg)
         loss_fn = make_loss_fn(cfg, tc)
         params = abstract_params(cfg) if args.compile_only else random_params(cfg)
-        info = {"scale": args.scale, "depth": k or "full", "params": count(params),
-                "full_scale_params": full_params, "tokens": args.tokens}
+        info = {
+            "scale": args.scale,
+            "depth": k or "full",
+            "params": count(params),
+            "full_scale_params": full_params,
+            "tokens": args.tokens,
+        }
 
         def infer(p, av, wr, pr, tok, msk):
             return model.apply({"params": p}, av, wr, pr, tok, msk)
 
         def grad(p, batch, key):
             (loss, metrics), g = jax.value_and_grad(loss_fn, has_aux=True)(
-                p, p["vision"], batch, key)
+                p, p["vision"], batch, key
+            )
             return loss, metrics, g
 
         if "infer" in args.phases:
             bt = make_batch(cfg, 1, args.tokens, rng)
-            out, r = measure(infer, (inference_params(params), bt["agentview_rgb"],
-                                     bt["eye_in_hand_rgb"], bt["proprio"], bt["tokens"],
-                                     bt["token_mask"]), args.repeats)
+            out, r = measure(
+                infer,
+                (
+                    inference_params(params),
+                    bt["agentview_rgb"],
+                    bt["eye_in_hand_rgb"],
+                    bt["proprio"],
+                    bt["tokens"],
+                    bt["token_mask"],
+                ),
+                args.repeats,
+            )
             seen[("infer", 1, k)] = r
-            emit({"phase": "infer", "batch": 1, **info, **r, "paper": PAPER,
-                  "finite": None if out is None else bool(jnp.all(jnp.isfinite(out)))})
+            emit(
+                {
+                    "phase": "infer",
+                    "batch": 1,
+                    **info,
+                    **r,
+                    "paper": PAPER,
+                    "finite": None if out is None else bool(jnp.all(jnp.isfinite(out))),
+                }
+            )
         if "grad" in args.phases:
             for b in [int(x) for x in args.batch_sizes.split(",")]:
                 bt = make_batch(cfg, b, args.tokens, rng)
@@ -182,10 +229,20 @@ def main(argv=None):
                     emit({"phase": "grad", "batch": b, **info, **r})
                     continue
                 _, metrics, g = out
-                emit({"phase": "grad", "batch": b, **info, **r,
-                      "metrics": {k_: round(float(v), 4) for k_, v in metrics.items()},
-                      "finite": bool(all(bool(jnp.all(jnp.isfinite(x)))
-                                         for x in jax.tree_util.tree_leaves(g)))})
+                emit(
+                    {
+                        "phase": "grad",
+                        "batch": b,
+                        **info,
+                        **r,
+                        "metrics": {k_: round(float(v), 4) for k_, v in metrics.items()},
+                        "finite": bool(
+                            all(
+                                bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(g)
+                            )
+                        ),
+                    }
+                )
                 del g, out
         del params
     extrapolate(base, seen)
@@ -205,11 +262,18 @@ def extrapolate(base, seen):
             continue
         lin = lambda key: r1[key] + (r2[key] - r1[key]) * extra
         rate = r2["gflop"] / r2["median_s"]
-        emit({"phase": f"{phase}-extrapolated", "batch": b, "scale": base.name,
-              "extra_depth": round(extra, 2), "gflop": round(lin("gflop"), 1),
-              "xla_peak_gib": round(lin("xla_peak_gib"), 2),
-              "gflop_per_s_measured": round(rate, 1),
-              "est_s_at_measured_rate": round(lin("gflop") / rate, 1)})
+        emit(
+            {
+                "phase": f"{phase}-extrapolated",
+                "batch": b,
+                "scale": base.name,
+                "extra_depth": round(extra, 2),
+                "gflop": round(lin("gflop"), 1),
+                "xla_peak_gib": round(lin("xla_peak_gib"), 2),
+                "gflop_per_s_measured": round(rate, 1),
+                "est_s_at_measured_rate": round(lin("gflop") / rate, 1),
+            }
+        )
 
 
 if __name__ == "__main__":

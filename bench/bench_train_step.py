@@ -20,14 +20,19 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 if "--mjx-flag" in sys.argv:  # before JAX initializes (envs/xla.py)
     from envs.xla import set_mjx_flag
+
     set_mjx_flag()
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from leevla_jax import fileio  # noqa: E402
-from leevla_jax.config import (TRAIN_DEFAULTS, get_scale, model_config_from_file,  # noqa: E402
-                               with_ablations)
+from leevla_jax.config import (
+    TRAIN_DEFAULTS,
+    get_scale,
+    model_config_from_file,  # noqa: E402
+    with_ablations,
+)
 from leevla_jax.model import param_counts  # noqa: E402
 from leevla_jax.training import create_train_state, make_train_step  # noqa: E402
 
@@ -40,12 +45,18 @@ def make_batch(mc, batch_size: int, num_tokens: int, seed: int = 0) -> dict:
     img = lambda: rng.integers(0, 256, (b, s, s, 3), dtype=np.uint8)
     tokens = rng.integers(1, 257, (b, num_tokens)).astype(np.int32)
     mask = np.ones((b, num_tokens), bool)
-    mask[:, num_tokens * 2 // 3:] = False
-    return {"agentview_rgb": img(), "eye_in_hand_rgb": img(), "future_agentview_rgb": img(),
-            "future_eye_in_hand_rgb": img(),
-            "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32),
-            "actions": rng.uniform(-1, 1, (b, mc.chunk, mc.action_dim)).astype(np.float32),
-            "action_mask": np.ones((b, mc.chunk), bool), "tokens": tokens, "token_mask": mask}
+    mask[:, num_tokens * 2 // 3 :] = False
+    return {
+        "agentview_rgb": img(),
+        "eye_in_hand_rgb": img(),
+        "future_agentview_rgb": img(),
+        "future_eye_in_hand_rgb": img(),
+        "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (b, mc.chunk, mc.action_dim)).astype(np.float32),
+        "action_mask": np.ones((b, mc.chunk), bool),
+        "tokens": tokens,
+        "token_mask": mask,
+    }
 
 
 def time_jax_train_step(mc, tc, batch, repeats: int, seed: int = 0, state=None) -> dict:
@@ -68,26 +79,38 @@ def time_jax_train_step(mc, tc, batch, repeats: int, seed: int = 0, state=None) 
         state, m = step(state, batch, jax.random.key(i + 1))
         jax.block_until_ready(m)
         times.append(time.perf_counter() - t)
-    return {"compile_s": compile_s, "times_s": times, "first_metrics": first,
-            "gflop_per_step": float((cost or {}).get("flops", 0.0)) / 1e9, "state": state}
+    return {
+        "compile_s": compile_s,
+        "times_s": times,
+        "first_metrics": first,
+        "gflop_per_step": float((cost or {}).get("flops", 0.0)) / 1e9,
+        "state": state,
+    }
 
 
-def bench_train_step(scale="mini", batch_size=32, tokens=48, repeats=5, ablate=(),
-                     model_cfg=None) -> dict:
+def bench_train_step(
+    scale="mini", batch_size=32, tokens=48, repeats=5, ablate=(), model_cfg=None
+) -> dict:
     mc = get_scale(scale) if model_cfg is None else model_cfg
     tc = with_ablations(TRAIN_DEFAULTS.get(scale, TRAIN_DEFAULTS["mini"]), list(ablate))
     r = time_jax_train_step(mc, tc, make_batch(mc, batch_size, tokens), repeats)
     times = r["times_s"]
     med = float(np.median(times))
-    return {"scale": scale, "batch_size": batch_size, "tokens": tokens, "ablate": list(ablate),
-            "compile_s": round(r["compile_s"], 2), "step_ms": round(med * 1000, 1),
-            "step_ms_all": [round(x * 1000, 1) for x in times],
-            "samples_per_s": round(batch_size / med, 1),
-            "gflop_per_step": round(r["gflop_per_step"], 2),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024,
-            "params": param_counts(mc)["total"],
-            "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "load_avg_1m": os.getloadavg()[0]}
+    return {
+        "scale": scale,
+        "batch_size": batch_size,
+        "tokens": tokens,
+        "ablate": list(ablate),
+        "compile_s": round(r["compile_s"], 2),
+        "step_ms": round(med * 1000, 1),
+        "step_ms_all": [round(x * 1000, 1) for x in times],
+        "samples_per_s": round(batch_size / med, 1),
+        "gflop_per_step": round(r["gflop_per_step"], 2),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024,
+        "params": param_counts(mc)["total"],
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "load_avg_1m": os.getloadavg()[0],
+    }
 
 
 def main():

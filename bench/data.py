@@ -39,33 +39,55 @@ def _synthetic_demo(rng, T, hw):
     shift = np.cumsum(rng.integers(-1, 2, size=(T, 1, 1, 1)), axis=0)
     img = ((base[None] + shift) % 256).astype(np.uint8)
     return {
-        "obs/agentview_rgb": img, "obs/eye_in_hand_rgb": img[:, ::-1].copy(),
-        "obs/ee_pos": rng.normal(size=(T, 3)), "obs/ee_ori": rng.normal(size=(T, 3)),
+        "obs/agentview_rgb": img,
+        "obs/eye_in_hand_rgb": img[:, ::-1].copy(),
+        "obs/ee_pos": rng.normal(size=(T, 3)),
+        "obs/ee_ori": rng.normal(size=(T, 3)),
         "obs/gripper_states": rng.uniform(0, 0.04, size=(T, 2)),
-        "obs/joint_states": rng.normal(size=(T, 6)), "actions": rng.uniform(-1, 1, size=(T, 7)),
+        "obs/joint_states": rng.normal(size=(T, 6)),
+        "actions": rng.uniform(-1, 1, size=(T, 7)),
     }
 
 
 def bench_loader(args) -> dict:
     from leevla_jax.data import LiberoDataset, LoaderConfig, write_task_file
+
     rng = np.random.default_rng(0)
     root = tempfile.mkdtemp(prefix="bench_data_")
     t0 = time.perf_counter()
     for k in range(args.tasks):
-        demos = [_synthetic_demo(rng, int(rng.integers(args.frames // 2, args.frames * 3 // 2)), args.size)
-                 for _ in range(args.demos)]
-        write_task_file(os.path.join(root, f"task{k}_demo.hdf5"), demos,
-                        language_instruction=f"do task number {k}", env_name=f"task{k}")
+        demos = [
+            _synthetic_demo(
+                rng, int(rng.integers(args.frames // 2, args.frames * 3 // 2)), args.size
+            )
+            for _ in range(args.demos)
+        ]
+        write_task_file(
+            os.path.join(root, f"task{k}_demo.hdf5"),
+            demos,
+            language_instruction=f"do task number {k}",
+            env_name=f"task{k}",
+        )
     write_s = time.perf_counter() - t0
     disk = sum(os.path.getsize(os.path.join(root, f)) for f in os.listdir(root))
-    out = {"dataset": {"tasks": args.tasks, "demos_per_task": args.demos, "image": args.size,
-                       "write_s": round(write_s, 2), "disk_MB": round(disk / 2**20, 1)},
-           "batch": args.batch, "chunk": 8, "results": {}}
+    out = {
+        "dataset": {
+            "tasks": args.tasks,
+            "demos_per_task": args.demos,
+            "image": args.size,
+            "write_s": round(write_s, 2),
+            "disk_MB": round(disk / 2**20, 1),
+        },
+        "batch": args.batch,
+        "chunk": 8,
+        "results": {},
+    }
     frame_bytes = 2 * args.size * args.size * 3
     for mode, cache in (("memory", 8 << 30), ("stream", args.stream_cache_mb << 20)):
         for prefetch in (0, 2):
-            cfg = LoaderConfig(batch_size=args.batch, image_size=args.size, cache_bytes=cache,
-                               prefetch=prefetch)
+            cfg = LoaderConfig(
+                batch_size=args.batch, image_size=args.size, cache_bytes=cache, prefetch=prefetch
+            )
             t0 = time.perf_counter()
             ds = LiberoDataset(root, cfg)
             init_s = time.perf_counter() - t0
@@ -79,7 +101,7 @@ def bench_loader(args) -> dict:
                     next(it)
                 rates.append(args.steps / (time.perf_counter() - t0))
                 it.close()
-            if prefetch == 0:   # random access, as train.py's step-seeded draw uses it
+            if prefetch == 0:  # random access, as train.py's step-seeded draw uses it
                 g = []
                 for rep in range(args.repeats):
                     r = np.random.default_rng(rep)
@@ -89,13 +111,17 @@ def bench_loader(args) -> dict:
                         ds.get_batch(np.sort(r.choice(ds.num_frames, args.batch)))
                     g.append(n / (time.perf_counter() - t0))
                 out["results"][f"{mode}/get_batch(random frames)"] = {
-                    "batches_per_s": round(statistics.median(g), 1), "all": [round(x, 1) for x in g]}
+                    "batches_per_s": round(statistics.median(g), 1),
+                    "all": [round(x, 1) for x in g],
+                }
             out["dataset"]["frames"] = ds.num_frames
             out["dataset"]["image_MB_in_memory"] = round(ds.num_frames * frame_bytes / 2**20, 1)
             out["results"][f"{mode}/prefetch={prefetch}"] = {
                 "batches_per_s": round(statistics.median(rates), 1),
-                "all": [round(r, 1) for r in rates], "init_s": round(init_s, 2),
-                "cache_MB": cache >> 20}
+                "all": [round(r, 1) for r in rates],
+                "init_s": round(init_s, 2),
+                "cache_MB": cache >> 20,
+            }
     return out
 
 
@@ -106,12 +132,20 @@ def bench_collect(args) -> dict:
     small run's tail (slots idle while the last stragglers finish) is scaled up too."""
     import envs
     from leevla_jax.data import collection
+
     tasks = envs.SUITES[args.suite][: args.tasks_n] if args.tasks_n else envs.SUITES[args.suite]
     root = tempfile.mkdtemp(prefix="bench_collect_")
     t0 = time.perf_counter()
-    summary = collection.collect_suite(args.suite, args.episodes, root, seed=0,
-                                       image_size=args.image_size, tasks=tasks, progress=True,
-                                       batch=args.batch)
+    summary = collection.collect_suite(
+        args.suite,
+        args.episodes,
+        root,
+        seed=0,
+        image_size=args.image_size,
+        tasks=tasks,
+        progress=True,
+        batch=args.batch,
+    )
     total = time.perf_counter() - t0
     j = summary.to_json()
     tm = summary.timings[0]
@@ -121,18 +155,29 @@ def bench_collect(args) -> dict:
     scale = args.target_demos / args.episodes * len(envs.SUITES[args.suite]) / len(tasks)
     est = compile_s + (total - compile_s) * scale
     return {
-        "scaled_down": True, "suite": args.suite, "tasks": tasks, "episodes_per_task": args.episodes,
-        "image_size": args.image_size, "measured_total_s": round(total, 1),
-        "measured": {"compile_and_first_calls_s": round(compile_s, 1), "batch": tm["batch"],
-                     "rollout_s": round(tm["rollout_s"], 1),
-                     "physics_env_steps_per_s": round(phys_rate, 1),
-                     "render_frames_per_s(2 views)": round(render_rate, 1),
-                     "expert_success_rate": j["expert_success_rate"],
-                     "frames": j["frames"], "demos": j["episodes"],
-                     "attempts": j["attempts"]},
+        "scaled_down": True,
+        "suite": args.suite,
+        "tasks": tasks,
+        "episodes_per_task": args.episodes,
+        "image_size": args.image_size,
+        "measured_total_s": round(total, 1),
+        "measured": {
+            "compile_and_first_calls_s": round(compile_s, 1),
+            "batch": tm["batch"],
+            "rollout_s": round(tm["rollout_s"], 1),
+            "physics_env_steps_per_s": round(phys_rate, 1),
+            "render_frames_per_s(2 views)": round(render_rate, 1),
+            "expert_success_rate": j["expert_success_rate"],
+            "frames": j["frames"],
+            "demos": j["episodes"],
+            "attempts": j["attempts"],
+        },
         "summary": j,
-        "extrapolated": {"demos_per_task": args.target_demos, "tasks": len(envs.SUITES[args.suite]),
-                         "total_s": round(est)},
+        "extrapolated": {
+            "demos_per_task": args.target_demos,
+            "tasks": len(envs.SUITES[args.suite]),
+            "total_s": round(est),
+        },
     }
 
 

@@ -28,10 +28,12 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIRST_EVAL_SEED = 100
 
 _VIT = MINI_VIT  # the sessions 1-5 `mini`
-_CONV = VisionConfig((ConvTowerConfig(width=128, channels=(32, 64, 128), image_size=64, stem=16,
-                                      blocks=1),))
-_CONV4 = VisionConfig((ConvTowerConfig(width=128, channels=(32, 64, 128, 128), image_size=64,
-                                       stem=16, blocks=1),))
+_CONV = VisionConfig(
+    (ConvTowerConfig(width=128, channels=(32, 64, 128), image_size=64, stem=16, blocks=1),)
+)
+_CONV4 = VisionConfig(
+    (ConvTowerConfig(width=128, channels=(32, 64, 128, 128), image_size=64, stem=16, blocks=1),)
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,7 +41,7 @@ class Variant:
     model: ModelConfig
     description: str
     train_args: tuple[str, ...] = ()  # extra train.py arguments
-    steps_of: str | None = None       # train as many steps as this variant (equal compute)
+    steps_of: str | None = None  # train as many steps as this variant (equal compute)
 
 
 def _compact(vision) -> ModelConfig:
@@ -49,26 +51,44 @@ def _compact(vision) -> ModelConfig:
 OFT_BASELINE = ("--no-p2p", "--no-mc", "--no-dpp", "--no-sdg")
 VARIANTS = {
     "vit": Variant(_VIT, "ViT patch 8 (64 tokens/view), OFT's T*F action tokens, 48 byte tokens"),
-    "conv": Variant(dataclasses.replace(_VIT, vision=_CONV),
-                    "ConvNet 8x8 cells (64 tokens/view), OFT's T*F action tokens, 48 byte tokens"),
-    "conv_compact": Variant(_compact(_CONV), "ConvNet 8x8 cells, 1 action token per chunk step, "
-                                             "8 bytes per language token"),
-    "conv4_compact": Variant(_compact(_CONV4), "ConvNet 4x4 cells (16 tokens/view), 1 action "
-                                               "token per step, 8 bytes/token"),
+    "conv": Variant(
+        dataclasses.replace(_VIT, vision=_CONV),
+        "ConvNet 8x8 cells (64 tokens/view), OFT's T*F action tokens, 48 byte tokens",
+    ),
+    "conv_compact": Variant(
+        _compact(_CONV),
+        "ConvNet 8x8 cells, 1 action token per chunk step, 8 bytes per language token",
+    ),
+    "conv4_compact": Variant(
+        _compact(_CONV4),
+        "ConvNet 4x4 cells (16 tokens/view), 1 action token per step, 8 bytes/token",
+    ),
     # The paper's claim at this budget: the same model and steps without P2P, MC, DPP, SDG.
-    "conv4_compact_oft": Variant(_compact(_CONV4), "conv4_compact as the OFT baseline (no P2P, "
-                                 "MC, DPP, SDG; same steps)", OFT_BASELINE, "conv4_compact"),
+    "conv4_compact_oft": Variant(
+        _compact(_CONV4),
+        "conv4_compact as the OFT baseline (no P2P, MC, DPP, SDG; same steps)",
+        OFT_BASELINE,
+        "conv4_compact",
+    ),
     # Learning-rate and augmentation variants of the default: the same model, so the same steps.
-    "conv4_compact_lr1e-3": Variant(_compact(_CONV4), "conv4_compact at peak lr 1e-3",
-                                    ("--lr", "1e-3"), "conv4_compact"),
-    "conv4_compact_lr2e-3": Variant(_compact(_CONV4), "conv4_compact at peak lr 2e-3",
-                                    ("--lr", "2e-3"), "conv4_compact"),
-    "conv4_compact_lr3e-4": Variant(_compact(_CONV4), "conv4_compact at peak lr 3e-4",
-                                    ("--lr", "3e-4"), "conv4_compact"),
-    "conv4_compact_lr2e-4": Variant(_compact(_CONV4), "conv4_compact at peak lr 2e-4",
-                                    ("--lr", "2e-4"), "conv4_compact"),
-    "conv4_compact_noaug": Variant(_compact(_CONV4), "conv4_compact without augmentation",
-                                   ("--train.no-augment",), "conv4_compact"),
+    "conv4_compact_lr1e-3": Variant(
+        _compact(_CONV4), "conv4_compact at peak lr 1e-3", ("--lr", "1e-3"), "conv4_compact"
+    ),
+    "conv4_compact_lr2e-3": Variant(
+        _compact(_CONV4), "conv4_compact at peak lr 2e-3", ("--lr", "2e-3"), "conv4_compact"
+    ),
+    "conv4_compact_lr3e-4": Variant(
+        _compact(_CONV4), "conv4_compact at peak lr 3e-4", ("--lr", "3e-4"), "conv4_compact"
+    ),
+    "conv4_compact_lr2e-4": Variant(
+        _compact(_CONV4), "conv4_compact at peak lr 2e-4", ("--lr", "2e-4"), "conv4_compact"
+    ),
+    "conv4_compact_noaug": Variant(
+        _compact(_CONV4),
+        "conv4_compact without augmentation",
+        ("--train.no-augment",),
+        "conv4_compact",
+    ),
 }
 
 
@@ -94,15 +114,42 @@ def run_variant(name: str, args) -> dict:
     timed = v.steps_of or name
     step_path = os.path.join(args.out, f"{timed}.step.json")
     if not os.path.isfile(step_path):
-        _run(["-m", "bench.bench_train_step", "--model-config", cfg_path, "--batch-size",
-              str(args.batch_size), "--repeats", "5", "--json", step_path],
-             os.path.join(args.out, f"{timed}.step.log"))
+        _run(
+            [
+                "-m",
+                "bench.bench_train_step",
+                "--model-config",
+                cfg_path,
+                "--batch-size",
+                str(args.batch_size),
+                "--repeats",
+                "5",
+                "--json",
+                step_path,
+            ],
+            os.path.join(args.out, f"{timed}.step.log"),
+        )
     step = _read(step_path)
     steps = int(args.minutes * 60 * 1000 / step["step_ms"])
     if not os.path.isfile(os.path.join(run, "train_done.json")):
-        cmd = [os.path.join(REPO, "train.py"), "--scale", "mini", "--model-config", cfg_path,
-               "--data", args.data, "--out", run, "--steps", str(steps), "--save-every",
-               str(steps), "--eval-episodes", "0", "--no-progress"]
+        cmd = [
+            os.path.join(REPO, "train.py"),
+            "--scale",
+            "mini",
+            "--model-config",
+            cfg_path,
+            "--data",
+            args.data,
+            "--out",
+            run,
+            "--steps",
+            str(steps),
+            "--save-every",
+            str(steps),
+            "--eval-episodes",
+            "0",
+            "--no-progress",
+        ]
         cmd += list(v.train_args)
         if os.path.isfile(os.path.join(run, "config.json")):
             cmd.append("--resume")
@@ -110,20 +157,56 @@ def run_variant(name: str, args) -> dict:
         fileio.write_json(os.path.join(run, "train_done.json"), {"steps": steps})
     heldout = os.path.join(run, "eval", "heldout.json")
     if not os.path.isfile(heldout):
-        _run(["-m", "leevla_jax.evaluation.heldout", "--checkpoint", run, "--data", args.heldout,
-              "--out", heldout], os.path.join(args.out, f"{name}.heldout.log"))
+        _run(
+            [
+                "-m",
+                "leevla_jax.evaluation.heldout",
+                "--checkpoint",
+                run,
+                "--data",
+                args.heldout,
+                "--out",
+                heldout,
+            ],
+            os.path.join(args.out, f"{name}.heldout.log"),
+        )
     results = os.path.join(run, "eval", "results.json")
     if args.episodes and not os.path.isfile(results):
-        _run([os.path.join(REPO, "eval.py"), "--checkpoint", run, "--suite", "goal", "--episodes",
-              str(args.episodes), "--seeds", "1", "--first-seed", str(FIRST_EVAL_SEED),
-              "--videos", "0", "--out", os.path.join(run, "eval"), "--no-progress"],
-             os.path.join(args.out, f"{name}.eval.log"))
+        _run(
+            [
+                os.path.join(REPO, "eval.py"),
+                "--checkpoint",
+                run,
+                "--suite",
+                "goal",
+                "--episodes",
+                str(args.episodes),
+                "--seeds",
+                "1",
+                "--first-seed",
+                str(FIRST_EVAL_SEED),
+                "--videos",
+                "0",
+                "--out",
+                os.path.join(run, "eval"),
+                "--no-progress",
+            ],
+            os.path.join(args.out, f"{name}.eval.log"),
+        )
     train_s = _train_seconds(os.path.join(args.out, f"{name}.train.log"))
-    row = {"variant": name, "description": v.description, "train_args": list(v.train_args),
-           "steps": steps, "steps_of": v.steps_of,
-           "step_ms_bench": step["step_ms"], "samples_per_s_bench": step["samples_per_s"],
-           "gflop_per_step": step["gflop_per_step"], "params": step["params"],
-           "train_s": train_s, "heldout": _read(heldout)}
+    row = {
+        "variant": name,
+        "description": v.description,
+        "train_args": list(v.train_args),
+        "steps": steps,
+        "steps_of": v.steps_of,
+        "step_ms_bench": step["step_ms"],
+        "samples_per_s_bench": step["samples_per_s"],
+        "gflop_per_step": step["gflop_per_step"],
+        "params": step["params"],
+        "train_s": train_s,
+        "heldout": _read(heldout),
+    }
     if os.path.isfile(results):
         goal = _read(results)["suites"]["goal"]
         row["success"], row["episodes"] = goal["success"], goal["episodes"]
@@ -140,27 +223,35 @@ def _train_seconds(log: str):
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| variant | what | ms/step (B=16) | samples/s | GFLOP/step | steps | train s | "
-             "held-out L1 ± s.e. | goal success |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| variant | what | ms/step (B=16) | samples/s | GFLOP/step | steps | train s | "
+        "held-out L1 ± s.e. | goal success |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in sorted(rows, key=lambda r: r["heldout"]["l1"]):
-        suc = (f"{100 * r['success']:.0f} % ({r['episodes']} ep.)" if "success" in r else "—")
-        lines.append(f"| {r['variant']} | {r['description']} | {r['step_ms_bench']:.0f} | "
-                     f"{r['samples_per_s_bench']:.1f} | {r['gflop_per_step']:.1f} | {r['steps']} | "
-                     f"{r['train_s'] or float('nan'):.0f} | {r['heldout']['l1']:.3f} ± "
-                     f"{r['heldout']['l1_se']:.3f} | {suc} |")
+        suc = f"{100 * r['success']:.0f} % ({r['episodes']} ep.)" if "success" in r else "—"
+        lines.append(
+            f"| {r['variant']} | {r['description']} | {r['step_ms_bench']:.0f} | "
+            f"{r['samples_per_s_bench']:.1f} | {r['gflop_per_step']:.1f} | {r['steps']} | "
+            f"{r['train_s'] or float('nan'):.0f} | {r['heldout']['l1']:.3f} ± "
+            f"{r['heldout']['l1_se']:.3f} | {suc} |"
+        )
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--out", default="runs/design")
     p.add_argument("--data", default="data")
     p.add_argument("--heldout", required=True, help="held-out demos of the goal suite (a folder)")
     p.add_argument("--variants", default=",".join(VARIANTS))
     p.add_argument("--minutes", type=float, default=8.0, help="training wall-clock per variant")
     p.add_argument("--batch-size", type=int, default=16)
-    p.add_argument("--episodes", type=int, default=10, help="per task, evaluation seed 100 (0 = none)")
+    p.add_argument(
+        "--episodes", type=int, default=10, help="per task, evaluation seed 100 (0 = none)"
+    )
     p.add_argument("--table", action="store_true", help="only print the table of finished variants")
     args = p.parse_args(argv)
     names = args.variants.split(",")

@@ -65,6 +65,7 @@ def fresh_policy(scale: str = "mini", seed: int = 0):
     from leevla_jax.data.normalize import NormStats
     from leevla_jax.model import init_params
     from leevla_jax.model.policy import policy_for
+
     cfg = get_scale(scale)
     tc = TRAIN_DEFAULTS.get(scale, TRAIN_DEFAULTS["mini"])
     params = init_params(cfg, jax.random.key(seed))
@@ -77,25 +78,47 @@ def fresh_policy(scale: str = "mini", seed: int = 0):
 def checkpoint_policy(path: str):
     """(make_controller, image_size, description) of a trained run folder."""
     from leevla_jax.evaluation.checkpoint import load_run
+
     run = load_run(path)
-    return (run.controller_factory(), run.model_cfg.image_size,
-            f"{run.scale}, checkpoint {os.path.abspath(path)} (step {run.step})")
+    return (
+        run.controller_factory(),
+        run.model_cfg.image_size,
+        f"{run.scale}, checkpoint {os.path.abspath(path)} (step {run.step})",
+    )
 
 
 def _episode_table(envs_list, protocol):
     """[(task index, seed index, episode)] in `evaluator.evaluate_suite`'s order (one scene)."""
-    return [(i, s, e) for i in range(len(envs_list)) for s in range(len(protocol.seeds))
-            for e in range(protocol.episodes)]
+    return [
+        (i, s, e)
+        for i in range(len(envs_list))
+        for s in range(len(protocol.seeds))
+        for e in range(protocol.episodes)
+    ]
 
 
 def _stats(times):
-    return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times),
-            "repeats": len(times), "all_s": [round(t, 3) for t in times]}
+    return {
+        "median_s": statistics.median(times),
+        "min_s": min(times),
+        "max_s": max(times),
+        "repeats": len(times),
+        "all_s": [round(t, 3) for t in times],
+    }
 
 
-def bench_eval(checkpoint: str | None = None, *, suite: str = "goal", batch: int = MAX_BATCH,
-               repeats: int = 1, py_episodes: int = 2, py_steps: int = 0,
-               full_suite: bool = False, seed: int = 0, episodes: int = 50) -> dict:
+def bench_eval(
+    checkpoint: str | None = None,
+    *,
+    suite: str = "goal",
+    batch: int = MAX_BATCH,
+    repeats: int = 1,
+    py_episodes: int = 2,
+    py_steps: int = 0,
+    full_suite: bool = False,
+    seed: int = 0,
+    episodes: int = 50,
+) -> dict:
     """Episodes/min of the jitted vs the Python-loop evaluator and one full suite's time.
 
     Returns a JSON-able dict; the headline figures are "jitted_over_python" (target ≥ 5) and
@@ -105,7 +128,8 @@ def bench_eval(checkpoint: str | None = None, *, suite: str = "goal", batch: int
     if py_episodes < 1 or repeats < 1 or py_steps < 0:
         raise ValueError("--py-episodes and --repeats must be >= 1 and --py-steps >= 0")
     make_controller, image_size, policy_desc = (
-        checkpoint_policy(checkpoint) if checkpoint else fresh_policy())
+        checkpoint_policy(checkpoint) if checkpoint else fresh_policy()
+    )
     envs_list = evaluator.make_suite_envs(suite, image_size)
     protocol = EvalProtocol(episodes=episodes, seeds=(seed,))
     env = envs_list[0]  # one scene per suite: its functions serve every task (as evaluate_suite)
@@ -118,12 +142,17 @@ def bench_eval(checkpoint: str | None = None, *, suite: str = "goal", batch: int
     keys = {}
     for i, s, _ in rows:
         if (i, s) not in keys:
-            keys[(i, s)] = initial_state_keys(envs_list[i].name, protocol.seeds[s], protocol.episodes)
-    args = (stack_trees([envs_list[i].params for i, _, _ in rows]),
-            jnp.stack([keys[(i, s)][e] for i, s, e in rows]),
-            jnp.asarray(tokens[[i for i, _, _ in rows]]),
-            jnp.asarray(token_mask[[i for i, _, _ in rows]]),
-            jnp.asarray(limits, jnp.int32), jax.random.key(17))
+            keys[(i, s)] = initial_state_keys(
+                envs_list[i].name, protocol.seeds[s], protocol.episodes
+            )
+    args = (
+        stack_trees([envs_list[i].params for i, _, _ in rows]),
+        jnp.stack([keys[(i, s)][e] for i, s, e in rows]),
+        jnp.asarray(tokens[[i for i, _, _ in rows]]),
+        jnp.asarray(token_mask[[i for i, _, _ in rows]]),
+        jnp.asarray(limits, jnp.int32),
+        jax.random.key(17),
+    )
     static = dict(horizon=horizon, wait_steps=protocol.wait_steps)
     run = lambda: jax.device_get(rollout.rollout_batch(env, controller, *args, **static))
 
@@ -138,20 +167,38 @@ def bench_eval(checkpoint: str | None = None, *, suite: str = "goal", batch: int
         warm.append(time.perf_counter() - t0)
     jit = _stats(warm)
     jit_episode_s = jit["median_s"] / len(rows)
-    res = {"policy": policy_desc, "suite": suite, "tasks": len(envs_list), "seed": seed,
-           "horizon": horizon, "wait_steps": protocol.wait_steps,
-           "chunk": controller.chunk, "batch": len(rows),
-           "jitted": dict(jit, compile_s=compile_s,
-                          episodes_per_min=60.0 / jit_episode_s,
-                          episode_steps_per_s=len(rows) * horizon / jit["median_s"])}
+    res = {
+        "policy": policy_desc,
+        "suite": suite,
+        "tasks": len(envs_list),
+        "seed": seed,
+        "horizon": horizon,
+        "wait_steps": protocol.wait_steps,
+        "chunk": controller.chunk,
+        "batch": len(rows),
+        "jitted": dict(
+            jit,
+            compile_s=compile_s,
+            episodes_per_min=60.0 / jit_episode_s,
+            episode_steps_per_s=len(rows) * horizon / jit["median_s"],
+        ),
+    }
 
     # --- Python loop on the first py_episodes of the same batch ------------------------
     py_rows = rows[:py_episodes]
     steps = horizon if py_steps == 0 else min(py_steps, horizon)
     py_fn = lambda i, s, e, h: rollout.rollout_python_loop(
-        env, controller, envs_list[i].params, keys[(i, s)][e], tokens[i], token_mask[i],
-        protocol.wait_steps + envs_list[i].max_steps, jax.random.key(17), horizon=h,
-        wait_steps=protocol.wait_steps)
+        env,
+        controller,
+        envs_list[i].params,
+        keys[(i, s)][e],
+        tokens[i],
+        token_mask[i],
+        protocol.wait_steps + envs_list[i].max_steps,
+        jax.random.key(17),
+        horizon=h,
+        wait_steps=protocol.wait_steps,
+    )
     t0 = time.perf_counter()
     py_fn(*py_rows[0], protocol.wait_steps + controller.chunk + 1)  # compile reset/step/act
     py_compile_s = time.perf_counter() - t0
@@ -163,16 +210,24 @@ def bench_eval(checkpoint: str | None = None, *, suite: str = "goal", batch: int
         outcomes.append(o)
     py = _stats(per_episode)
     py_episode_s = py["median_s"]
-    res["python_loop"] = dict(py, episodes=len(py_rows), steps_run_per_episode=steps,
-                              extrapolated=steps < horizon, compile_s=py_compile_s,
-                              episodes_per_min=60.0 / py_episode_s,
-                              episode_steps_per_s=horizon / py_episode_s)
+    res["python_loop"] = dict(
+        py,
+        episodes=len(py_rows),
+        steps_run_per_episode=steps,
+        extrapolated=steps < horizon,
+        compile_s=py_compile_s,
+        episodes_per_min=60.0 / py_episode_s,
+        episode_steps_per_s=horizon / py_episode_s,
+    )
     if steps == horizon:  # full episodes: the outcomes must agree (tests/test_evaluation.py)
         res["python_loop"]["same_outcomes"] = all(
             bool(o["success"]) == bool(out["success"][j])
             and int(o["success_step"]) == int(out["success_step"][j])
-            for j, o in enumerate(outcomes))
-    res["jitted_over_python"] = res["jitted"]["episodes_per_min"] / res["python_loop"]["episodes_per_min"]
+            for j, o in enumerate(outcomes)
+        )
+    res["jitted_over_python"] = (
+        res["jitted"]["episodes_per_min"] / res["python_loop"]["episodes_per_min"]
+    )
     res["jitted_success_rate_of_batch"] = float(np.mean(out["success"]))
 
     # --- one full suite (10 tasks × episodes, one seed) --------------------------------
@@ -183,21 +238,33 @@ def bench_eval(checkpoint: str | None = None, *, suite: str = "goal", batch: int
     if full_suite:
         t0 = time.perf_counter()
         outcome = evaluator.evaluate_suite(
-            suite, make_controller, EvalProtocol(episodes=episodes, seeds=(seed,), batch_size=len(rows)),
-            image_size=image_size, progress=False, envs_list=envs_list)
+            suite,
+            make_controller,
+            EvalProtocol(episodes=episodes, seeds=(seed,), batch_size=len(rows)),
+            image_size=image_size,
+            progress=False,
+            envs_list=envs_list,
+        )
         res["full_suite_measured_s"] = time.perf_counter() - t0
         res["full_suite_success"] = float(outcome.success.mean())
     res["full_suite_s"] = res.get("full_suite_measured_s", res["full_suite_extrapolated_s"])
-    res["full_suite_how"] = "measured (evaluate_suite)" if full_suite else \
-        f"extrapolated: compile + {n_batches} x warm batch"
+    res["full_suite_how"] = (
+        "measured (evaluate_suite)"
+        if full_suite
+        else f"extrapolated: compile + {n_batches} x warm batch"
+    )
     return res
 
 
 def markdown(res: dict) -> str:
     j, p = res["jitted"], res["python_loop"]
     rng = lambda d, k="": f"{d['median_s']:.1f} ({d['min_s']:.1f}–{d['max_s']:.1f})"
-    py_note = (f"{p['steps_run_per_episode']} of {res['horizon']} steps run per episode, "
-               "extrapolated per episode-step" if p["extrapolated"] else "full episodes")
+    py_note = (
+        f"{p['steps_run_per_episode']} of {res['horizon']} steps run per episode, "
+        "extrapolated per episode-step"
+        if p["extrapolated"]
+        else "full episodes"
+    )
     lines = [
         f"Policy: {res['policy']}; suite `{res['suite']}` ({res['tasks']} tasks), seed {res['seed']}, "
         f"horizon {res['horizon']} control steps ({res['wait_steps']} wait), chunk {res['chunk']}.",
@@ -216,30 +283,52 @@ def markdown(res: dict) -> str:
         "Python dispatch, and vmapping episodes does not make that arithmetic cheaper per "
         "episode on this CPU (see the physics section: MJX steps/s barely grow with the batch)",
         f"- jitted / Python loop = **{res['jitted_over_python']:.1f}×** episodes/min (target ≥ 5×)"
-        + (f"; same outcomes on the shared episodes: {p['same_outcomes']}" if "same_outcomes" in p else ""),
+        + (
+            f"; same outcomes on the shared episodes: {p['same_outcomes']}"
+            if "same_outcomes" in p
+            else ""
+        ),
         f"- one full suite ({res['full_suite_episodes']} episodes, {res['full_suite_batches']} batches): "
         f"**{res['full_suite_s'] / 60:.1f} min** ({res['full_suite_how']}; target ≤ 15 min)"
-        + (f"; extrapolation from the batch: {res['full_suite_extrapolated_s'] / 60:.1f} min"
-           if "full_suite_measured_s" in res else ""),
+        + (
+            f"; extrapolation from the batch: {res['full_suite_extrapolated_s'] / 60:.1f} min"
+            if "full_suite_measured_s" in res
+            else ""
+        ),
     ]
     return "\n".join(lines)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", default=None, help="run folder (train.py --out); default: a "
-                    "fresh mini policy (the speed does not depend on the weights)")
+    ap.add_argument(
+        "--checkpoint",
+        default=None,
+        help="run folder (train.py --out); default: a "
+        "fresh mini policy (the speed does not depend on the weights)",
+    )
     ap.add_argument("--suite", default="goal")
     ap.add_argument("--batch", type=int, default=MAX_BATCH)
     ap.add_argument("--repeats", type=int, default=1, help="warm calls of the jitted batch")
     ap.add_argument("--py-episodes", type=int, default=2)
-    ap.add_argument("--py-steps", type=int, default=0,
-                    help="control steps per Python-loop episode (0 = the full horizon)")
+    ap.add_argument(
+        "--py-steps",
+        type=int,
+        default=0,
+        help="control steps per Python-loop episode (0 = the full horizon)",
+    )
     ap.add_argument("--full-suite", action="store_true", help="run the whole suite for real")
     ap.add_argument("--json", default=None, help="also write the results here")
     a = ap.parse_args(argv)
-    res = bench_eval(a.checkpoint, suite=a.suite, batch=a.batch, repeats=a.repeats,
-                     py_episodes=a.py_episodes, py_steps=a.py_steps, full_suite=a.full_suite)
+    res = bench_eval(
+        a.checkpoint,
+        suite=a.suite,
+        batch=a.batch,
+        repeats=a.repeats,
+        py_episodes=a.py_episodes,
+        py_steps=a.py_steps,
+        full_suite=a.full_suite,
+    )
     print(markdown(res))
     if a.json:
         fileio.write_json(a.json, res, sort_keys=False)

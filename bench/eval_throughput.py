@@ -59,25 +59,46 @@ def per_env(make_controller):
 
 
 def _same(a, b) -> bool:
-    return bool(np.array_equal(a.success, b.success) and np.array_equal(a.success_step, b.success_step)
-                and np.array_equal(a.diverged, b.diverged))
+    return bool(
+        np.array_equal(a.success, b.success)
+        and np.array_equal(a.success_step, b.success_step)
+        and np.array_equal(a.diverged, b.diverged)
+    )
 
 
 def _differences(a, b) -> dict:
     """Episodes whose outcome differs between two SuiteOutcomes (a learned policy sees rendered
     pixels, so float rounding that differs between two compiled programs can change its actions)."""
-    diff = (a.success != b.success) | (a.success_step != b.success_step) | (a.diverged != b.diverged)
-    return {"episodes": int(diff.sum()), "success": int((a.success != b.success).sum()),
-            "max_success_step_diff": int(np.abs(a.success_step - b.success_step).max())}
+    diff = (
+        (a.success != b.success) | (a.success_step != b.success_step) | (a.diverged != b.diverged)
+    )
+    return {
+        "episodes": int(diff.sum()),
+        "success": int((a.success != b.success).sum()),
+        "max_success_step_diff": int(np.abs(a.success_step - b.success_step).max()),
+    }
 
 
-def measure(name: str, make_controller, envs_list, protocol: EvalProtocol, repeats: int,
-            suite: str, image_size: int) -> dict:
+def measure(
+    name: str,
+    make_controller,
+    envs_list,
+    protocol: EvalProtocol,
+    repeats: int,
+    suite: str,
+    image_size: int,
+) -> dict:
     """Episodes/min of both paths for one controller (module docstring)."""
     make = per_env(make_controller)
-    run = lambda recycle: evaluator.evaluate_suite(suite, make, protocol, image_size=image_size,
-                                                   progress=False, envs_list=envs_list,
-                                                   recycle=recycle)
+    run = lambda recycle: evaluator.evaluate_suite(
+        suite,
+        make,
+        protocol,
+        image_size=image_size,
+        progress=False,
+        envs_list=envs_list,
+        recycle=recycle,
+    )
     first, outcome, times = {}, {}, {p: [] for p in PATHS}
     for path, recycle in PATHS.items():
         t0 = time.perf_counter()
@@ -91,27 +112,47 @@ def measure(name: str, make_controller, envs_list, protocol: EvalProtocol, repea
             if not _same(out, outcome[path]):
                 raise RuntimeError(f"{name} / {path}: a repeat gave other outcomes")
     episodes = int(outcome["recycled"].success.size)
-    res = {"controller": name, "episodes": episodes,
-           "success": float(outcome["recycled"].success.mean()),
-           "same_outcomes": _same(outcome["batched"], outcome["recycled"]),
-           "differing": _differences(outcome["batched"], outcome["recycled"])}
+    res = {
+        "controller": name,
+        "episodes": episodes,
+        "success": float(outcome["recycled"].success.mean()),
+        "same_outcomes": _same(outcome["batched"], outcome["recycled"]),
+        "differing": _differences(outcome["batched"], outcome["recycled"]),
+    }
     for path in PATHS:
         med = statistics.median(times[path])
-        res[path] = {"median_s": med, "min_s": min(times[path]), "max_s": max(times[path]),
-                     "all_s": [round(t, 3) for t in times[path]], "repeats": repeats,
-                     "first_call_s": first[path], "episodes_per_min": 60.0 * episodes / med}
-    res["recycled_over_batched"] = (res["recycled"]["episodes_per_min"]
-                                    / res["batched"]["episodes_per_min"])
+        res[path] = {
+            "median_s": med,
+            "min_s": min(times[path]),
+            "max_s": max(times[path]),
+            "all_s": [round(t, 3) for t in times[path]],
+            "repeats": repeats,
+            "first_call_s": first[path],
+            "episodes_per_min": 60.0 * episodes / med,
+        }
+    res["recycled_over_batched"] = (
+        res["recycled"]["episodes_per_min"] / res["batched"]["episodes_per_min"]
+    )
     return res
 
 
-def bench_throughput(checkpoint: str | None = None, *, suite: str = "goal",
-                     tasks: int | None = None, episodes: int = 50, seed: int = 0,
-                     batch: int = MAX_BATCH, repeats: int = 3) -> dict:
+def bench_throughput(
+    checkpoint: str | None = None,
+    *,
+    suite: str = "goal",
+    tasks: int | None = None,
+    episodes: int = 50,
+    seed: int = 0,
+    batch: int = MAX_BATCH,
+    repeats: int = 3,
+) -> dict:
     import envs
     from bench.common import machine
+
     if suite not in envs.SUITES:
-        raise ValueError(f"--suite: unknown suite {suite!r}; valid: {', '.join(sorted(envs.SUITES))}")
+        raise ValueError(
+            f"--suite: unknown suite {suite!r}; valid: {', '.join(sorted(envs.SUITES))}"
+        )
     names = envs.SUITES[suite]
     if tasks is not None and not 1 <= tasks <= len(names):
         raise ValueError(f"--tasks must be in [1, {len(names)}] for suite {suite!r}, got {tasks}")
@@ -122,14 +163,27 @@ def bench_throughput(checkpoint: str | None = None, *, suite: str = "goal",
     image_size = 64  # the expert does not render; a policy needs its own resolution
     if checkpoint:
         from leevla_jax.evaluation.checkpoint import load_run
+
         run = load_run(checkpoint)
         image_size = run.model_cfg.image_size
-        controllers.append((f"policy ({run.scale}, step {run.step})", run.controller_factory(),
-                            os.path.abspath(checkpoint)))
+        controllers.append(
+            (
+                f"policy ({run.scale}, step {run.step})",
+                run.controller_factory(),
+                os.path.abspath(checkpoint),
+            )
+        )
     envs_list = evaluator.make_suite_envs(suite, image_size, names[:tasks])
-    res = {"machine": machine(), "suite": suite, "tasks": [e.name for e in envs_list],
-           "episodes_per_task": episodes, "seed": seed, "batch": min(batch, episodes * len(envs_list)),
-           "image_size": image_size, "controllers": []}
+    res = {
+        "machine": machine(),
+        "suite": suite,
+        "tasks": [e.name for e in envs_list],
+        "episodes_per_task": episodes,
+        "seed": seed,
+        "batch": min(batch, episodes * len(envs_list)),
+        "image_size": image_size,
+        "controllers": [],
+    }
     for name, make, path in controllers:
         out = measure(name, make, envs_list, protocol, repeats, suite, image_size)
         if path:
@@ -139,15 +193,21 @@ def bench_throughput(checkpoint: str | None = None, *, suite: str = "goal",
 
 
 def markdown(res: dict) -> str:
-    lines = [f"Suite `{res['suite']}`, {len(res['tasks'])} tasks × {res['episodes_per_task']} "
-             f"episodes (seed {res['seed']}), {res['batch']} slots; {res['machine']}.", "",
-             "| controller | success | batched ep/min | recycled ep/min | recycled / batched | "
-             "episodes differing |", "|---|---|---|---|---|---|"]
+    lines = [
+        f"Suite `{res['suite']}`, {len(res['tasks'])} tasks × {res['episodes_per_task']} "
+        f"episodes (seed {res['seed']}), {res['batch']} slots; {res['machine']}.",
+        "",
+        "| controller | success | batched ep/min | recycled ep/min | recycled / batched | "
+        "episodes differing |",
+        "|---|---|---|---|---|---|",
+    ]
     for c in res["controllers"]:
-        lines.append(f"| {c['controller']} | {100 * c['success']:.1f} % | "
-                     f"{c['batched']['episodes_per_min']:.1f} | "
-                     f"{c['recycled']['episodes_per_min']:.1f} | "
-                     f"{c['recycled_over_batched']:.2f}× | {c['differing']['episodes']} |")
+        lines.append(
+            f"| {c['controller']} | {100 * c['success']:.1f} % | "
+            f"{c['batched']['episodes_per_min']:.1f} | "
+            f"{c['recycled']['episodes_per_min']:.1f} | "
+            f"{c['recycled_over_batched']:.2f}× | {c['differing']['episodes']} |"
+        )
     return "\n".join(lines)
 
 
@@ -162,8 +222,15 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default=None, help="also write the results here")
     a = ap.parse_args(argv)
-    res = bench_throughput(a.checkpoint, suite=a.suite, tasks=a.tasks, episodes=a.episodes,
-                           seed=a.seed, batch=a.batch, repeats=a.repeats)
+    res = bench_throughput(
+        a.checkpoint,
+        suite=a.suite,
+        tasks=a.tasks,
+        episodes=a.episodes,
+        seed=a.seed,
+        batch=a.batch,
+        repeats=a.repeats,
+    )
     print(markdown(res))
     if a.json:
         fileio.write_json(a.json, res, sort_keys=False)

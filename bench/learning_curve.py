@@ -24,14 +24,20 @@ import sys
 
 
 def _parse(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--run", required=True, help="a run folder written by train.py")
     p.add_argument("--steps", type=int, nargs="+", required=True)
     p.add_argument("--suite", default="goal")
     p.add_argument("--episodes", type=int, default=10, help="per task")
     p.add_argument("--first-seed", type=int, default=100)
-    p.add_argument("--seconds-per-step", type=float, required=True,
-                   help="the config's step time measured alone (for the minutes axis)")
+    p.add_argument(
+        "--seconds-per-step",
+        type=float,
+        required=True,
+        help="the config's step time measured alone (for the minutes axis)",
+    )
     p.add_argument("--out", default=None, help="also write the curve JSON here")
     return p.parse_args(argv)
 
@@ -40,9 +46,27 @@ def evaluate_step(run: str, step: int, suite: str, episodes: int, first_seed: in
     out = os.path.join(run, "curve", f"{suite}-step{step}-seed{first_seed}-{episodes}x")
     path = os.path.join(out, "results.json")
     if not os.path.isfile(path):
-        cmd = [sys.executable, "eval.py", "--checkpoint", run, "--step", str(step), "--suite", suite,
-               "--episodes", str(episodes), "--seeds", "1", "--first-seed", str(first_seed),
-               "--videos", "0", "--no-progress", "--out", out]
+        cmd = [
+            sys.executable,
+            "eval.py",
+            "--checkpoint",
+            run,
+            "--step",
+            str(step),
+            "--suite",
+            suite,
+            "--episodes",
+            str(episodes),
+            "--seeds",
+            "1",
+            "--first-seed",
+            str(first_seed),
+            "--videos",
+            "0",
+            "--no-progress",
+            "--out",
+            out,
+        ]
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         subprocess.run(cmd, check=True, cwd=root)
     with open(path) as f:
@@ -50,9 +74,13 @@ def evaluate_step(run: str, step: int, suite: str, episodes: int, first_seed: in
 
 
 def curve_row(step: int, seconds_per_step: float, result: dict) -> dict:
-    return {"step": step, "train_minutes": round(step * seconds_per_step / 60, 1),
-            "success": result["success"], "episodes": result["episodes"],
-            "tasks": {t: r["success"] for t, r in result["tasks"].items()}}
+    return {
+        "step": step,
+        "train_minutes": round(step * seconds_per_step / 60, 1),
+        "success": result["success"],
+        "episodes": result["episodes"],
+        "tasks": {t: r["success"] for t, r in result["tasks"].items()},
+    }
 
 
 def main(argv=None) -> int:
@@ -60,18 +88,35 @@ def main(argv=None) -> int:
     if args.seconds_per_step <= 0 or args.episodes < 1:
         print("learning_curve: --seconds-per-step must be > 0 and --episodes >= 1", file=sys.stderr)
         return 2
-    rows = [curve_row(s, args.seconds_per_step,
-                      evaluate_step(args.run, s, args.suite, args.episodes, args.first_seed))
-            for s in sorted(args.steps)]
-    result = {"run": os.path.abspath(args.run), "suite": args.suite, "first_seed": args.first_seed,
-              "seconds_per_step": args.seconds_per_step, "rows": rows}
-    print("| step | training min | success | " + " | ".join(f"I{i + 1}" for i in range(len(rows[0]["tasks"])))
-          + " |")
+    rows = [
+        curve_row(
+            s,
+            args.seconds_per_step,
+            evaluate_step(args.run, s, args.suite, args.episodes, args.first_seed),
+        )
+        for s in sorted(args.steps)
+    ]
+    result = {
+        "run": os.path.abspath(args.run),
+        "suite": args.suite,
+        "first_seed": args.first_seed,
+        "seconds_per_step": args.seconds_per_step,
+        "rows": rows,
+    }
+    print(
+        "| step | training min | success | "
+        + " | ".join(f"I{i + 1}" for i in range(len(rows[0]["tasks"])))
+        + " |"
+    )
     for r in rows:
-        print(f"| {r['step']} | {r['train_minutes']} | {r['success']:.0%} ({r['episodes']} ep.) | "
-              + " | ".join(f"{v:.0%}" for v in r["tasks"].values()) + " |")
+        print(
+            f"| {r['step']} | {r['train_minutes']} | {r['success']:.0%} ({r['episodes']} ep.) | "
+            + " | ".join(f"{v:.0%}" for v in r["tasks"].values())
+            + " |"
+        )
     if args.out:
         from leevla_jax.fileio import write_json
+
         write_json(args.out, result)
     return 0
 

@@ -31,7 +31,12 @@ SHAPES = {
     # mini scale: 2×64 patches of 64×64 images (patch 8); widths of the mini model
     "mini": dict(batch=32, n=128, d0=128, d=128, m_tokens=48, k=10, m=5, clusters=16),
 }
-PAPER_COST = {"P2P": (0.237, 2.01), "MC": (0.652, 1200.91), "DPP": (0.726, 9.60), "SDG": (1.052, 22.68)}
+PAPER_COST = {
+    "P2P": (0.237, 2.01),
+    "MC": (0.652, 1200.91),
+    "DPP": (0.726, 9.60),
+    "SDG": (1.052, 22.68),
+}
 
 
 def make_inputs(s, seed=0):
@@ -39,7 +44,11 @@ def make_inputs(s, seed=0):
     f = lambda *shape: jnp.asarray(rng.normal(size=shape).astype(np.float32))
     v_t, v_tT = f(s["batch"], s["n"], s["d0"]), f(s["batch"], s["n"], s["d0"])
     pred = v_tT + 0.5 * f(s["batch"], s["n"], s["d0"])
-    x_t, x_tT, lang = f(s["batch"], s["n"], s["d"]), f(s["batch"], s["n"], s["d"]), f(s["batch"], s["m_tokens"], s["d"])
+    x_t, x_tT, lang = (
+        f(s["batch"], s["n"], s["d"]),
+        f(s["batch"], s["n"], s["d"]),
+        f(s["batch"], s["m_tokens"], s["d"]),
+    )
     lang_mask = jnp.ones((s["batch"], s["m_tokens"]), bool)
     return pred, v_t, v_tT, x_t, x_tT, lang, lang_mask
 
@@ -59,7 +68,9 @@ def bench_shape(name, s, repeats):
         return jnp.mean(jax.vmap(functools.partial(losses.mc_loss, k=s["k"], m=s["m"]))(p, v_tT))
 
     def dpp(p, v_t, v_tT, x_t, x_tT, lang, lang_mask, key):
-        return jax.vmap(losses.dgdp_weights)(jax.vmap(losses.dpp_scores)(v_t, v_tT), jnp.ones(v_t.shape[:2]))
+        return jax.vmap(losses.dgdp_weights)(
+            jax.vmap(losses.dpp_scores)(v_t, v_tT), jnp.ones(v_t.shape[:2])
+        )
 
     def sdg(p, v_t, v_tT, x_t, x_tT, lang, lang_mask, key):
         rel = jax.vmap(losses.instruction_relevance)
@@ -67,23 +78,33 @@ def bench_shape(name, s, repeats):
 
     args = (pred, v_t, v_tT, x_t, x_tT, lang, lang_mask, key)
     rows = {}
-    for label, fn, has_grad in (("P2P", p2p, True), ("MC", mc, True), ("DPP", dpp, False), ("SDG", sdg, False)):
+    for label, fn, has_grad in (
+        ("P2P", p2p, True),
+        ("MC", mc, True),
+        ("DPP", dpp, False),
+        ("SDG", sdg, False),
+    ):
         fwd = jax.jit(fn)
-        row = {"forward": time_call(fwd, *args, repeats=repeats),
-               "forward_peak_mb": compiled_peak_bytes(fwd, *args) / 2**20}
+        row = {
+            "forward": time_call(fwd, *args, repeats=repeats),
+            "forward_peak_mb": compiled_peak_bytes(fwd, *args) / 2**20,
+        }
         if has_grad:
             fb = jax.jit(jax.value_and_grad(fn))
             row["forward_backward"] = time_call(fb, *args, repeats=repeats)
             row["forward_backward_peak_mb"] = compiled_peak_bytes(fb, *args) / 2**20
         rows[label] = row
 
-    floor = jax.jit(lambda a, b: (jnp.einsum("bnd,bmd->bnm", a, a), jnp.einsum("bnd,bmd->bnm", b, b)))
+    floor = jax.jit(
+        lambda a, b: (jnp.einsum("bnd,bmd->bnm", a, a), jnp.einsum("bnd,bmd->bnm", b, b))
+    )
     rows["MC matmul floor"] = {"forward": time_call(floor, pred, v_tT, repeats=repeats)}
 
     km = jax.jit(jax.vmap(lambda x, k: losses.kmeans(x, s["clusters"], k, iters=10)))
     keys = jax.random.split(key, s["batch"])
     ours = time_call(km, v_tT, keys, repeats=repeats)
     from sklearn.cluster import KMeans
+
     data = np.asarray(v_tT)
     sk_times = []
     for r in range(max(3, repeats // 3)):
@@ -92,13 +113,23 @@ def bench_shape(name, s, repeats):
             KMeans(s["clusters"], n_init=1, max_iter=10, tol=0.0, random_state=r).fit(data[b])
         sk_times.append((time.perf_counter() - start) * 1e3)
     rows["k-means (ours, vmapped)"] = {"forward": ours}
-    rows["k-means (scikit-learn, per sample)"] = {"forward": {
-        "median_ms": float(np.median(sk_times)), "min_ms": min(sk_times), "max_ms": max(sk_times),
-        "repeats": len(sk_times)}}
+    rows["k-means (scikit-learn, per sample)"] = {
+        "forward": {
+            "median_ms": float(np.median(sk_times)),
+            "min_ms": min(sk_times),
+            "max_ms": max(sk_times),
+            "repeats": len(sk_times),
+        }
+    }
     ratios = {
-        "mc_fwd_bwd_over_floor": rows["MC"]["forward_backward"]["median_ms"] / rows["MC matmul floor"]["forward"]["median_ms"],
-        "mc_fwd_over_floor": rows["MC"]["forward"]["median_ms"] / rows["MC matmul floor"]["forward"]["median_ms"],
-        "sklearn_over_ours_kmeans": rows["k-means (scikit-learn, per sample)"]["forward"]["median_ms"] / ours["median_ms"],
+        "mc_fwd_bwd_over_floor": rows["MC"]["forward_backward"]["median_ms"]
+        / rows["MC matmul floor"]["forward"]["median_ms"],
+        "mc_fwd_over_floor": rows["MC"]["forward"]["median_ms"]
+        / rows["MC matmul floor"]["forward"]["median_ms"],
+        "sklearn_over_ours_kmeans": rows["k-means (scikit-learn, per sample)"]["forward"][
+            "median_ms"
+        ]
+        / ours["median_ms"],
     }
     return {"shape": s, "rows": rows, "ratios": ratios}
 
@@ -111,20 +142,33 @@ def markdown(results) -> str:
     lines = []
     for name, res in results.items():
         s = res["shape"]
-        lines.append(f"\n### `{name}` shape: batch {s['batch']}, N = {s['n']}, d0 = {s['d0']}, d = {s['d']}, "
-                     f"M = {s['m_tokens']}, K = {s['k']}, M_nb = {s['m']}, L = {s['clusters']}\n")
-        lines.append("| component | forward ms | fwd+bwd ms | peak MB fwd / fwd+bwd | paper peak GB / ms |")
+        lines.append(
+            f"\n### `{name}` shape: batch {s['batch']}, N = {s['n']}, d0 = {s['d0']}, d = {s['d']}, "
+            f"M = {s['m_tokens']}, K = {s['k']}, M_nb = {s['m']}, L = {s['clusters']}\n"
+        )
+        lines.append(
+            "| component | forward ms | fwd+bwd ms | peak MB fwd / fwd+bwd | paper peak GB / ms |"
+        )
         lines.append("|---|---|---|---|---|")
         for label, row in res["rows"].items():
-            fb = fmt(row["forward_backward"]) if "forward_backward" in row else ("— (stop-gradient)" if label in ("DPP", "SDG") else "")
-            peak = (f"{row['forward_peak_mb']:.1f} / {row.get('forward_backward_peak_mb', float('nan')):.1f}"
-                    if "forward_peak_mb" in row else "")
+            fb = (
+                fmt(row["forward_backward"])
+                if "forward_backward" in row
+                else ("— (stop-gradient)" if label in ("DPP", "SDG") else "")
+            )
+            peak = (
+                f"{row['forward_peak_mb']:.1f} / {row.get('forward_backward_peak_mb', float('nan')):.1f}"
+                if "forward_peak_mb" in row
+                else ""
+            )
             paper = "{} / {}".format(*PAPER_COST[label]) if label in PAPER_COST else ""
             lines.append(f"| {label} | {fmt(row['forward'])} | {fb} | {peak} | {paper} |")
         r = res["ratios"]
-        lines.append(f"\nMC fwd+bwd / matmul floor = **{r['mc_fwd_bwd_over_floor']:.2f}×** (target ≤ 1.5×); "
-                     f"MC fwd / floor = {r['mc_fwd_over_floor']:.2f}×; "
-                     f"scikit-learn KMeans / ours = **{r['sklearn_over_ours_kmeans']:.2f}×** (target > 1).")
+        lines.append(
+            f"\nMC fwd+bwd / matmul floor = **{r['mc_fwd_bwd_over_floor']:.2f}×** (target ≤ 1.5×); "
+            f"MC fwd / floor = {r['mc_fwd_over_floor']:.2f}×; "
+            f"scikit-learn KMeans / ours = **{r['sklearn_over_ours_kmeans']:.2f}×** (target > 1)."
+        )
     return "\n".join(lines)
 
 

@@ -31,7 +31,9 @@ import sys
 
 
 def _parse(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--task", default="put_the_red_block_on_the_plate")
     p.add_argument("--batch", type=int, default=128)
     p.add_argument("--warm-steps", type=int, default=40)
@@ -46,6 +48,7 @@ def main(argv=None) -> int:
         print(f"profile_env: --batch {args.batch} outside 1..128 (SPEC §9)", file=sys.stderr)
         return 2
     from envs.xla import set_mjx_flag
+
     set_mjx_flag()
     import jax
     import jax.numpy as jnp
@@ -68,7 +71,9 @@ def main(argv=None) -> int:
 
         def body(state, t):
             act = jax.vmap(lambda s: env.expert_action_with(env.params, s, keys[0], 0.0))(state)
-            return jax.vmap(env_norender.step_with, in_axes=(None, 0, 0))(env.params, state, act), None
+            return jax.vmap(env_norender.step_with, in_axes=(None, 0, 0))(
+                env.params, state, act
+            ), None
 
         return jax.lax.scan(body, state, jnp.arange(args.warm_steps))[0]
 
@@ -80,13 +85,30 @@ def main(argv=None) -> int:
     def vm(fn):
         return jax.jit(jax.vmap(fn))
 
-    ik = vm(lambda d, a: d.replace(ctrl=robot.action_to_ctrl(m, d, env.ids, robot.sanitize_action(a),
-                                                             env.ik_iters)))
-    smooth_fn = vm(lambda d: smooth.factor_m(m, smooth.tendon_armature(m, smooth.crb(m, smooth.tendon(
-        m, smooth.camlight(m, smooth.com_pos(m, smooth.kinematics(m, d))))))))
+    ik = vm(
+        lambda d, a: d.replace(
+            ctrl=robot.action_to_ctrl(m, d, env.ids, robot.sanitize_action(a), env.ik_iters)
+        )
+    )
+    smooth_fn = vm(
+        lambda d: smooth.factor_m(
+            m,
+            smooth.tendon_armature(
+                m,
+                smooth.crb(
+                    m,
+                    smooth.tendon(
+                        m, smooth.camlight(m, smooth.com_pos(m, smooth.kinematics(m, d)))
+                    ),
+                ),
+            ),
+        )
+    )
     collision = vm(lambda d: collision_driver.collision(m, d))
     constraint_fn = vm(lambda d: smooth.transmission(m, constraint.make_constraint(m, d)))
-    dynamics = vm(lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, forward.fwd_velocity(m, d))))
+    dynamics = vm(
+        lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, forward.fwd_velocity(m, d)))
+    )
     solve = vm(lambda d: solver.solve(m, d))
     integrate = vm(lambda d: forward.euler(m, d))
     substep = vm(lambda d: forward.step(m, d))
@@ -109,28 +131,45 @@ def main(argv=None) -> int:
     d_dyn = dynamics(d_con)
     d_solved = solve(d_dyn)
     t = lambda fn, *a: round(time_call(fn, *a, repeats=args.repeats, warmup=1)["median_ms"], 2)
-    sub = {"smooth": t(smooth_fn, d_ctrl), "collision": t(collision, d_smooth),
-           "constraint": t(constraint_fn, d_coll), "dynamics": t(dynamics, d_con),
-           "solve": t(solve, d_dyn), "integrate": t(integrate, d_solved)}
-    ms = {"ik": t(ik, d, action), **{f"substep.{k}": v for k, v in sub.items()},
-          "substep (whole, jitted)": t(substep, d_ctrl),
-          "kinematics": t(kinematics, d_solved), "task": t(task, state, d),
-          "render (2 cameras)": t(render, d),
-          "physics_step (ik + substeps + kinematics)": t(physics, d, action),
-          "whole step": t(vstep, env.params, state, action)}
+    sub = {
+        "smooth": t(smooth_fn, d_ctrl),
+        "collision": t(collision, d_smooth),
+        "constraint": t(constraint_fn, d_coll),
+        "dynamics": t(dynamics, d_con),
+        "solve": t(solve, d_dyn),
+        "integrate": t(integrate, d_solved),
+    }
+    ms = {
+        "ik": t(ik, d, action),
+        **{f"substep.{k}": v for k, v in sub.items()},
+        "substep (whole, jitted)": t(substep, d_ctrl),
+        "kinematics": t(kinematics, d_solved),
+        "task": t(task, state, d),
+        "render (2 cameras)": t(render, d),
+        "physics_step (ik + substeps + kinematics)": t(physics, d, action),
+        "whole step": t(vstep, env.params, state, action),
+    }
     vstep_nr = jax.jit(jax.vmap(env_norender.step_with, in_axes=(None, 0, 0)))
     ms["whole step, no render"] = t(vstep_nr, env.params, state, action)
     contacts = int(jnp.sum(d_coll._impl.contact.dist < 0)) if hasattr(d_coll, "_impl") else None
-    result = {"machine": machine(), "task": args.task, "batch": args.batch,
-              "warm_steps": args.warm_steps, "substeps": scene.N_SUBSTEPS,
-              "repeats": args.repeats, "load_avg": os.getloadavg(), "ms": ms,
-              "substep_ms_x_substeps": round(sum(sub.values()) * scene.N_SUBSTEPS, 1),
-              "penetrating_contacts_in_batch": contacts,
-              "control_steps_per_s_summed": round(args.batch / ms["whole step"] * 1e3, 1)}
+    result = {
+        "machine": machine(),
+        "task": args.task,
+        "batch": args.batch,
+        "warm_steps": args.warm_steps,
+        "substeps": scene.N_SUBSTEPS,
+        "repeats": args.repeats,
+        "load_avg": os.getloadavg(),
+        "ms": ms,
+        "substep_ms_x_substeps": round(sum(sub.values()) * scene.N_SUBSTEPS, 1),
+        "penetrating_contacts_in_batch": contacts,
+        "control_steps_per_s_summed": round(args.batch / ms["whole step"] * 1e3, 1),
+    }
     text = json.dumps(result, indent=1)
     print(text)
     if args.out:
         from leevla_jax.fileio import write_text
+
         write_text(args.out, text + "\n")
     return 0
 

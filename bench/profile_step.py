@@ -23,7 +23,9 @@ import time
 
 
 def _parse(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--scale", default="mini")
     p.add_argument("--model-config", default=None, help="ModelConfig JSON (a run's config.json)")
     p.add_argument("--batch-size", type=int, default=16)
@@ -39,6 +41,7 @@ def main(argv=None) -> int:
     args = _parse(argv)
     if args.mjx_flag:
         from envs.xla import set_mjx_flag
+
         set_mjx_flag()
     import jax
     import jax.numpy as jnp
@@ -69,8 +72,11 @@ def main(argv=None) -> int:
     img = jax.jit(augment_batch, static_argnums=2)(batch, key, tc)
     av, wr = img["agentview_rgb"], img["eye_in_hand_rgb"]
     f_t = jax.jit(lambda p: ap(p, av, wr, method=LEEVLA.encode))(params)
-    out = jax.jit(lambda p: ap(p, f_t, batch["proprio"], batch["tokens"], batch["token_mask"],
-                               method=LEEVLA.forward))(params)
+    out = jax.jit(
+        lambda p: ap(
+            p, f_t, batch["proprio"], batch["tokens"], batch["token_mask"], method=LEEVLA.forward
+        )
+    )(params)
     av2 = jnp.concatenate([av, img["future_agentview_rgb"]])
     wr2 = jnp.concatenate([wr, img["future_eye_in_hand_rgb"]])
     v = jax.jit(lambda p: ap({"vision": p}, av2, wr2, method=LEEVLA.encode))(tparams)  # [2B, N, d0]
@@ -79,8 +85,15 @@ def main(argv=None) -> int:
     x = jax.jit(lambda p: ap(p, v, method=LEEVLA.project))(params)
     lang = jax.jit(lambda p: ap(p, batch["tokens"], method=LEEVLA.embed_tokens))(params)
     lmask = batch["token_mask"].astype(bool)
-    pred = jax.jit(lambda p: ap(p, out["action_hidden"], out["vision_hidden"], structure["perm"],
-                                method=LEEVLA.predict_future))(params)
+    pred = jax.jit(
+        lambda p: ap(
+            p,
+            out["action_hidden"],
+            out["vision_hidden"],
+            structure["perm"],
+            method=LEEVLA.predict_future,
+        )
+    )(params)
 
     def grad_of(fn):
         """fwd+bwd of sum(fn(params)) w.r.t. params."""
@@ -102,28 +115,77 @@ def main(argv=None) -> int:
 
     parts = {
         "augment": (jax.jit(augment_batch, static_argnums=2), (batch, key, tc)),
-        "vision_online_fwd_bwd": (grad_of(lambda p: ap(with_sub(p, "vision"), av, wr,
-                                                       method=LEEVLA.encode)), (params["vision"],)),
-        "vision_target_fwd": (jax.jit(lambda p: ap({"vision": p}, av2, wr2, method=LEEVLA.encode)),
-                              (tparams,)),
-        "projector_fwd_bwd": (grad_of(lambda p: ap(with_sub(p, "projector"), f_t,
-                                                   method=LEEVLA.project)), (params["projector"],)),
+        "vision_online_fwd_bwd": (
+            grad_of(lambda p: ap(with_sub(p, "vision"), av, wr, method=LEEVLA.encode)),
+            (params["vision"],),
+        ),
+        "vision_target_fwd": (
+            jax.jit(lambda p: ap({"vision": p}, av2, wr2, method=LEEVLA.encode)),
+            (tparams,),
+        ),
+        "projector_fwd_bwd": (
+            grad_of(lambda p: ap(with_sub(p, "projector"), f_t, method=LEEVLA.project)),
+            (params["projector"],),
+        ),
         "projector_target_fwd": (jax.jit(lambda p: ap(p, v, method=LEEVLA.project)), (params,)),
-        "backbone_and_head_fwd_bwd": (grad_of(lambda p: ap(p, f_t, batch["proprio"], batch["tokens"],
-                                                           batch["token_mask"], method=LEEVLA.forward)
-                                              ["actions"]), (params,)),
-        "action_head_fwd_bwd": (grad_of(lambda p: model.apply(
-            {"params": p}, out["action_hidden"], method=lambda m, h: m.action_head(h))), (params,)),
-        "decoder_fwd_bwd": (grad_of(lambda p: ap(p, out["action_hidden"], out["vision_hidden"],
-                                                 structure["perm"], method=LEEVLA.predict_future)),
-                            (params,)),
+        "backbone_and_head_fwd_bwd": (
+            grad_of(
+                lambda p: ap(
+                    p,
+                    f_t,
+                    batch["proprio"],
+                    batch["tokens"],
+                    batch["token_mask"],
+                    method=LEEVLA.forward,
+                )["actions"]
+            ),
+            (params,),
+        ),
+        "action_head_fwd_bwd": (
+            grad_of(
+                lambda p: model.apply(
+                    {"params": p}, out["action_hidden"], method=lambda m, h: m.action_head(h)
+                )
+            ),
+            (params,),
+        ),
+        "decoder_fwd_bwd": (
+            grad_of(
+                lambda p: ap(
+                    p,
+                    out["action_hidden"],
+                    out["vision_hidden"],
+                    structure["perm"],
+                    method=LEEVLA.predict_future,
+                )
+            ),
+            (params,),
+        ),
         "kmeans_p2p_order": (jax.jit(lambda v, k: losses.p2p_structure(v, k, aux)), (v_tT, key)),
         # Targets and clusters as arguments, not closed-over constants: XLA would fold the
         # stop-gradient half (the k-NN graph) at compile time.
-        "p2p_fwd_bwd": (jax.jit(jax.grad(lambda pr, t, a: jnp.mean(jax.vmap(losses.p2p_loss)(
-            pr, t, a, jnp.ones(t.shape[:2]))))), (pred, v_tT, structure["assign"])),
-        "mc_fwd_bwd": (jax.jit(jax.grad(lambda pr, t: jnp.mean(jax.vmap(
-            lambda a, tt: losses.mc_loss(a, tt, aux.k, aux.m, aux.tau_c))(pr, t)))), (pred, v_tT)),
+        "p2p_fwd_bwd": (
+            jax.jit(
+                jax.grad(
+                    lambda pr, t, a: jnp.mean(
+                        jax.vmap(losses.p2p_loss)(pr, t, a, jnp.ones(t.shape[:2]))
+                    )
+                )
+            ),
+            (pred, v_tT, structure["assign"]),
+        ),
+        "mc_fwd_bwd": (
+            jax.jit(
+                jax.grad(
+                    lambda pr, t: jnp.mean(
+                        jax.vmap(lambda a, tt: losses.mc_loss(a, tt, aux.k, aux.m, aux.tau_c))(
+                            pr, t
+                        )
+                    )
+                )
+            ),
+            (pred, v_tT),
+        ),
         "dgdp_fwd": (jax.jit(dgdp), (v_t, v_tT, x[:b], x[b:])),
         "adamw_ema": (jax.jit(opt), (params, state.opt_state, grads, tparams)),
     }
@@ -139,19 +201,30 @@ def main(argv=None) -> int:
             ts.append(time.perf_counter() - t)
         return float(np.median(ts)) * 1e3
 
-    result = {"model": mc.name, "batch_size": b, "tokens": args.tokens,
-              "seq_len": mc.seq_len(args.tokens), "mjx_flag": args.mjx_flag,
-              "xla_flags": os.environ.get("XLA_FLAGS", ""), "repeats": args.repeats, "ms": {}}
+    result = {
+        "model": mc.name,
+        "batch_size": b,
+        "tokens": args.tokens,
+        "seq_len": mc.seq_len(args.tokens),
+        "mjx_flag": args.mjx_flag,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "repeats": args.repeats,
+        "ms": {},
+    }
     for name, (fn, a) in parts.items():
         result["ms"][name] = round(timeit(fn, a), 2)
         print(f"{name:28s} {result['ms'][name]:9.2f} ms", file=sys.stderr, flush=True)
     # The backbone alone = (backbone + head) - head.
     result["ms"]["backbone_fwd_bwd_derived"] = round(
-        result["ms"]["backbone_and_head_fwd_bwd"] - result["ms"]["action_head_fwd_bwd"], 2)
+        result["ms"]["backbone_and_head_fwd_bwd"] - result["ms"]["action_head_fwd_bwd"], 2
+    )
     if args.data:
         from leevla_jax.data import LiberoDataset, LoaderConfig
-        ds = LiberoDataset(args.data, LoaderConfig(batch_size=b, chunk=mc.chunk,
-                                                   image_size=mc.image_size, prefetch=0))
+
+        ds = LiberoDataset(
+            args.data,
+            LoaderConfig(batch_size=b, chunk=mc.chunk, image_size=mc.image_size, prefetch=0),
+        )
         rng = np.random.default_rng(0)
         ts = []
         for _ in range(args.repeats * 3):
@@ -164,6 +237,7 @@ def main(argv=None) -> int:
     print(json.dumps(result))
     if args.out:
         from leevla_jax import fileio
+
         fileio.write_json(args.out, result)
     return 0
 

@@ -48,9 +48,19 @@ def _median_time(fn, arg, repeats, compile_times=None):
     return float(np.median(ts))
 
 
-def bench_render(mj_model, mj_datas, *, camera_ids, geomgroups=None, height=64, width=64,
-                 repeats=7, mjx_model=None, mjx_batch=None,
-                 config: R.CastConfig = R.DEFAULT_CAST) -> dict:
+def bench_render(
+    mj_model,
+    mj_datas,
+    *,
+    camera_ids,
+    geomgroups=None,
+    height=64,
+    width=64,
+    repeats=7,
+    mjx_model=None,
+    mjx_batch=None,
+    config: R.CastConfig = R.DEFAULT_CAST,
+) -> dict:
     """Benchmark the renderer on a batch of native states.
 
     Args:
@@ -69,14 +79,30 @@ def bench_render(mj_model, mj_datas, *, camera_ids, geomgroups=None, height=64, 
     batch = mjx_batch
     if batch is None:
         batch = stack_trees([mjx.put_data(mj_model, d) for d in mj_datas])
-    out = {"batch": b, "height": height, "width": width, "config": str(config),
-           "device": str(jax.devices()[0]), "cameras": {}}
+    out = {
+        "batch": b,
+        "height": height,
+        "width": width,
+        "config": str(config),
+        "device": str(jax.devices()[0]),
+        "cameras": {},
+    }
     for cam, group in zip(camera_ids, geomgroups):
         name = mj_model.camera(cam).name or str(cam)
-        full = jax.jit(jax.vmap(lambda d, cam=cam, group=group: R.render(
-            mm, d, cam, height, width, geomgroup=group, config=config)))
-        dense = jax.jit(jax.vmap(lambda d, cam=cam, group=group: R.render(
-            mm, d, cam, height, width, geomgroup=group, config=R.CastConfig(tile=None))))
+        full = jax.jit(
+            jax.vmap(
+                lambda d, cam=cam, group=group: R.render(
+                    mm, d, cam, height, width, geomgroup=group, config=config
+                )
+            )
+        )
+        dense = jax.jit(
+            jax.vmap(
+                lambda d, cam=cam, group=group: R.render(
+                    mm, d, cam, height, width, geomgroup=group, config=R.CastConfig(tile=None)
+                )
+            )
+        )
         compile_s = []
         t_full = _median_time(full, batch, repeats, compile_s)
         t_dense = _median_time(dense, batch, repeats)
@@ -93,8 +119,20 @@ def bench_render(mj_model, mj_datas, *, camera_ids, geomgroups=None, height=64, 
         for _ in range(repeats):
             t0 = time.perf_counter()
             for i in range(b):
-                mujoco.mj_multiRay(mj_model, mj_datas[i], origins[i], dirs[i].ravel(), g8, 1, -1,
-                                   gid_n[i], dist_n[i], None, n, mujoco.mjMAXVAL)
+                mujoco.mj_multiRay(
+                    mj_model,
+                    mj_datas[i],
+                    origins[i],
+                    dirs[i].ravel(),
+                    g8,
+                    1,
+                    -1,
+                    gid_n[i],
+                    dist_n[i],
+                    None,
+                    n,
+                    mujoco.mjMAXVAL,
+                )
             ts.append(time.perf_counter() - t0)
         t_native = float(np.median(ts))
         _, dep, gid = full(batch)
@@ -102,8 +140,9 @@ def bench_render(mj_model, mj_datas, *, camera_ids, geomgroups=None, height=64, 
         same = gid == gid_n
         tie = np.zeros_like(same)
         for i in range(b):  # mismatches that are ties between coincident surfaces (float32)
-            tie[i] = R.native_tie(mj_model, mj_datas[i], origins[i], dirs[i],
-                                  np.where(same[i], -1, gid[i]), dist_n[i])
+            tie[i] = R.native_tie(
+                mj_model, mj_datas[i], origins[i], dirs[i], np.where(same[i], -1, gid[i]), dist_n[i]
+            )
         hit = same & (gid >= 0)
         rel = np.abs(np.asarray(dep).reshape(b, n)[hit] - dist_n[hit]) / dist_n[hit]
         out["cameras"][name] = {
@@ -117,8 +156,11 @@ def bench_render(mj_model, mj_datas, *, camera_ids, geomgroups=None, height=64, 
             "id_agreement_or_tie": float((same | tie).mean()),
             "max_rel_depth_err": float(rel.max()) if rel.size else 0.0,
         }
-    both = jax.jit(jax.vmap(lambda d: R.render_cameras(mm, d, camera_ids, height, width,
-                                                       geomgroups, config=config)))
+    both = jax.jit(
+        jax.vmap(
+            lambda d: R.render_cameras(mm, d, camera_ids, height, width, geomgroups, config=config)
+        )
+    )
     out["both_cameras_fps"] = b / _median_time(both, batch, repeats)  # frames of each camera
     return out
 
@@ -142,6 +184,7 @@ def _goal_scene_states(b, seed=0):
     """The goal suite's scene at B reset states, or None when envs.make is not available."""
     try:
         import envs
+
         make = envs.make
         task = envs.SUITES["goal"][0]
     except (ImportError, AttributeError, KeyError) as e:
@@ -170,25 +213,42 @@ def main(argv=None):
     args = p.parse_args(argv)
     results = {}
     for scene in args.scenes.split(","):
-        states = _test_scene_states(args.batch) if scene == "test" else _goal_scene_states(args.batch)
+        states = (
+            _test_scene_states(args.batch) if scene == "test" else _goal_scene_states(args.batch)
+        )
         if states is None:
             continue
         m, datas, cams, groups, mjx_states = states
         mm, mb = mjx_states if mjx_states is not None else (None, None)
-        res = bench_render(m, datas, camera_ids=cams, geomgroups=groups, height=args.size,
-                           width=args.size, repeats=args.repeats, mjx_model=mm, mjx_batch=mb)
+        res = bench_render(
+            m,
+            datas,
+            camera_ids=cams,
+            geomgroups=groups,
+            height=args.size,
+            width=args.size,
+            repeats=args.repeats,
+            mjx_model=mm,
+            mjx_batch=mb,
+        )
         res["ngeom"] = int(m.ngeom)
         results[scene] = res
         print(f"\n== {scene} scene: {m.ngeom} geoms, batch {args.batch}, {args.size}x{args.size}")
-        print(f"{'camera':>12} {'render f/s':>11} {'dense f/s':>10} {'native f/s':>11} "
-              f"{'ratio':>6} {'ids':>8} {'ids|tie':>8} {'max rel':>8} {'compile s':>9}")
+        print(
+            f"{'camera':>12} {'render f/s':>11} {'dense f/s':>10} {'native f/s':>11} "
+            f"{'ratio':>6} {'ids':>8} {'ids|tie':>8} {'max rel':>8} {'compile s':>9}"
+        )
         for name, r in res["cameras"].items():
-            print(f"{name:>12} {r['render_fps']:11.0f} {r['render_dense_fps']:10.0f} "
-                  f"{r['native_multiray_fps_1thread']:11.0f} {r['render_over_native']:6.2f} "
-                  f"{r['id_agreement']:8.5f} {r['id_agreement_or_tie']:8.5f} "
-                  f"{r['max_rel_depth_err']:8.1e} {r['render_compile_s']:9.1f}")
-        print(f"both cameras in one render_cameras call: {res['both_cameras_fps']:.0f} frames/s "
-              "(of each camera)")
+            print(
+                f"{name:>12} {r['render_fps']:11.0f} {r['render_dense_fps']:10.0f} "
+                f"{r['native_multiray_fps_1thread']:11.0f} {r['render_over_native']:6.2f} "
+                f"{r['id_agreement']:8.5f} {r['id_agreement_or_tie']:8.5f} "
+                f"{r['max_rel_depth_err']:8.1e} {r['render_compile_s']:9.1f}"
+            )
+        print(
+            f"both cameras in one render_cameras call: {res['both_cameras_fps']:.0f} frames/s "
+            "(of each camera)"
+        )
     if args.out:
         pathlib.Path(args.out).write_text(json.dumps(results, indent=2))
     return results

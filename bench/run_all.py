@@ -88,9 +88,20 @@ PLANS = {
 
 def versions() -> dict:
     import importlib.metadata as md
+
     out = {"python": platform.python_version()}
-    for dist in ("jax", "jaxlib", "flax", "optax", "mujoco", "mujoco-mjx", "numpy", "torch",
-                 "scikit-learn", "h5py"):
+    for dist in (
+        "jax",
+        "jaxlib",
+        "flax",
+        "optax",
+        "mujoco",
+        "mujoco-mjx",
+        "numpy",
+        "torch",
+        "scikit-learn",
+        "h5py",
+    ):
         try:
             out[dist] = md.version(dist)
         except md.PackageNotFoundError:
@@ -113,9 +124,16 @@ def machine_facts() -> dict:
     except (OSError, ValueError, IndexError):
         pass
     import jax
-    return {"cpu": cpu, "cpu_count": os.cpu_count(), "mem_gib": mem,
-            "platform": platform.platform(), "jax_devices": [str(d) for d in jax.devices()],
-            "xla_flags": os.environ.get("XLA_FLAGS", ""), "versions": versions()}
+
+    return {
+        "cpu": cpu,
+        "cpu_count": os.cpu_count(),
+        "mem_gib": mem,
+        "platform": platform.platform(),
+        "jax_devices": [str(d) for d in jax.devices()],
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "versions": versions(),
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -125,55 +143,101 @@ def machine_facts() -> dict:
 
 def run_losses(plan, args):
     from bench import losses as bl
+
     return {name: bl.bench_shape(name, bl.SHAPES[name], plan["repeats"]) for name in plan["shapes"]}
 
 
 def run_physics(plan, args):
     from bench import envs as be
+
     # The full env.step (IK + task) compiles for minutes on the loaded machine: only at the
     # largest batch; the raw mjx.step at every batch gives the throughput-vs-batch curve.
-    rows = [be.bench_physics(batch=b, control_steps=plan["control_steps"], repeats=plan["repeats"],
-                             env_step=(b == max(plan["batches"])))
-            for b in plan["batches"]]
-    rows = [{k: (None if isinstance(v, float) and v != v else v) for k, v in r.items()}
-            for r in rows]  # NaN (not measured) -> null in results.json
+    rows = [
+        be.bench_physics(
+            batch=b,
+            control_steps=plan["control_steps"],
+            repeats=plan["repeats"],
+            env_step=(b == max(plan["batches"])),
+        )
+        for b in plan["batches"]
+    ]
+    rows = [
+        {k: (None if isinstance(v, float) and v != v else v) for k, v in r.items()} for r in rows
+    ]  # NaN (not measured) -> null in results.json
     return {"control_steps": plan["control_steps"], "repeats": plan["repeats"], "rows": rows}
 
 
 def run_render(plan, args):
     from bench import render as br
-    return br.main(["--scenes", "goal", "--batch", str(plan["batch"]), "--size", str(plan["size"]),
-                    "--repeats", str(plan["repeats"])])
+
+    return br.main(
+        [
+            "--scenes",
+            "goal",
+            "--batch",
+            str(plan["batch"]),
+            "--size",
+            str(plan["size"]),
+            "--repeats",
+            str(plan["repeats"]),
+        ]
+    )
 
 
 def run_collect(plan, args):
     from bench import data as bd
-    ns = argparse.Namespace(suite="goal", tasks_n=plan["tasks_n"], episodes=plan["episodes"],
-                            image_size=64, batch=None, target_demos=50)
+
+    ns = argparse.Namespace(
+        suite="goal",
+        tasks_n=plan["tasks_n"],
+        episodes=plan["episodes"],
+        image_size=64,
+        batch=None,
+        target_demos=50,
+    )
     return bd.bench_collect(ns)
 
 
 def run_loader(plan, args):
     from bench import data as bd
     from leevla_jax.config import TRAIN_DEFAULTS
-    ns = argparse.Namespace(tasks=plan["tasks"], demos=plan["demos"], frames=plan["frames"],
-                            size=64, batch=TRAIN_DEFAULTS["mini"].batch_size, steps=plan["steps"],
-                            repeats=plan["repeats"], stream_cache_mb=plan["stream_cache_mb"])
+
+    ns = argparse.Namespace(
+        tasks=plan["tasks"],
+        demos=plan["demos"],
+        frames=plan["frames"],
+        size=64,
+        batch=TRAIN_DEFAULTS["mini"].batch_size,
+        steps=plan["steps"],
+        repeats=plan["repeats"],
+        stream_cache_mb=plan["stream_cache_mb"],
+    )
     return bd.bench_loader(ns)
 
 
 def run_train(plan, args):
     from bench import torch_train_step as bt
-    return bt.bench_torch_vs_jax(("full", "action-only"), scale=plan["scale"],
-                                 batch_size=plan["batch_size"], tokens=plan["tokens"],
-                                 repeats=plan["repeats"])
+
+    return bt.bench_torch_vs_jax(
+        ("full", "action-only"),
+        scale=plan["scale"],
+        batch_size=plan["batch_size"],
+        tokens=plan["tokens"],
+        repeats=plan["repeats"],
+    )
 
 
 def run_eval(plan, args):
     from bench import eval as bev
-    return bev.bench_eval(args.checkpoint, batch=plan["batch"], repeats=plan["repeats"],
-                          py_episodes=plan["py_episodes"], py_steps=plan["py_steps"],
-                          full_suite=plan["full_suite"] or args.full_suite)
+
+    return bev.bench_eval(
+        args.checkpoint,
+        batch=plan["batch"],
+        repeats=plan["repeats"],
+        py_episodes=plan["py_episodes"],
+        py_steps=plan["py_steps"],
+        full_suite=plan["full_suite"] or args.full_suite,
+    )
 
 
 def find_metrics(path: str | None) -> str | None:
@@ -183,8 +247,11 @@ def find_metrics(path: str | None) -> str | None:
             raise FileNotFoundError(f"--metrics {path}: no such file")
         return path
     found = []
-    for pattern in ("/tmp/mini*/run/metrics.jsonl", "/tmp/mini*/metrics.jsonl",
-                    os.path.join(ROOT, "runs", "*", "metrics.jsonl")):
+    for pattern in (
+        "/tmp/mini*/run/metrics.jsonl",
+        "/tmp/mini*/metrics.jsonl",
+        os.path.join(ROOT, "runs", "*", "metrics.jsonl"),
+    ):
         for p in glob.glob(pattern):
             try:
                 with open(os.path.join(os.path.dirname(p), "config.json")) as fh:
@@ -216,14 +283,26 @@ def run_curves(plan, args):
     rows = read_metrics(path)
     keys = [k for k in ("loss", "action", "p2p", "mc") if any(k in r for r in rows)]
     last = {k: [r[k] for r in rows if k in r][-10:] for k in keys}
-    return {"path": path, "points": len(rows), "steps": rows[-1]["step"] if rows else 0,
-            "first": {k: next((r[k] for r in rows if k in r), None) for k in keys},
-            "last10_mean": {k: sum(v) / len(v) for k, v in last.items() if v}, "rows": rows}
+    return {
+        "path": path,
+        "points": len(rows),
+        "steps": rows[-1]["step"] if rows else 0,
+        "first": {k: next((r[k] for r in rows if k in r), None) for k in keys},
+        "last10_mean": {k: sum(v) / len(v) for k, v in last.items() if v},
+        "rows": rows,
+    }
 
 
-RUNNERS = {"losses": run_losses, "physics": run_physics, "render": run_render,
-           "collect": run_collect, "loader": run_loader, "train": run_train, "eval": run_eval,
-           "curves": run_curves}
+RUNNERS = {
+    "losses": run_losses,
+    "physics": run_physics,
+    "render": run_render,
+    "collect": run_collect,
+    "loader": run_loader,
+    "train": run_train,
+    "eval": run_eval,
+    "curves": run_curves,
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -234,8 +313,10 @@ RUNNERS = {"losses": run_losses, "physics": run_physics, "render": run_render,
 def _plt():
     try:
         import matplotlib
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+
         return plt
     except ImportError:
         return None
@@ -248,10 +329,12 @@ def plot_physics(res, path) -> str | None:
     rows = res["rows"]
     b = [r["batch"] for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
-    for key, label in (("mjx_raw_physics_steps_per_s", "MJX mjx.step (vmap)"),
-                       ("mjx_env_physics_steps_per_s", "MJX env.step (IK + task, vmap)"),
-                       ("native_1thread_physics_steps_per_s", "native mujoco.rollout, 1 thread"),
-                       ("native_2thread_physics_steps_per_s", "native mujoco.rollout, 2 threads")):
+    for key, label in (
+        ("mjx_raw_physics_steps_per_s", "MJX mjx.step (vmap)"),
+        ("mjx_env_physics_steps_per_s", "MJX env.step (IK + task, vmap)"),
+        ("native_1thread_physics_steps_per_s", "native mujoco.rollout, 1 thread"),
+        ("native_2thread_physics_steps_per_s", "native mujoco.rollout, 2 threads"),
+    ):
         pts = [(x, r[key]) for x, r in zip(b, rows) if r[key] is not None]
         ax.plot(*zip(*pts), "o-" if len(pts) > 1 else "s", label=label)
     ax.set_xscale("log", base=2)
@@ -299,43 +382,60 @@ def _ms(t):
 
 def _rate_range(values):
     import statistics
+
     return f"{statistics.median(values):,.0f} ({min(values):,.0f}–{max(values):,.0f})"
 
 
 def md_losses(res):
     from bench import losses as bl
+
     return bl.markdown(res)
 
 
 def md_physics(res):
-    lines = [f"{res['control_steps']} control steps × 10 substeps per call, median over "
-             f"{res['repeats']} calls (the range of one row is not kept by `bench_physics`).", "",
-             "| batch | MJX mjx.step | MJX env.step | native 1 thread | native 2 threads | "
-             "MJX env / native 2 thr | MJX raw / native 2 thr |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"{res['control_steps']} control steps × 10 substeps per call, median over "
+        f"{res['repeats']} calls (the range of one row is not kept by `bench_physics`).",
+        "",
+        "| batch | MJX mjx.step | MJX env.step | native 1 thread | native 2 threads | "
+        "MJX env / native 2 thr | MJX raw / native 2 thr |",
+        "|---|---|---|---|---|---|---|",
+    ]
     num = lambda x, f: "—" if x is None else format(x, f)  # not measured at this batch
     for r in res["rows"]:
-        lines.append(f"| {r['batch']} | {r['mjx_raw_physics_steps_per_s']:,.0f} | "
-                     f"{num(r['mjx_env_physics_steps_per_s'], ',.0f')} | "
-                     f"{r['native_1thread_physics_steps_per_s']:,.0f} | "
-                     f"{r['native_2thread_physics_steps_per_s']:,.0f} | "
-                     f"**{num(r['mjx_env_vs_native_2thread'], '.3f')}** | {r['mjx_raw_vs_native_2thread']:.3f} |")
-    lines.append("\nPhysics steps/s (one physics step = one `mjx.step` of one environment; "
-                 "an env control step is 10 of them plus IK, the task predicate and the expert "
-                 "tracker; `env.step` is timed at the largest batch only, its compile takes "
-                 "minutes here). Native: `mujoco.rollout` of the same model from the same "
-                 "initial states with the same controls.")
+        lines.append(
+            f"| {r['batch']} | {r['mjx_raw_physics_steps_per_s']:,.0f} | "
+            f"{num(r['mjx_env_physics_steps_per_s'], ',.0f')} | "
+            f"{r['native_1thread_physics_steps_per_s']:,.0f} | "
+            f"{r['native_2thread_physics_steps_per_s']:,.0f} | "
+            f"**{num(r['mjx_env_vs_native_2thread'], '.3f')}** | {r['mjx_raw_vs_native_2thread']:.3f} |"
+        )
+    lines.append(
+        "\nPhysics steps/s (one physics step = one `mjx.step` of one environment; "
+        "an env control step is 10 of them plus IK, the task predicate and the expert "
+        "tracker; `env.step` is timed at the largest batch only, its compile takes "
+        "minutes here). Native: `mujoco.rollout` of the same model from the same "
+        "initial states with the same controls."
+    )
     return "\n".join(lines)
 
 
 def md_render(res):
-    lines = ["| scene | camera | batch | renderer frames/s | native mj_multiRay frames/s (1 thread) | "
-             "renderer / native | geom-id agreement (or tie) |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| scene | camera | batch | renderer frames/s | native mj_multiRay frames/s (1 thread) | "
+        "renderer / native | geom-id agreement (or tie) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for scene, r in res.items():
         for cam, c in r["cameras"].items():
-            lines.append(f"| {scene} | {cam} | {r['batch']} | {c['render_fps']:,.0f} | "
-                         f"{c['native_multiray_fps_1thread']:,.0f} | **{c['render_over_native']:.2f}×** | "
-                         f"{c['id_agreement_or_tie']:.5f} |")
-        lines.append(f"| {scene} | both, one call | {r['batch']} | {r['both_cameras_fps']:,.0f} (each) | | | |")
+            lines.append(
+                f"| {scene} | {cam} | {r['batch']} | {c['render_fps']:,.0f} | "
+                f"{c['native_multiray_fps_1thread']:,.0f} | **{c['render_over_native']:.2f}×** | "
+                f"{c['id_agreement_or_tie']:.5f} |"
+            )
+        lines.append(
+            f"| {scene} | both, one call | {r['batch']} | {r['both_cameras_fps']:,.0f} (each) | | | |"
+        )
     lines.append("\nMedian over the repeats (bench/render.py keeps only the median).")
     return "\n".join(lines)
 
@@ -347,11 +447,18 @@ def collect_rate_estimate(res) -> float | None:
     linear extrapolation scales the whole measured wall time, idle slots of a tiny run included,
     so it overestimates a run that fills its slots."""
     m, e = res["measured"], res["extrapolated"]
-    if not m["demos"] or not m["physics_env_steps_per_s"] or m["physics_env_steps_per_s"] != m["physics_env_steps_per_s"]:
+    if (
+        not m["demos"]
+        or not m["physics_env_steps_per_s"]
+        or m["physics_env_steps_per_s"] != m["physics_env_steps_per_s"]
+    ):
         return None
     demos = e["demos_per_task"] * e["tasks"]
     frames = demos * m["frames"] / m["demos"]
-    t = m["compile_and_first_calls_s"] + frames * m["attempts"] / m["demos"] / m["physics_env_steps_per_s"]
+    t = (
+        m["compile_and_first_calls_s"]
+        + frames * m["attempts"] / m["demos"] / m["physics_env_steps_per_s"]
+    )
     render = m["render_frames_per_s(2 views)"]
     if render and render == render:
         t += frames / render
@@ -361,48 +468,65 @@ def collect_rate_estimate(res) -> float | None:
 def md_collect(res):
     m, e = res["measured"], res["extrapolated"]
     rate = collect_rate_estimate(res)
-    return "\n".join([
-        f"Scaled-down real collection: {len(res['tasks'])} goal task(s) × {res['episodes_per_task']} "
-        f"demos at {res['image_size']}×{res['image_size']} (one run, no repeats).", "",
-        "| measured | value |", "|---|---|",
-        f"| total wall | {res['measured_total_s']:.1f} s |",
-        f"| compile + first calls | {m['compile_and_first_calls_s']:.1f} s |",
-        f"| env steps/s in the rollout (batch {m['batch']}) | {m['physics_env_steps_per_s']:,.1f} |",
-        f"| render frames/s (2 views) | {m['render_frames_per_s(2 views)']:,.1f} |",
-        f"| expert success | {m['expert_success_rate']:.2f} ({m['demos']} demos, {m['attempts']} attempts) |",
-        f"| extrapolated linearly (bench_collect: compile + rest × demos ratio): {e['tasks']} "
-        f"tasks × {e['demos_per_task']} demos | {e['total_s'] / 60:.1f} min (target ≤ 10 min) |",
-        f"| **estimated from the rates** (compile + frames × attempts/demo / env steps/s + "
-        f"frames / render rate{'' if m['render_frames_per_s(2 views)'] == m['render_frames_per_s(2 views)'] else '; no render rate measured: rendering not included'}) "
-        f"| **{rate / 60:.1f} min** |" if rate else "| rate-based estimate | n/a |"])
+    return "\n".join(
+        [
+            f"Scaled-down real collection: {len(res['tasks'])} goal task(s) × {res['episodes_per_task']} "
+            f"demos at {res['image_size']}×{res['image_size']} (one run, no repeats).",
+            "",
+            "| measured | value |",
+            "|---|---|",
+            f"| total wall | {res['measured_total_s']:.1f} s |",
+            f"| compile + first calls | {m['compile_and_first_calls_s']:.1f} s |",
+            f"| env steps/s in the rollout (batch {m['batch']}) | {m['physics_env_steps_per_s']:,.1f} |",
+            f"| render frames/s (2 views) | {m['render_frames_per_s(2 views)']:,.1f} |",
+            f"| expert success | {m['expert_success_rate']:.2f} ({m['demos']} demos, {m['attempts']} attempts) |",
+            f"| extrapolated linearly (bench_collect: compile + rest × demos ratio): {e['tasks']} "
+            f"tasks × {e['demos_per_task']} demos | {e['total_s'] / 60:.1f} min (target ≤ 10 min) |",
+            f"| **estimated from the rates** (compile + frames × attempts/demo / env steps/s + "
+            f"frames / render rate{'' if m['render_frames_per_s(2 views)'] == m['render_frames_per_s(2 views)'] else '; no render rate measured: rendering not included'}) "
+            f"| **{rate / 60:.1f} min** |"
+            if rate
+            else "| rate-based estimate | n/a |",
+        ]
+    )
 
 
 def md_loader(res, train):
-    lines = [f"Synthetic dataset: {res['dataset']['tasks']} tasks × {res['dataset']['demos_per_task']} "
-             f"demos, {res['dataset'].get('frames', '?')} frames at {res['dataset']['image']}×"
-             f"{res['dataset']['image']}; batch {res['batch']}, chunk {res['chunk']}.", "",
-             "| mode | batches/s, median (min–max) |", "|---|---|"]
+    lines = [
+        f"Synthetic dataset: {res['dataset']['tasks']} tasks × {res['dataset']['demos_per_task']} "
+        f"demos, {res['dataset'].get('frames', '?')} frames at {res['dataset']['image']}×"
+        f"{res['dataset']['image']}; batch {res['batch']}, chunk {res['chunk']}.",
+        "",
+        "| mode | batches/s, median (min–max) |",
+        "|---|---|",
+    ]
     for k, r in res["results"].items():
         lines.append(f"| {k} | {_rate_range(r['all'])} |")
     if train and "full" in train and train["full"]["batch_size"] == res["batch"]:
         step_ms = train["full"]["jax"]["median_ms"]
         best = res["results"].get("memory/prefetch=2", next(iter(res["results"].values())))
-        lines.append(f"\nLoader (memory, prefetch 2) / JAX train step (full loss, batch "
-                     f"{res['batch']}, {step_ms:.0f} ms) = **{best['batches_per_s'] * step_ms / 1e3:,.0f}×** "
-                     "(batches delivered per train step; target ≫ 1).")
+        lines.append(
+            f"\nLoader (memory, prefetch 2) / JAX train step (full loss, batch "
+            f"{res['batch']}, {step_ms:.0f} ms) = **{best['batches_per_s'] * step_ms / 1e3:,.0f}×** "
+            "(batches delivered per train step; target ≫ 1)."
+        )
     return "\n".join(lines)
 
 
 def md_train(res):
     from bench import torch_train_step as bt
+
     text = bt.markdown(res)
-    chk = "; ".join(f"{v}: JAX {r['first_step_loss']['jax']:.5f} / torch {r['first_step_loss']['torch']:.5f}"
-                    for v, r in res.items())
+    chk = "; ".join(
+        f"{v}: JAX {r['first_step_loss']['jax']:.5f} / torch {r['first_step_loss']['torch']:.5f}"
+        for v, r in res.items()
+    )
     return text + f"\n\nFirst-step loss on the same parameters and batch (same model check): {chk}."
 
 
 def md_eval(res):
     from bench import eval as bev
+
     return bev.markdown(res)
 
 
@@ -410,8 +534,12 @@ def md_curves(res, plot):
     if "skipped" in res:
         return f"Skipped: {res['skipped']}."
     first, last = res["first"], res["last10_mean"]
-    lines = [f"`{res['path']}`: {res['points']} logged points up to step {res['steps']}.", "",
-             "| loss | first logged | mean of the last 10 logged |", "|---|---|---|"]
+    lines = [
+        f"`{res['path']}`: {res['points']} logged points up to step {res['steps']}.",
+        "",
+        "| loss | first logged | mean of the last 10 logged |",
+        "|---|---|---|",
+    ]
     for k in first:
         if first[k] is not None:
             lines.append(f"| {k} | {first[k]:.3f} | {last.get(k, float('nan')):.3f} |")
@@ -425,11 +553,13 @@ def markdown(report) -> str:
     v = m["versions"]
     la0, la1 = report["load_before"], report["load_after"]
     out = [
-        "# Benchmarks (`python -m bench`)", "",
+        "# Benchmarks (`python -m bench`)",
+        "",
         "Written by `bench/run_all.py`; design notes at the end. Each figure is a median "
         "(min–max) over repeats unless a row says otherwise; each ratio compares two measurements "
         "of the same run. The machine is shared: absolute times move with the load average "
-        "(recorded below), the same-run ratios much less.", "",
+        "(recorded below), the same-run ratios much less.",
+        "",
         f"- Command: `{report['command']}` ({report['mode']} mode)",
         f"- Date (UTC): {report['started']} → {report['finished']} ({report['wall_s'] / 60:.1f} min)",
         f"- Machine: {m['cpu']}, {m['cpu_count']} CPUs, {m['mem_gib']:.0f} GiB, {m['platform']}; "
@@ -440,33 +570,50 @@ def markdown(report) -> str:
         "- Versions: " + ", ".join(f"{k} {val}" for k, val in v.items()),
     ]
     if report.get("merged_into"):
-        out += [f"- Merged (`--merge`): this run re-measured {', '.join(report['remeasured'])} "
-                f"into the run of {report['merged_into']}; each section's line says which run "
-                "measured it. Headline ratios that combine two sections (loader / train step) "
-                "are only same-run where both sections were."]
+        out += [
+            f"- Merged (`--merge`): this run re-measured {', '.join(report['remeasured'])} "
+            f"into the run of {report['merged_into']}; each section's line says which run "
+            "measured it. Headline ratios that combine two sections (loader / train step) "
+            "are only same-run where both sections were."
+        ]
     if report["mode"] == "quick":
-        out += ["", "> **Quick mode**: tiny shapes and few repeats, a smoke test of the benchmark "
-                "machinery. Do not quote these numbers."]
+        out += [
+            "",
+            "> **Quick mode**: tiny shapes and few repeats, a smoke test of the benchmark "
+            "machinery. Do not quote these numbers.",
+        ]
     res = report["results"]
-    titles = {"losses": "Loss library (bench/losses.py)",
-              "physics": "Physics: MJX vs native MuJoCo (bench/envs.py)",
-              "render": "Renderer vs native ray casting (bench/render.py)",
-              "collect": "Data collection (bench/data.py collect)",
-              "loader": "Data loader vs train step (bench/data.py loader)",
-              "train": "Train step: JAX vs PyTorch eager (bench/torch_train_step.py)",
-              "eval": "Closed-loop evaluation: jitted vs Python loop (bench/eval.py)",
-              "curves": "Loss curves of a mini run"}
+    titles = {
+        "losses": "Loss library (bench/losses.py)",
+        "physics": "Physics: MJX vs native MuJoCo (bench/envs.py)",
+        "render": "Renderer vs native ray casting (bench/render.py)",
+        "collect": "Data collection (bench/data.py collect)",
+        "loader": "Data loader vs train step (bench/data.py loader)",
+        "train": "Train step: JAX vs PyTorch eager (bench/torch_train_step.py)",
+        "eval": "Closed-loop evaluation: jitted vs Python loop (bench/eval.py)",
+        "curves": "Loss curves of a mini run",
+    }
     summary = headline(res)
     if summary:
-        out += ["", "## Headline ratios (same run)", "", "| comparison | measured | target |",
-                "|---|---|---|"] + summary
+        out += [
+            "",
+            "## Headline ratios (same run)",
+            "",
+            "| comparison | measured | target |",
+            "|---|---|---|",
+        ] + summary
     for sec in report["sections"]:
         wall = report["section_s"].get(sec)
         who = report.get("section_runs", {}).get(sec) if report.get("merged_into") else None
-        when = (f" Measured {who['started']} UTC by `{who['command']}`, load before "
-                f"{who['load_before'][0]:.2f}." if who else "")
-        out += ["", f"## {titles[sec]}", ""] + ([f"Section wall time: {wall:.0f} s.{when}", ""]
-                                                 if wall is not None else [])
+        when = (
+            f" Measured {who['started']} UTC by `{who['command']}`, load before "
+            f"{who['load_before'][0]:.2f}."
+            if who
+            else ""
+        )
+        out += ["", f"## {titles[sec]}", ""] + (
+            [f"Section wall time: {wall:.0f} s.{when}", ""] if wall is not None else []
+        )
         r = res.get(sec)
         if r is None:
             out.append("Not run (yet).")
@@ -479,12 +626,23 @@ def markdown(report) -> str:
             if report["plots"].get("physics"):
                 out.append(f"\n![physics throughput vs batch]({report['plots']['physics']})")
         elif sec == "loader":
-            out.append(md_loader(r, res.get("train") if "error" not in res.get("train", {"error": 1}) else None))
+            out.append(
+                md_loader(
+                    r, res.get("train") if "error" not in res.get("train", {"error": 1}) else None
+                )
+            )
         elif sec == "curves":
             out.append(md_curves(r, report["plots"].get("curves")))
         else:
-            out.append({"losses": md_losses, "render": md_render, "collect": md_collect,
-                        "train": md_train, "eval": md_eval}[sec](r))
+            out.append(
+                {
+                    "losses": md_losses,
+                    "render": md_render,
+                    "collect": md_collect,
+                    "train": md_train,
+                    "eval": md_eval,
+                }[sec](r)
+            )
     out += ["", DESIGN]
     return "\n".join(out) + "\n"
 
@@ -499,40 +657,58 @@ def headline(res) -> list[str]:
     if _ok(res, "losses"):
         for name, r in res["losses"].items():
             q = r["ratios"]
-            rows.append(f"| MC fwd+bwd / its matmul floor (`{name}` shape) | "
-                        f"{q['mc_fwd_bwd_over_floor']:.2f}× | ≤ 1.5× |")
-            rows.append(f"| scikit-learn KMeans / our k-means (`{name}`) | "
-                        f"{q['sklearn_over_ours_kmeans']:.2f}× | > 1 |")
+            rows.append(
+                f"| MC fwd+bwd / its matmul floor (`{name}` shape) | "
+                f"{q['mc_fwd_bwd_over_floor']:.2f}× | ≤ 1.5× |"
+            )
+            rows.append(
+                f"| scikit-learn KMeans / our k-means (`{name}`) | "
+                f"{q['sklearn_over_ours_kmeans']:.2f}× | > 1 |"
+            )
     if _ok(res, "physics"):
         r = max(res["physics"]["rows"], key=lambda r: r["batch"])
         if r["mjx_env_vs_native_2thread"] is not None:
-            rows.append(f"| MJX env.step / native rollout 2 threads (batch {r['batch']}) | "
-                        f"{r['mjx_env_vs_native_2thread']:.3f} | ≥ 0.25 |")
+            rows.append(
+                f"| MJX env.step / native rollout 2 threads (batch {r['batch']}) | "
+                f"{r['mjx_env_vs_native_2thread']:.3f} | ≥ 0.25 |"
+            )
     if _ok(res, "render"):
         for scene, r in res["render"].items():
             for cam, c in r["cameras"].items():
-                rows.append(f"| renderer / native mj_multiRay, {cam} (batch {r['batch']}) | "
-                            f"{c['render_over_native']:.2f}× ({c['render_fps']:,.0f} frames/s) | ≥ 1,000 frames/s |")
+                rows.append(
+                    f"| renderer / native mj_multiRay, {cam} (batch {r['batch']}) | "
+                    f"{c['render_over_native']:.2f}× ({c['render_fps']:,.0f} frames/s) | ≥ 1,000 frames/s |"
+                )
     if _ok(res, "collect"):
         rate = collect_rate_estimate(res["collect"])
-        rows.append(f"| collection, goal 10 × 50 demos (estimated from a scaled-down run) | "
-                    f"{res['collect']['extrapolated']['total_s'] / 60:.1f} min linear, "
-                    f"{rate / 60 if rate else float('nan'):.1f} min from the rates | ≤ 10 min |")
+        rows.append(
+            f"| collection, goal 10 × 50 demos (estimated from a scaled-down run) | "
+            f"{res['collect']['extrapolated']['total_s'] / 60:.1f} min linear, "
+            f"{rate / 60 if rate else float('nan'):.1f} min from the rates | ≤ 10 min |"
+        )
     if _ok(res, "loader") and _ok(res, "train") and "full" in res["train"]:
         lr = res["loader"]["results"].get("memory/prefetch=2")
         if lr and res["train"]["full"]["batch_size"] == res["loader"]["batch"]:
-            rows.append(f"| loader batches per train step (batch {res['loader']['batch']}) | "
-                        f"{lr['batches_per_s'] * res['train']['full']['jax']['median_ms'] / 1e3:,.0f}× | ≫ 1 |")
+            rows.append(
+                f"| loader batches per train step (batch {res['loader']['batch']}) | "
+                f"{lr['batches_per_s'] * res['train']['full']['jax']['median_ms'] / 1e3:,.0f}× | ≫ 1 |"
+            )
     if _ok(res, "train"):
         for v, r in res["train"].items():
-            rows.append(f"| PyTorch eager / JAX train step, {v} (`{r['scale']}`, batch {r['batch_size']}, "
-                        f"torch's faster thread count: {r['torch_threads']}) | "
-                        f"{r['torch_over_jax']:.2f}× | none set (> 1: JAX faster) |")
+            rows.append(
+                f"| PyTorch eager / JAX train step, {v} (`{r['scale']}`, batch {r['batch_size']}, "
+                f"torch's faster thread count: {r['torch_threads']}) | "
+                f"{r['torch_over_jax']:.2f}× | none set (> 1: JAX faster) |"
+            )
     if _ok(res, "eval"):
         r = res["eval"]
-        rows.append(f"| jitted / Python-loop evaluator (episodes/min) | {r['jitted_over_python']:.1f}× | ≥ 5× |")
-        rows.append(f"| one full goal suite, 500 episodes | {r['full_suite_s'] / 60:.1f} min "
-                    f"({'measured' if 'full_suite_measured_s' in r else 'extrapolated'}) | ≤ 15 min |")
+        rows.append(
+            f"| jitted / Python-loop evaluator (episodes/min) | {r['jitted_over_python']:.1f}× | ≥ 5× |"
+        )
+        rows.append(
+            f"| one full goal suite, 500 episodes | {r['full_suite_s'] / 60:.1f} min "
+            f"({'measured' if 'full_suite_measured_s' in r else 'extrapolated'}) | ≤ 15 min |"
+        )
     return rows
 
 
@@ -582,9 +758,17 @@ def run(args) -> dict:
         raise SystemExit(f"--only: unknown sections {unknown}; valid: {', '.join(SECTIONS)}")
     os.makedirs(args.out_dir, exist_ok=True)
     started = datetime.datetime.now(datetime.timezone.utc)
-    report = {"mode": mode, "command": args.command, "sections": sections,
-              "started": started.strftime("%Y-%m-%d %H:%M:%S"), "load_before": os.getloadavg(),
-              "machine": machine_facts(), "results": {}, "section_s": {}, "plots": {}}
+    report = {
+        "mode": mode,
+        "command": args.command,
+        "sections": sections,
+        "started": started.strftime("%Y-%m-%d %H:%M:%S"),
+        "load_before": os.getloadavg(),
+        "machine": machine_facts(),
+        "results": {},
+        "section_s": {},
+        "plots": {},
+    }
     if args.merge:
         report = merged_report(report, os.path.join(args.out_dir, "results.json"))
     else:
@@ -592,8 +776,10 @@ def run(args) -> dict:
     for sec in sorted(sections, key=RUN_ORDER.index):
         print(f"[bench] {sec} ...", flush=True)
         report.setdefault("section_runs", {})[sec] = {
-            "command": args.command, "started": report["started"],
-            "load_before": list(os.getloadavg())}
+            "command": args.command,
+            "started": report["started"],
+            "load_before": list(os.getloadavg()),
+        }
         t0 = time.perf_counter()
         try:
             report["results"][sec] = RUNNERS[sec](plan.get(sec, {}), args)
@@ -619,10 +805,22 @@ def merged_report(new: dict, path: str) -> dict:
         raise SystemExit(f"--merge: {path} is a {old.get('mode')} run, this one is {new['mode']}")
     runs = old.get("section_runs") or {}
     for sec in old["sections"]:
-        runs.setdefault(sec, {"command": old["command"], "started": old["started"],
-                              "load_before": old["load_before"]})
-    merged = dict(old, section_runs=runs, command=new["command"], machine=new["machine"],
-                  merged_into=old.get("merged_into", old["started"]), remeasured=new["sections"])
+        runs.setdefault(
+            sec,
+            {
+                "command": old["command"],
+                "started": old["started"],
+                "load_before": old["load_before"],
+            },
+        )
+    merged = dict(
+        old,
+        section_runs=runs,
+        command=new["command"],
+        machine=new["machine"],
+        merged_into=old.get("merged_into", old["started"]),
+        remeasured=new["sections"],
+    )
     merged["sections"] = [s for s in SECTIONS if s in old["sections"] or s in new["sections"]]
     merged["started"], merged["load_before"] = new["started"], new["load_before"]
     return merged
@@ -634,26 +832,35 @@ def write_outputs(report, args, final: bool, stamp: bool = True):
     doc_dir = os.path.dirname(os.path.abspath(args.doc))
     rel = lambda p: os.path.relpath(p, doc_dir)
     if _ok(report["results"], "physics"):
-        p = plot_physics(report["results"]["physics"], os.path.join(args.out_dir, "physics_throughput.png"))
+        p = plot_physics(
+            report["results"]["physics"], os.path.join(args.out_dir, "physics_throughput.png")
+        )
         if p:
             report["plots"]["physics"] = rel(p)
     if _ok(report["results"], "curves"):
-        p = plot_curves(report["results"]["curves"], os.path.join(args.out_dir, "mini_loss_curves.png"))
+        p = plot_curves(
+            report["results"]["curves"], os.path.join(args.out_dir, "mini_loss_curves.png")
+        )
         if p:
             report["plots"]["curves"] = rel(p)
     if stamp:
         finished = datetime.datetime.now(datetime.timezone.utc)
         started = datetime.datetime.strptime(report["started"], "%Y-%m-%d %H:%M:%S").replace(
-            tzinfo=datetime.timezone.utc)
-        report["finished"] = finished.strftime("%Y-%m-%d %H:%M:%S") + ("" if final else " (running)")
+            tzinfo=datetime.timezone.utc
+        )
+        report["finished"] = finished.strftime("%Y-%m-%d %H:%M:%S") + (
+            "" if final else " (running)"
+        )
         report["wall_s"] = (finished - started).total_seconds()
         report["load_after"] = os.getloadavg()
     text = markdown(report)
     fileio.write_text(args.doc, text)
     raw = dict(report)
     if _ok(raw["results"], "curves"):  # the curve's rows are in the run's own metrics.jsonl
-        raw["results"] = dict(raw["results"], curves={k: v for k, v in raw["results"]["curves"].items()
-                                                      if k != "rows"})
+        raw["results"] = dict(
+            raw["results"],
+            curves={k: v for k, v in raw["results"]["curves"].items() if k != "rows"},
+        )
     with open(os.path.join(args.out_dir, "results.json"), "w") as fh:
         json.dump(raw, fh, indent=1, default=str)
     if final:
@@ -665,16 +872,27 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="tiny shapes, few repeats (smoke test)")
     ap.add_argument("--only", default=None, help=f"comma-separated subset of {','.join(SECTIONS)}")
-    ap.add_argument("--checkpoint", default=None, help="run folder for the eval benchmark "
-                    "(default: a fresh mini policy; the speed does not depend on the weights)")
+    ap.add_argument(
+        "--checkpoint",
+        default=None,
+        help="run folder for the eval benchmark "
+        "(default: a fresh mini policy; the speed does not depend on the weights)",
+    )
     ap.add_argument("--full-suite", action="store_true", help="eval: run the whole goal suite")
     ap.add_argument("--metrics", default=None, help="metrics.jsonl of a mini run (loss curves)")
     ap.add_argument("--doc", default=os.path.join(ROOT, "docs", "BENCHMARKS.md"))
     ap.add_argument("--out-dir", default=os.path.join(ROOT, "bench", "results"))
-    ap.add_argument("--merge", action="store_true",
-                    help="re-measure --only's sections into the existing --out-dir/results.json")
-    ap.add_argument("--from-json", default=None, metavar="RESULTS_JSON",
-                    help="only rewrite --doc from the raw results of an earlier run")
+    ap.add_argument(
+        "--merge",
+        action="store_true",
+        help="re-measure --only's sections into the existing --out-dir/results.json",
+    )
+    ap.add_argument(
+        "--from-json",
+        default=None,
+        metavar="RESULTS_JSON",
+        help="only rewrite --doc from the raw results of an earlier run",
+    )
     args = ap.parse_args(argv)
     if args.from_json:
         return rerender(args.from_json, args)

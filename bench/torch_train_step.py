@@ -40,6 +40,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 if "--mjx-flag" in sys.argv:  # train.py trains without it (envs/xla.py); before JAX initializes
     from envs.xla import set_mjx_flag
+
     set_mjx_flag()
 
 import jax  # noqa: E402
@@ -47,8 +48,13 @@ import numpy as np  # noqa: E402
 
 from bench.bench_train_step import make_batch, time_jax_train_step  # noqa: E402
 from leevla_jax import fileio  # noqa: E402
-from leevla_jax.config import (TRAIN_DEFAULTS, config_to_dict, flat_train_dict, get_scale,  # noqa: E402
-                               with_ablations)
+from leevla_jax.config import (
+    TRAIN_DEFAULTS,
+    config_to_dict,
+    flat_train_dict,
+    get_scale,  # noqa: E402
+    with_ablations,
+)
 from leevla_jax.model import param_counts  # noqa: E402
 from leevla_jax.reference.golden_model import flatten  # noqa: E402
 
@@ -63,8 +69,9 @@ def load_mirror():
     if name in sys.modules:
         return sys.modules[name]
     folder = ROOT / "tests" / "torch_mirror"
-    spec = importlib.util.spec_from_file_location(name, folder / "__init__.py",
-                                                  submodule_search_locations=[str(folder)])
+    spec = importlib.util.spec_from_file_location(
+        name, folder / "__init__.py", submodule_search_locations=[str(folder)]
+    )
     if spec is None or not (folder / "__init__.py").is_file():
         raise ImportError(f"PyTorch mirror not found at {folder}")
     mod = importlib.util.module_from_spec(spec)
@@ -81,20 +88,30 @@ class TorchTrainStep:
 
     def __init__(self, params: dict, target: dict, model_cfg, train_cfg):
         import torch
+
         self.torch = torch
         self.mirror = load_mirror()
         self.cfg = config_to_dict(model_cfg)
         self.tc = train_cfg
         self.train = flat_train_dict(train_cfg)
-        self.params = {k: torch.tensor(np.asarray(v, np.float32), requires_grad=True)
-                       for k, v in params.items()}
-        self.target = {"target_vision." + k: torch.tensor(np.asarray(v, np.float32))
-                       for k, v in target.items()}
+        self.params = {
+            k: torch.tensor(np.asarray(v, np.float32), requires_grad=True)
+            for k, v in params.items()
+        }
+        self.target = {
+            "target_vision." + k: torch.tensor(np.asarray(v, np.float32)) for k, v in target.items()
+        }
         decay = [p for p in self.params.values() if p.ndim >= 2]
         no_decay = [p for p in self.params.values() if p.ndim < 2]
-        self.opt = torch.optim.AdamW([{"params": decay, "weight_decay": train_cfg.weight_decay},
-                                      {"params": no_decay, "weight_decay": 0.0}],
-                                     lr=train_cfg.lr, betas=(train_cfg.b1, train_cfg.b2), eps=1e-8)
+        self.opt = torch.optim.AdamW(
+            [
+                {"params": decay, "weight_decay": train_cfg.weight_decay},
+                {"params": no_decay, "weight_decay": 0.0},
+            ],
+            lr=train_cfg.lr,
+            betas=(train_cfg.b1, train_cfg.b2),
+            eps=1e-8,
+        )
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, self._lr_factor)
         self.vision_keys = [k for k in self.params if k.startswith("vision.")]
 
@@ -114,12 +131,18 @@ class TorchTrainStep:
         model = self.mirror.build_model({**self.params, **self.target}, self.cfg)
         if self.tc.use_decoder:
             return model.training_losses(batch, uniforms, self.train)["loss"]
-        actions = model.policy(batch["agentview_rgb"], batch["eye_in_hand_rgb"], batch["proprio"],
-                               batch["tokens"], batch["token_mask"])
+        actions = model.policy(
+            batch["agentview_rgb"],
+            batch["eye_in_hand_rgb"],
+            batch["proprio"],
+            batch["tokens"],
+            batch["token_mask"],
+        )
         mask = batch["action_mask"].bool()
         target = batch["actions"].float()
-        return self.torch.stack([self.mirror.action_l1(actions[i], target[i], mask[i])
-                                 for i in range(actions.shape[0])]).mean()
+        return self.torch.stack(
+            [self.mirror.action_l1(actions[i], target[i], mask[i]) for i in range(actions.shape[0])]
+        ).mean()
 
     def step(self, batch, uniforms):
         torch = self.torch
@@ -137,29 +160,47 @@ class TorchTrainStep:
 
 def _stats_ms(times):
     ms = [t * 1e3 for t in times]
-    return {"median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms),
-            "repeats": len(ms), "all_ms": [round(x, 1) for x in ms]}
+    return {
+        "median_ms": statistics.median(ms),
+        "min_ms": min(ms),
+        "max_ms": max(ms),
+        "repeats": len(ms),
+        "all_ms": [round(x, 1) for x in ms],
+    }
 
 
-def bench_variant(variant: str, scale: str = "mini", batch_size: int = 16, tokens: int = 48,
-                  repeats: int = 5, warmup: int = 1, torch_threads=None) -> dict:
+def bench_variant(
+    variant: str,
+    scale: str = "mini",
+    batch_size: int = 16,
+    tokens: int = 48,
+    repeats: int = 5,
+    warmup: int = 1,
+    torch_threads=None,
+) -> dict:
     """torch_threads: intra-op thread counts to time (default: 1 and torch's default); the
     headline torch figure is the fastest of them (on a loaded machine a 2-thread OpenMP team
     can lose far more to descheduled threads than it gains)."""
     import torch
+
     mc = get_scale(scale)
     tc = dataclasses.replace(
         with_ablations(TRAIN_DEFAULTS.get(scale, TRAIN_DEFAULTS["mini"]), list(VARIANTS[variant])),
-        augment=False)
+        augment=False,
+    )
     np_batch = make_batch(mc, batch_size, tokens)
     from leevla_jax.training import create_train_state
+
     init = create_train_state(mc, tc, jax.random.key(0))
     # torch starts from the same initial parameters as JAX
-    ts = TorchTrainStep(flatten(jax.device_get(init.params)),
-                        flatten(jax.device_get(init.target_params)), mc, tc)
+    ts = TorchTrainStep(
+        flatten(jax.device_get(init.params)), flatten(jax.device_get(init.target_params)), mc, tc
+    )
     jr = time_jax_train_step(mc, tc, np_batch, repeats, state=init)
     batch = ts.batch(np_batch)
-    trials = 2 + int(math.log(tc.aux.num_clusters))  # k-means++ local trials (scikit-learn's default)
+    trials = 2 + int(
+        math.log(tc.aux.num_clusters)
+    )  # k-means++ local trials (scikit-learn's default)
     gen = torch.Generator().manual_seed(0)
     uniforms = lambda: torch.rand(batch_size, tc.aux.num_clusters, trials, generator=gen)
     default_threads = torch.get_num_threads()
@@ -182,19 +223,30 @@ def bench_variant(variant: str, scale: str = "mini", batch_size: int = 16, token
         torch.set_num_threads(default_threads)
     best = min(per_threads, key=lambda n: per_threads[n]["median_ms"])
     j, t = _stats_ms(jr["times_s"]), dict(per_threads[best], threads=best)
-    return {"variant": variant, "scale": scale, "batch_size": batch_size, "tokens": tokens,
-            "ablate": list(VARIANTS[variant]), "augment": False,
-            "params": param_counts(mc)["total"], "gflop_per_step_xla": jr["gflop_per_step"],
-            "jax": dict(j, compile_s=jr["compile_s"]), "torch": t,
-            "torch_by_threads": {str(n): r for n, r in per_threads.items()},
-            "torch_over_jax": t["median_ms"] / j["median_ms"],
-            "torch_over_jax_by_threads": {str(n): r["median_ms"] / j["median_ms"]
-                                          for n, r in per_threads.items()},
-            # Same model check: equal up to float32 rounding for action-only (deterministic);
-            # the full loss differs a little (k-means seeding uniforms are drawn differently).
-            "first_step_loss": {"jax": jr["first_metrics"]["loss"], "torch": first_loss},
-            "torch_threads": best, "torch_default_threads": default_threads,
-            "torch_version": torch.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    return {
+        "variant": variant,
+        "scale": scale,
+        "batch_size": batch_size,
+        "tokens": tokens,
+        "ablate": list(VARIANTS[variant]),
+        "augment": False,
+        "params": param_counts(mc)["total"],
+        "gflop_per_step_xla": jr["gflop_per_step"],
+        "jax": dict(j, compile_s=jr["compile_s"]),
+        "torch": t,
+        "torch_by_threads": {str(n): r for n, r in per_threads.items()},
+        "torch_over_jax": t["median_ms"] / j["median_ms"],
+        "torch_over_jax_by_threads": {
+            str(n): r["median_ms"] / j["median_ms"] for n, r in per_threads.items()
+        },
+        # Same model check: equal up to float32 rounding for action-only (deterministic);
+        # the full loss differs a little (k-means seeding uniforms are drawn differently).
+        "first_step_loss": {"jax": jr["first_metrics"]["loss"], "torch": first_loss},
+        "torch_threads": best,
+        "torch_default_threads": default_threads,
+        "torch_version": torch.__version__,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
 
 
 def bench_torch_vs_jax(variants=("full", "action-only"), **kw) -> dict:
@@ -203,20 +255,26 @@ def bench_torch_vs_jax(variants=("full", "action-only"), **kw) -> dict:
 
 def markdown(res: dict) -> str:
     f = lambda d: f"{d['median_ms']:.0f} ({d['min_ms']:.0f}–{d['max_ms']:.0f})"
-    lines = ["| variant | batch | JAX jit ms/step | PyTorch eager ms/step (threads) | torch / JAX | JAX compile s |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| variant | batch | JAX jit ms/step | PyTorch eager ms/step (threads) | torch / JAX | JAX compile s |",
+        "|---|---|---|---|---|---|",
+    ]
     for v, r in res.items():
         by = r.get("torch_by_threads", {str(r["torch_threads"]): r["torch"]})
         for n, t in by.items():
             ratio = t["median_ms"] / r["jax"]["median_ms"]
             best = int(n) == r["torch_threads"]
-            lines.append(f"| {v} | {r['batch_size']} | {f(r['jax'])} | {f(t)} ({n}) | "
-                         + (f"**{ratio:.2f}×** | " if best else f"{ratio:.2f}× | ")
-                         + f"{r['jax']['compile_s']:.0f} |")
+            lines.append(
+                f"| {v} | {r['batch_size']} | {f(r['jax'])} | {f(t)} ({n}) | "
+                + (f"**{ratio:.2f}×** | " if best else f"{ratio:.2f}× | ")
+                + f"{r['jax']['compile_s']:.0f} |"
+            )
     any_r = next(iter(res.values()))
-    lines.append(f"\n`{any_r['scale']}` model, {any_r['params'] / 1e6:.2f} M parameters, "
-                 f"{any_r['tokens']} language tokens, no augmentation; torch {any_r['torch_version']} "
-                 "(bold: its fastest thread count, the headline ratio); one JAX timing per variant.")
+    lines.append(
+        f"\n`{any_r['scale']}` model, {any_r['params'] / 1e6:.2f} M parameters, "
+        f"{any_r['tokens']} language tokens, no augmentation; torch {any_r['torch_version']} "
+        "(bold: its fastest thread count, the headline ratio); one JAX timing per variant."
+    )
     return "\n".join(lines)
 
 
@@ -227,8 +285,11 @@ def main(argv=None):
     ap.add_argument("--tokens", type=int, default=48)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--variants", default="full,action-only")
-    ap.add_argument("--torch-threads", default=None,
-                    help="comma-separated intra-op thread counts (default: 1 and torch's default)")
+    ap.add_argument(
+        "--torch-threads",
+        default=None,
+        help="comma-separated intra-op thread counts (default: 1 and torch's default)",
+    )
     ap.add_argument("--json", default=None)
     ap.add_argument("--mjx-flag", action="store_true", help="JAX under the MJX XLA flag")
     a = ap.parse_args(argv)
@@ -236,10 +297,14 @@ def main(argv=None):
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
         raise SystemExit(f"--variants: unknown {unknown}; valid: {sorted(VARIANTS)}")
-    res = bench_torch_vs_jax(variants, scale=a.scale, batch_size=a.batch_size, tokens=a.tokens,
-                             repeats=a.repeats,
-                             torch_threads=[int(n) for n in a.torch_threads.split(",")]
-                             if a.torch_threads else None)
+    res = bench_torch_vs_jax(
+        variants,
+        scale=a.scale,
+        batch_size=a.batch_size,
+        tokens=a.tokens,
+        repeats=a.repeats,
+        torch_threads=[int(n) for n in a.torch_threads.split(",")] if a.torch_threads else None,
+    )
     print(markdown(res))
     if a.json:
         fileio.write_json(a.json, res, sort_keys=False)

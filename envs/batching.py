@@ -18,27 +18,27 @@ MAX_VMAP = 128
 
 
 def chunked_vmap(fn: Callable, chunk: int = MAX_VMAP) -> Callable:
-  """Like `jax.vmap(fn)` over the leading axis of every argument, but at most `chunk` at a time.
+    """Like `jax.vmap(fn)` over the leading axis of every argument, but at most `chunk` at a time.
 
-  The batch size B must be <= chunk or a multiple of it (ValueError otherwise)."""
-  if chunk <= 0 or chunk > MAX_VMAP:
-    raise ValueError(f"chunk must be in [1, {MAX_VMAP}], got {chunk}")
-  vfn = jax.vmap(fn)
+    The batch size B must be <= chunk or a multiple of it (ValueError otherwise)."""
+    if chunk <= 0 or chunk > MAX_VMAP:
+        raise ValueError(f"chunk must be in [1, {MAX_VMAP}], got {chunk}")
+    vfn = jax.vmap(fn)
 
-  def wrapped(*args):
-    b = jax.tree_util.tree_leaves(args)[0].shape[0]
-    if b <= chunk:
-      return vfn(*args)
-    if b % chunk:
-      raise ValueError(f"batch size {b} must be a multiple of chunk={chunk} (or <= it)")
-    split = lambda x: x.reshape((b // chunk, chunk) + x.shape[1:])
-    out = jax.lax.map(lambda a: vfn(*a), jax.tree_util.tree_map(split, args))
-    return jax.tree_util.tree_map(lambda x: x.reshape((b,) + x.shape[2:]), out)
+    def wrapped(*args):
+        b = jax.tree_util.tree_leaves(args)[0].shape[0]
+        if b <= chunk:
+            return vfn(*args)
+        if b % chunk:
+            raise ValueError(f"batch size {b} must be a multiple of chunk={chunk} (or <= it)")
+        split = lambda x: x.reshape((b // chunk, chunk) + x.shape[1:])
+        out = jax.lax.map(lambda a: vfn(*a), jax.tree_util.tree_map(split, args))
+        return jax.tree_util.tree_map(lambda x: x.reshape((b,) + x.shape[2:]), out)
 
-  return wrapped
+    return wrapped
 
 
 def stack_trees(trees: Sequence[Any]):
-  """Stacks equally-shaped pytrees along a new leading axis (leaf [..] -> [len(trees), ..]): the
-  per-task params of a suite, to vmap over them. The project's one pytree stacker."""
-  return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+    """Stacks equally-shaped pytrees along a new leading axis (leaf [..] -> [len(trees), ..]): the
+    per-task params of a suite, to vmap over them. The project's one pytree stacker."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)

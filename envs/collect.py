@@ -55,7 +55,14 @@ from envs.batching import MAX_VMAP, stack_trees
 from envs.tasks import task_key_id
 
 DEFAULT_SHARED_BATCH = 64  # measured: 128 slots of the full goal rollout hung (futex waits)
-_SHARED_API = ("params", "reset_with", "step_with", "expert_action_with", "data_from_qpos", "render")
+_SHARED_API = (
+    "params",
+    "reset_with",
+    "step_with",
+    "expert_action_with",
+    "data_from_qpos",
+    "render",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +77,7 @@ class CollectConfig:
     at exactly 0 they are constant dims, normalized to 0 (SPEC §5). max_attempts_factor: attempts
     per task are bounded by ceil(factor × episodes); render_chunk: frames per vmapped render call
     (shared path)."""
+
     episodes: int = 50
     seed: int = 0
     batch: int | None = None
@@ -100,7 +108,11 @@ def noisy_action(expert: jax.Array, k_noise: jax.Array, action_noise: float) -> 
     """clip(expert + N(0, action_noise²) on the position dims 0–2, −1, 1): the action executed
     (and recorded). See CollectConfig for why rotation and gripper get none."""
     mask = jnp.asarray([1.0] * 3 + [0.0] * 4, jnp.float32)
-    a = expert + action_noise * mask * jax.random.normal(k_noise, (7,)) if action_noise > 0 else expert
+    a = (
+        expert + action_noise * mask * jax.random.normal(k_noise, (7,))
+        if action_noise > 0
+        else expert
+    )
     return jnp.clip(a, -1.0, 1.0).astype(jnp.float32)
 
 
@@ -142,23 +154,34 @@ def scene_fingerprint(env) -> str:
 # Jitted rollout pieces.
 # ----------------------------------------------------------------------------------------------
 
+
 @dataclasses.dataclass
 class RolloutFns:
-    reset: Callable          # (params [B], keys [B]) -> states
-    segment: Callable        # (params, states, keys) -> (states, keys, records [B, S, ...])
+    reset: Callable  # (params [B], keys [B]) -> states
+    segment: Callable  # (params, states, keys) -> (states, keys, records [B, S, ...])
     render: Callable | None  # qpos [R, nq] -> (agentview u8[R,H,W,3], eye_in_hand u8[R,H,W,3])
     shared: bool
     segment_len: int
-    merge: Callable = None   # (mask [B], fresh, old) -> per-slot select (slot recycling)
+    merge: Callable = None  # (mask [B], fresh, old) -> per-slot select (slot recycling)
     # Host-side timings (seconds): first calls include compilation.
-    timings: dict = dataclasses.field(default_factory=lambda: {
-        "reset_first_s": None, "segment_first_s": None, "render_first_s": None,
-        "segment_s": 0.0, "segment_calls": 0, "env_steps": 0,
-        "render_s": 0.0, "render_calls": 0, "frames_rendered": 0})
+    timings: dict = dataclasses.field(
+        default_factory=lambda: {
+            "reset_first_s": None,
+            "segment_first_s": None,
+            "render_first_s": None,
+            "segment_s": 0.0,
+            "segment_calls": 0,
+            "env_steps": 0,
+            "render_s": 0.0,
+            "render_calls": 0,
+            "frames_rendered": 0,
+        }
+    )
 
 
-def make_rollout_fns(env, *, segment: int, action_noise: float, joint_adr: np.ndarray,
-                     shared: bool, render_env=None) -> RolloutFns:
+def make_rollout_fns(
+    env, *, segment: int, action_noise: float, joint_adr: np.ndarray, shared: bool, render_env=None
+) -> RolloutFns:
     """Builds the jitted functions (module docstring). records per step:
     proprio f32[8], joint_states f32[J], states f32[1+nq+nv], actions f32[7], success bool (after
     the action), plus qpos f32[nq] (shared path) or agentview_rgb / eye_in_hand_rgb (generic)."""
@@ -181,7 +204,9 @@ def make_rollout_fns(env, *, segment: int, action_noise: float, joint_adr: np.nd
         rec = {
             "proprio": state.obs["proprio"].astype(jnp.float32),
             "joint_states": d.qpos[joint_adr].astype(jnp.float32),
-            "states": jnp.concatenate([jnp.reshape(d.time, (1,)), d.qpos, d.qvel]).astype(jnp.float32),
+            "states": jnp.concatenate([jnp.reshape(d.time, (1,)), d.qpos, d.qvel]).astype(
+                jnp.float32
+            ),
             "actions": action,
         }
         if shared:
@@ -194,8 +219,9 @@ def make_rollout_fns(env, *, segment: int, action_noise: float, joint_adr: np.nd
         return (nxt, key), rec
 
     def segment_one(params, state, key):
-        (state, key), rec = jax.lax.scan(lambda c, x: one_step(params, c, x), (state, key), None,
-                                         length=segment)
+        (state, key), rec = jax.lax.scan(
+            lambda c, x: one_step(params, c, x), (state, key), None, length=segment
+        )
         return state, key, rec
 
     def reset_one(params, key):
@@ -208,15 +234,25 @@ def make_rollout_fns(env, *, segment: int, action_noise: float, joint_adr: np.nd
         def render_one(qpos):
             d = renv.data_from_qpos(qpos)
             return renv.render(d, "agentview")[0], renv.render(d, "eye_in_hand")[0]
+
         render = jax.jit(jax.vmap(render_one))
+
     def merge(mask, fresh, old):
         """Per slot: the fresh (reset) pytree where mask [B] is True, else the old one."""
+
         def pick(f, o):
             return jnp.where(jnp.reshape(mask, mask.shape + (1,) * (f.ndim - 1)), f, o)
+
         return jax.tree_util.tree_map(pick, fresh, old)
 
-    return RolloutFns(reset=jax.jit(jax.vmap(reset_one)), segment=jax.jit(jax.vmap(segment_one)),
-                      render=render, shared=shared, segment_len=segment, merge=jax.jit(merge))
+    return RolloutFns(
+        reset=jax.jit(jax.vmap(reset_one)),
+        segment=jax.jit(jax.vmap(segment_one)),
+        render=render,
+        shared=shared,
+        segment_len=segment,
+        merge=jax.jit(merge),
+    )
 
 
 class _Scheduler:
@@ -226,7 +262,7 @@ class _Scheduler:
 
     def __init__(self, n_tasks: int, batch: int, need: list[int], budget: int, horizons: list[int]):
         self.B, self.need, self.budget, self.horizons = batch, list(need), budget, horizons
-        self.task = np.full(batch, -1, np.int64)       # -1 = idle slot
+        self.task = np.full(batch, -1, np.int64)  # -1 = idle slot
         self.attempt = np.full(batch, -1, np.int64)
         self.steps = np.zeros(batch, np.int64)
         self.next_attempt = [0] * n_tasks
@@ -292,10 +328,11 @@ class _Scheduler:
             if a in self.outcome[t]:
                 self.task[i] = self.attempt[i] = -1
         for t in range(len(self.need)):
-            if not self.done[t] and (self.kept(t) or (self.next_attempt[t] >= self.budget
-                                                      and self.running(t) == 0)):
+            if not self.done[t] and (
+                self.kept(t) or (self.next_attempt[t] >= self.budget and self.running(t) == 0)
+            ):
                 self.done[t] = True
-                for i in np.flatnonzero(self.task == t):   # still running but never needed
+                for i in np.flatnonzero(self.task == t):  # still running but never needed
                     del self.records[(t, int(self.attempt[i]))]
                     self.task[i] = self.attempt[i] = -1
 
@@ -303,8 +340,15 @@ class _Scheduler:
         return all(self.done)
 
 
-def run_scheduler(fns: RolloutFns, params_all, sched: _Scheduler, *, seed: int,
-                  task_names: list[str], progress=None) -> None:
+def run_scheduler(
+    fns: RolloutFns,
+    params_all,
+    sched: _Scheduler,
+    *,
+    seed: int,
+    task_names: list[str],
+    progress=None,
+) -> None:
     """Steps the B slots segment by segment, recycling finished slots with new attempts
     (reset + per-slot select), until every task has its demos or its attempt budget is spent."""
     B = sched.B
@@ -318,8 +362,12 @@ def run_scheduler(fns: RolloutFns, params_all, sched: _Scheduler, *, seed: int,
         if fresh:
             idx = np.where(sched.task >= 0, sched.task, 0)
             params_b = jax.tree_util.tree_map(lambda x: x[jnp.asarray(idx)], params_all)
-            rk = [replay_key(seed, task_names[sched.task[i]], int(sched.attempt[i])) if i in fresh
-                  else (jax.random.PRNGKey(0), jax.random.PRNGKey(0)) for i in range(B)]
+            rk = [
+                replay_key(seed, task_names[sched.task[i]], int(sched.attempt[i]))
+                if i in fresh
+                else (jax.random.PRNGKey(0), jax.random.PRNGKey(0))
+                for i in range(B)
+            ]
             t0 = time.perf_counter()
             new_state = fns.reset(params_b, jnp.stack([k[0] for k in rk]))
             new_keys = jnp.stack([k[1] for k in rk])
@@ -339,7 +387,7 @@ def run_scheduler(fns: RolloutFns, params_all, sched: _Scheduler, *, seed: int,
         out = jax.device_get(out)
         dt = time.perf_counter() - t0
         if tm["segment_first_s"] is None:
-            tm["segment_first_s"] = dt   # compile + one segment; excluded from the rates
+            tm["segment_first_s"] = dt  # compile + one segment; excluded from the rates
         else:
             tm["segment_s"] += dt
             tm["segment_calls"] += 1
@@ -351,9 +399,13 @@ def run_scheduler(fns: RolloutFns, params_all, sched: _Scheduler, *, seed: int,
                 if k > reported[t]:
                     progress.update(k - reported[t])
                     reported[t] = k
-            progress.set_postfix_str(", ".join(
-                f"{task_names[t][:16]} {reported[t]}/{sched.need[t]}" for t in range(len(task_names))
-                if not sched.done[t])[:120])
+            progress.set_postfix_str(
+                ", ".join(
+                    f"{task_names[t][:16]} {reported[t]}/{sched.need[t]}"
+                    for t in range(len(task_names))
+                    if not sched.done[t]
+                )[:120]
+            )
 
 
 def render_records(fns: RolloutFns, recs: list[dict], chunk: int) -> None:
@@ -363,7 +415,7 @@ def render_records(fns: RolloutFns, recs: list[dict], chunk: int) -> None:
     n = len(qpos)
     views = ([], [])
     for s in range(0, n, chunk):
-        q = qpos[s:s + chunk]
+        q = qpos[s : s + chunk]
         pad = chunk - len(q)
         if pad:
             q = np.concatenate([q, np.repeat(q[-1:], pad, 0)])
@@ -377,13 +429,13 @@ def render_records(fns: RolloutFns, recs: list[dict], chunk: int) -> None:
             tm["render_s"] += dt
             tm["render_calls"] += 1
             tm["frames_rendered"] += chunk
-        views[0].append(a[:chunk - pad])
-        views[1].append(w[:chunk - pad])
+        views[0].append(a[: chunk - pad])
+        views[1].append(w[: chunk - pad])
     agent, wrist = np.concatenate(views[0]), np.concatenate(views[1])
     pos = 0
     for r in recs:
         L = len(r["qpos"])
-        r["agentview_rgb"], r["eye_in_hand_rgb"] = agent[pos:pos + L], wrist[pos:pos + L]
+        r["agentview_rgb"], r["eye_in_hand_rgb"] = agent[pos : pos + L], wrist[pos : pos + L]
         pos += L
 
 
@@ -404,6 +456,7 @@ class TaskEpisodes:
     numbers (`replay_key`); attempts: launched (including those stopped as unneeded);
     successes / failures: settled episodes; rollout_seconds: this task's share of the group's
     rollout time, split by attempts."""
+
     task: str
     records: list[dict]
     kept: list[int]
@@ -413,9 +466,16 @@ class TaskEpisodes:
     rollout_seconds: float
 
 
-def rollout_group(task_envs: Sequence, names: Sequence[str], cfg: CollectConfig, *, progress=None,
-                  phys_env=None, render_env=None,
-                  shared: bool = False) -> tuple[Iterator[TaskEpisodes], dict]:
+def rollout_group(
+    task_envs: Sequence,
+    names: Sequence[str],
+    cfg: CollectConfig,
+    *,
+    progress=None,
+    phys_env=None,
+    render_env=None,
+    shared: bool = False,
+) -> tuple[Iterator[TaskEpisodes], dict]:
     """Runs the rollout of `task_envs` (the tasks `names` of ONE scene if shared, else a single
     task) until every task has `cfg.episodes` successes or its attempt budget is spent.
     -> (one TaskEpisodes per task, in order: on the shared path each task's frames are rendered
@@ -426,13 +486,26 @@ def rollout_group(task_envs: Sequence, names: Sequence[str], cfg: CollectConfig,
     batch = cfg.batch or default_batch(cfg.episodes * len(task_envs), shared)
     if not 1 <= batch <= MAX_VMAP:
         raise ValueError(f"batch must be in [1, {MAX_VMAP}] (SPEC §9), got {batch}")
-    fns = make_rollout_fns(env0, segment=cfg.segment, action_noise=cfg.action_noise,
-                           joint_adr=arm_qpos_adr(env0), shared=shared, render_env=render_env)
-    params_all = (stack_trees([e.params for e in task_envs]) if shared
-                  else jnp.zeros((len(task_envs),), jnp.int32))
-    sched = _Scheduler(len(task_envs), batch, [cfg.episodes] * len(task_envs),
-                       math.ceil(cfg.max_attempts_factor * cfg.episodes),
-                       [int(e.max_steps) for e in task_envs])
+    fns = make_rollout_fns(
+        env0,
+        segment=cfg.segment,
+        action_noise=cfg.action_noise,
+        joint_adr=arm_qpos_adr(env0),
+        shared=shared,
+        render_env=render_env,
+    )
+    params_all = (
+        stack_trees([e.params for e in task_envs])
+        if shared
+        else jnp.zeros((len(task_envs),), jnp.int32)
+    )
+    sched = _Scheduler(
+        len(task_envs),
+        batch,
+        [cfg.episodes] * len(task_envs),
+        math.ceil(cfg.max_attempts_factor * cfg.episodes),
+        [int(e.max_steps) for e in task_envs],
+    )
     t0 = time.perf_counter()
     run_scheduler(fns, params_all, sched, seed=cfg.seed, task_names=list(names), progress=progress)
     rollout_s = time.perf_counter() - t0
@@ -444,7 +517,10 @@ def rollout_group(task_envs: Sequence, names: Sequence[str], cfg: CollectConfig,
 
     def episodes() -> Iterator[TaskEpisodes]:
         for t, name in enumerate(names):
-            keep = sched.kept(t) or sorted(a for a, v in sched.outcome[t].items() if v >= 0)[: cfg.episodes]
+            keep = (
+                sched.kept(t)
+                or sorted(a for a, v in sched.outcome[t].items() if v >= 0)[: cfg.episodes]
+            )
             recs = []
             for a in keep:
                 parts = sched.records.pop((t, a))
@@ -454,9 +530,14 @@ def rollout_group(task_envs: Sequence, names: Sequence[str], cfg: CollectConfig,
             if shared and recs:
                 render_records(fns, recs, cfg.render_chunk)
             attempts = sched.next_attempt[t]
-            yield TaskEpisodes(task=name, records=recs, kept=list(keep), attempts=attempts,
-                               successes=sched.successes(t),
-                               failures=sum(v < 0 for v in sched.outcome[t].values()),
-                               rollout_seconds=rollout_s * attempts / total_attempts)
+            yield TaskEpisodes(
+                task=name,
+                records=recs,
+                kept=list(keep),
+                attempts=attempts,
+                successes=sched.successes(t),
+                failures=sum(v < 0 for v in sched.outcome[t].values()),
+                rollout_seconds=rollout_s * attempts / total_attempts,
+            )
 
     return episodes(), tm

@@ -286,8 +286,9 @@ def _hit_sphere(size, p, v):
 def _hit_capsule(size, p, v):
     r, h = size[0], size[1]
     # cylinder round side, between the flat sides
-    x0, x1 = _quad(v[0] * v[0] + v[1] * v[1], v[0] * p[0] + v[1] * p[1],
-                   p[0] * p[0] + p[1] * p[1] - r * r)
+    x0, x1 = _quad(
+        v[0] * v[0] + v[1] * v[1], v[0] * p[0] + v[1] * p[1], p[0] * p[0] + p[1] * p[1] - r * r
+    )
     x = jnp.where(jnp.isinf(x0), x1, x0)
     x = jnp.where(jnp.abs(p[2] + x * v[2]) <= h, x, jnp.inf)
     vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
@@ -351,8 +352,12 @@ def _local_dirs(xmat, dirs):
 
     xmat: [..., G, 3, 3] geom rotations; dirs: 3 x [..., 1, P] world-frame components.
     """
-    return [xmat[..., 0, i, None] * dirs[0] + xmat[..., 1, i, None] * dirs[1]
-            + xmat[..., 2, i, None] * dirs[2] for i in range(3)]
+    return [
+        xmat[..., 0, i, None] * dirs[0]
+        + xmat[..., 1, i, None] * dirs[1]
+        + xmat[..., 2, i, None] * dirs[2]
+        for i in range(3)
+    ]
 
 
 def _type_dist(gtype, xmat, lpnt, size, dirs_c, method):
@@ -428,8 +433,9 @@ def cast_rays(mjx_model, data, origin, directions, *, geomgroup=None, method: st
     _check_method(method)
     shape = directions.shape[:-1]
     vec = directions.reshape(-1, 3)
-    dist, gid = _cast_dense(mjx_model, data, origin, [vec[:, i] for i in range(3)], geomgroup,
-                            method)
+    dist, gid = _cast_dense(
+        mjx_model, data, origin, [vec[:, i] for i in range(3)], geomgroup, method
+    )
     return dist.reshape(shape), gid.reshape(shape)
 
 
@@ -456,8 +462,9 @@ class CastConfig:
 
 DEFAULT_CAST = CastConfig()
 
-_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
-                    np.float32)  # [8, 3]
+_CORNERS = np.array(
+    [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float32
+)  # [8, 3]
 _BBOX_MARGIN = 0.01  # pixels of slack in the tile test: only ever adds candidates
 
 
@@ -502,8 +509,16 @@ def _pixel_bbox(mjx_model, data, camera_id, height, width, gtype, ids):
     return rmin, rmax, cmin, cmax, behind
 
 
-def cast_camera(mjx_model, data, camera_id: int, height: int, width: int, *, geomgroup=None,
-                config: CastConfig = DEFAULT_CAST):
+def cast_camera(
+    mjx_model,
+    data,
+    camera_id: int,
+    height: int,
+    width: int,
+    *,
+    geomgroup=None,
+    config: CastConfig = DEFAULT_CAST,
+):
     """Depth and geom id of camera `camera_id`'s pixel rays: (depth f32[H,W], geom_id i32[H,W]).
 
     Same result as `cast_rays(*camera_rays(...))` (-1 where nothing is hit), faster: each
@@ -513,8 +528,9 @@ def cast_camera(mjx_model, data, camera_id: int, height: int, width: int, *, geo
     lowest geom id wins, as in mjx.ray. Planes are unbounded and always intersected.
     """
     origin, dirs = _rays_soa(mjx_model, data, camera_id, height, width)
-    return _cast_camera_soa(mjx_model, data, camera_id, height, width, origin, dirs, geomgroup,
-                            config)
+    return _cast_camera_soa(
+        mjx_model, data, camera_id, height, width, origin, dirs, geomgroup, config
+    )
 
 
 def _cast_camera_soa(mjx_model, data, camera_id, height, width, origin, dirs, geomgroup, config):
@@ -523,8 +539,9 @@ def _cast_camera_soa(mjx_model, data, camera_id, height, width, origin, dirs, ge
     dirs = [jnp.broadcast_to(c, (height, width)) for c in dirs]
     t = config.tile
     if t is None:
-        dist, gid = _cast_dense(mjx_model, data, origin, [c.reshape(-1) for c in dirs],
-                                geomgroup, config.method)
+        dist, gid = _cast_dense(
+            mjx_model, data, origin, [c.reshape(-1) for c in dirs], geomgroup, config.method
+        )
         return dist.reshape(height, width), gid.reshape(height, width)
     if isinstance(t, bool) or not isinstance(t, int) or t <= 0:
         raise ValueError(f"CastConfig.tile must be None or a positive int, got {t!r}")
@@ -534,8 +551,13 @@ def _cast_camera_soa(mjx_model, data, camera_id, height, width, origin, dirs, ge
     static_alpha = _static_alpha(mjx_model) is not None
     # pad to whole tiles with edge rays (cropped after); tiles 3 x [N, Q], N = nr * nc, Q = t * t
     nr, nc = -(-height // t), -(-width // t)
-    tiles = [jnp.pad(c, ((0, nr * t - height), (0, nc * t - width)), mode="edge")
-             .reshape(nr, t, nc, t).transpose(0, 2, 1, 3).reshape(nr * nc, t * t) for c in dirs]
+    tiles = [
+        jnp.pad(c, ((0, nr * t - height), (0, nc * t - width)), mode="edge")
+        .reshape(nr, t, nc, t)
+        .transpose(0, 2, 1, 3)
+        .reshape(nr * nc, t * t)
+        for c in dirs
+    ]
     n, q = tiles[0].shape
     r_lo = np.repeat(np.arange(nr) * t, nc).astype(np.float32)  # first pixel row of each tile
     c_lo = np.tile(np.arange(nc) * t, nr).astype(np.float32)
@@ -553,39 +575,66 @@ def _cast_camera_soa(mjx_model, data, camera_id, height, width, origin, dirs, ge
             dist = jnp.where(vis[None, :, None], dist, jnp.inf)  # [N, G, Q]
             best, best_id = _merge(best, best_id, dist, lambda k, ids_j=ids_j: ids_j[k], axis=1)
             continue
-        rmin, rmax, cmin, cmax, behind = _pixel_bbox(mjx_model, data, camera_id, height, width,
-                                                     gtype, ids)
+        rmin, rmax, cmin, cmax, behind = _pixel_bbox(
+            mjx_model, data, camera_id, height, width, gtype, ids
+        )
         m = _BBOX_MARGIN
-        cand = ((rmax[None] >= r_lo[:, None] - m) & (rmin[None] <= r_lo[:, None] + t - 1 + m)
-                & (cmax[None] >= c_lo[:, None] - m) & (cmin[None] <= c_lo[:, None] + t - 1 + m)
-                & ~behind[None] & vis[None])  # [N, G]
+        cand = (
+            (rmax[None] >= r_lo[:, None] - m)
+            & (rmin[None] <= r_lo[:, None] + t - 1 + m)
+            & (cmax[None] >= c_lo[:, None] - m)
+            & (cmin[None] <= c_lo[:, None] + t - 1 + m)
+            & ~behind[None]
+            & vis[None]
+        )  # [N, G]
         # candidate (tile, geom) pairs in row-major order: by tile, then by geom id
         cum = jnp.cumsum(cand.reshape(-1).astype(jnp.int32))  # [N * G]
         total = cum[-1]
         s = max(1, min(n * g, int(np.ceil(config.pairs_per_tile * n))))  # pairs per pass
         n_pass = (total + s - 1) // s
 
-        def one_pass(j, carry, gtype=gtype, xmat=xmat, lpnt=lpnt, size=size, cum=cum,
-                     total=total, s=s, ids_j=ids_j, g=g):
+        def one_pass(
+            j,
+            carry,
+            gtype=gtype,
+            xmat=xmat,
+            lpnt=lpnt,
+            size=size,
+            cum=cum,
+            total=total,
+            s=s,
+            ids_j=ids_j,
+            g=g,
+        ):
             rank = j * s + jnp.arange(s)  # [S] ranks of this pass's pairs
             flat = jnp.minimum(jnp.searchsorted(cum, rank + 1, side="left"), n * g - 1)
             tile, geom = flat // g, flat % g  # [S]
             dirs_c = [c[tile][:, None, :] for c in tiles]  # 3 x [S, 1, Q]
-            dist = _type_dist(gtype, xmat[geom][:, None], lpnt[geom][:, None],
-                              size[geom][:, None], dirs_c, config.method)[:, 0]  # [S, Q]
+            dist = _type_dist(
+                gtype,
+                xmat[geom][:, None],
+                lpnt[geom][:, None],
+                size[geom][:, None],
+                dirs_c,
+                config.method,
+            )[:, 0]  # [S, Q]
             dist = jnp.where((rank < total)[:, None], dist, jnp.inf)
             # per tile: nearest distance, then the lowest geom id at it (= mjx.ray's argmin)
             d_min = jnp.full((n, q), jnp.inf, dist.dtype).at[tile].min(dist)
-            gid = jnp.where(jnp.isfinite(dist) & (dist == d_min[tile]), ids_j[geom][:, None],
-                            np.iinfo(np.int32).max)
+            gid = jnp.where(
+                jnp.isfinite(dist) & (dist == d_min[tile]),
+                ids_j[geom][:, None],
+                np.iinfo(np.int32).max,
+            )
             id_min = jnp.full((n, q), np.iinfo(np.int32).max, jnp.int32).at[tile].min(gid)
             best, best_id = carry
             closer = d_min < best  # strict: earlier passes hold lower ids of the same tile
             return jnp.where(closer, d_min, best), jnp.where(closer, id_min, best_id)
 
         best, best_id = jax.lax.fori_loop(0, n_pass, one_pass, (best, best_id))
-    untile = lambda x: (x.reshape(nr, nc, t, t).transpose(0, 2, 1, 3)
-                        .reshape(nr * t, nc * t)[:height, :width])
+    untile = lambda x: (
+        x.reshape(nr, nc, t, t).transpose(0, 2, 1, 3).reshape(nr * t, nc * t)[:height, :width]
+    )
     best, best_id = untile(best), untile(best_id)
     hit = jnp.isfinite(best)
     return jnp.where(hit, best, -1.0), jnp.where(hit, best_id, -1)
@@ -598,7 +647,7 @@ def _cast_camera_soa(mjx_model, data, camera_id, height, width, origin, dirs, ge
 def _fwd(x, axis):
     """x[i+1] - x[i] along axis 0 (rows) or 1 (columns): one pixel shorter."""
     n = x.shape[axis]
-    return (jax.lax.slice_in_dim(x, 1, n, axis=axis) - jax.lax.slice_in_dim(x, 0, n - 1, axis=axis))
+    return jax.lax.slice_in_dim(x, 1, n, axis=axis) - jax.lax.slice_in_dim(x, 0, n - 1, axis=axis)
 
 
 def _pad1(x, axis, front, value):
@@ -614,14 +663,20 @@ def _neighbour_diffs(p, gid, axis):
     Forward difference where the next pixel hits the same geom, else backward, else 0.
     """
     n = gid.shape[axis]
-    same = (jax.lax.slice_in_dim(gid, 1, n, axis=axis)
-            == jax.lax.slice_in_dim(gid, 0, n - 1, axis=axis))  # pair (i, i+1) on one geom
+    same = jax.lax.slice_in_dim(gid, 1, n, axis=axis) == jax.lax.slice_in_dim(
+        gid, 0, n - 1, axis=axis
+    )  # pair (i, i+1) on one geom
     ok_next, ok_prev = _pad1(same, axis, False, False), _pad1(same, axis, True, False)
     out = []
     for c in p:
         f = _fwd(c, axis)
-        out.append(jnp.where(ok_next, _pad1(f, axis, False, 0.0),
-                             jnp.where(ok_prev, _pad1(f, axis, True, 0.0), 0.0)))
+        out.append(
+            jnp.where(
+                ok_next,
+                _pad1(f, axis, False, 0.0),
+                jnp.where(ok_prev, _pad1(f, axis, True, 0.0), 0.0),
+            )
+        )
     return out
 
 
@@ -632,8 +687,11 @@ def _shade_soa(mjx_model, origin, dirs, depth, geom_id, shading):
     p = [origin[i] + t * dirs[i] for i in range(3)]  # hit points
     dx = _neighbour_diffs(p, geom_id, axis=1)  # d P / d column
     dy = _neighbour_diffs(p, geom_id, axis=0)  # d P / d row
-    n = [dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2],
-         dx[0] * dy[1] - dx[1] * dy[0]]
+    n = [
+        dx[1] * dy[2] - dx[2] * dy[1],
+        dx[2] * dy[0] - dx[0] * dy[2],
+        dx[0] * dy[1] - dx[1] * dy[0],
+    ]
     sun = np.asarray(shading.sun_dir, np.float64)
     sun = (sun / np.linalg.norm(sun)).astype(np.float32)
     norm2 = n[0] * n[0] + n[1] * n[1] + n[2] * n[2]
@@ -643,8 +701,14 @@ def _shade_soa(mjx_model, origin, dirs, depth, geom_id, shading):
     ns = (n[0] * sun[0] + n[1] * sun[1] + n[2] * sun[2]) * inv  # cos to the sun
     # orient n towards the camera (n.dir < 0); no usable neighbour: n = -dir
     lam_head = jnp.where(ok, jnp.abs(nd), 1.0)
-    lam_sun = jnp.maximum(0.0, jnp.where(ok, jnp.where(nd > 0, -ns, ns),
-                                         -(dirs[0] * sun[0] + dirs[1] * sun[1] + dirs[2] * sun[2])))
+    lam_sun = jnp.maximum(
+        0.0,
+        jnp.where(
+            ok,
+            jnp.where(nd > 0, -ns, ns),
+            -(dirs[0] * sun[0] + dirs[1] * sun[1] + dirs[2] * sun[2]),
+        ),
+    )
     light = shading.ambient + shading.headlight * lam_head + shading.sun * lam_sun  # [H, W]
     colors = geom_colors(mjx_model)
     g = jnp.maximum(geom_id, 0)
@@ -662,8 +726,9 @@ def _select_diff(z, ok_next, ok_prev, axis):
     n = z.shape[axis]
     dz = _fwd(z, axis)
     z_next = jax.lax.slice_in_dim(z, 1, n, axis=axis)
-    dz_s = jnp.where(ok_next, _pad1(dz, axis, False, 0.0),
-                     jnp.where(ok_prev, _pad1(dz, axis, True, 0.0), 0.0))
+    dz_s = jnp.where(
+        ok_next, _pad1(dz, axis, False, 0.0), jnp.where(ok_prev, _pad1(dz, axis, True, 0.0), 0.0)
+    )
     z2 = jnp.where(ok_next, _pad1(z_next, axis, False, 0.0), jnp.where(ok_prev, z, 0.0))
     back = jnp.where(ok_next, 0.0, jnp.where(ok_prev, 1.0, 0.0))
     return dz_s, z2, back
@@ -693,8 +758,11 @@ def _shade_cam(mjx_model, cam_xmat, half_h, depth, geom_id, shading):
     # column pair start x0 = x - ax when backward; row pair start y0 = y + ay when backward
     dc = [dzc * (x - bc * ax) + z2c * ax, dzc * y, -dzc]
     dr = [dzr * x, dzr * (y + br * ay) - z2r * ay, -dzr]
-    n = [dc[1] * dr[2] - dc[2] * dr[1], dc[2] * dr[0] - dc[0] * dr[2],
-         dc[0] * dr[1] - dc[1] * dr[0]]
+    n = [
+        dc[1] * dr[2] - dc[2] * dr[1],
+        dc[2] * dr[0] - dc[0] * dr[2],
+        dc[0] * dr[1] - dc[1] * dr[0],
+    ]
     sun = np.asarray(shading.sun_dir, np.float64)
     sun = (sun / np.linalg.norm(sun)).astype(np.float32)
     sun_c = cam_xmat.T @ sun  # sun direction in the camera frame
@@ -704,8 +772,10 @@ def _shade_cam(mjx_model, cam_xmat, half_h, depth, geom_id, shading):
     nd = (n[0] * lx + n[1] * ly + n[2] * lz) * inv
     ns = (n[0] * sun_c[0] + n[1] * sun_c[1] + n[2] * sun_c[2]) * inv
     lam_head = jnp.where(ok, jnp.abs(nd), 1.0)
-    lam_sun = jnp.maximum(0.0, jnp.where(ok, jnp.where(nd > 0, -ns, ns),
-                                         -(lx * sun_c[0] + ly * sun_c[1] + lz * sun_c[2])))
+    lam_sun = jnp.maximum(
+        0.0,
+        jnp.where(ok, jnp.where(nd > 0, -ns, ns), -(lx * sun_c[0] + ly * sun_c[1] + lz * sun_c[2])),
+    )
     light = shading.ambient + shading.headlight * lam_head + shading.sun * lam_sun
     colors = geom_colors(mjx_model)
     g = jnp.maximum(geom_id, 0)
@@ -731,8 +801,17 @@ def shade(mjx_model, origin, directions, depth, geom_id, shading: Shading = DEFA
 # Public entry points
 
 
-def render(mjx_model, data, camera_id: int, height: int, width: int, *, geomgroup=None,
-           shading: Shading = DEFAULT_SHADING, config: CastConfig = DEFAULT_CAST):
+def render(
+    mjx_model,
+    data,
+    camera_id: int,
+    height: int,
+    width: int,
+    *,
+    geomgroup=None,
+    shading: Shading = DEFAULT_SHADING,
+    config: CastConfig = DEFAULT_CAST,
+):
     """Render camera `camera_id`: (rgb u8[H,W,3], depth f32[H,W], geom_id i32[H,W]).
 
     depth is the distance along the unit ray, -1.0 where nothing is hit (geom_id -1, background
@@ -740,16 +819,26 @@ def render(mjx_model, data, camera_id: int, height: int, width: int, *, geomgrou
     jit / vmap friendly (camera_id, height, width, geomgroup, shading, config are static).
     """
     origin, dirs = _rays_soa(mjx_model, data, camera_id, height, width)
-    depth, gid = _cast_camera_soa(mjx_model, data, camera_id, height, width, origin, dirs,
-                                  geomgroup, config)
-    rgb = _shade_cam(mjx_model, data.cam_xmat[camera_id], _half_height(mjx_model, camera_id),
-                     depth, gid, shading)
+    depth, gid = _cast_camera_soa(
+        mjx_model, data, camera_id, height, width, origin, dirs, geomgroup, config
+    )
+    rgb = _shade_cam(
+        mjx_model, data.cam_xmat[camera_id], _half_height(mjx_model, camera_id), depth, gid, shading
+    )
     return rgb, depth, gid
 
 
-def render_cameras(mjx_model, data, camera_ids: Sequence[int], height: int, width: int,
-                   geomgroups: Sequence | None = None, *, shading: Shading = DEFAULT_SHADING,
-                   config: CastConfig = DEFAULT_CAST):
+def render_cameras(
+    mjx_model,
+    data,
+    camera_ids: Sequence[int],
+    height: int,
+    width: int,
+    geomgroups: Sequence | None = None,
+    *,
+    shading: Shading = DEFAULT_SHADING,
+    config: CastConfig = DEFAULT_CAST,
+):
     """Render several cameras of one scene in one call.
 
     Args:
@@ -765,8 +854,10 @@ def render_cameras(mjx_model, data, camera_ids: Sequence[int], height: int, widt
             f"geomgroups has {len(geomgroups)} entries but camera_ids has {len(camera_ids)}"
         )
     rays = [_rays_soa(mjx_model, data, c, height, width) for c in camera_ids]
-    casts = [_cast_camera_soa(mjx_model, data, c, height, width, o, dirs, g, config)
-             for c, (o, dirs), g in zip(camera_ids, rays, geomgroups)]
+    casts = [
+        _cast_camera_soa(mjx_model, data, c, height, width, o, dirs, g, config)
+        for c, (o, dirs), g in zip(camera_ids, rays, geomgroups)
+    ]
     depth = jnp.stack([dep for dep, _ in casts])
     gid = jnp.stack([g for _, g in casts])
     xmat = jnp.stack([data.cam_xmat[c] for c in camera_ids])  # [C, 3, 3]
@@ -794,8 +885,20 @@ def native_cast(mj_model, mj_data, origin, directions, geomgroup=None):
     n = vec.shape[0]
     gid = np.zeros(n, np.int32)
     dist = np.zeros(n, np.float64)
-    mujoco.mj_multiRay(mj_model, mj_data, np.asarray(origin, np.float64), vec.ravel(), group, 1,
-                       -1, gid, dist, None, n, mujoco.mjMAXVAL)
+    mujoco.mj_multiRay(
+        mj_model,
+        mj_data,
+        np.asarray(origin, np.float64),
+        vec.ravel(),
+        group,
+        1,
+        -1,
+        gid,
+        dist,
+        None,
+        n,
+        mujoco.mjMAXVAL,
+    )
     shape = np.shape(directions)[:-1]
     return dist.reshape(shape), gid.reshape(shape)
 
@@ -816,7 +919,13 @@ def native_tie(mj_model, mj_data, origin, directions, geom_id, native_dist, rtol
     out = np.zeros(gids.shape, bool)
     for i in np.nonzero((gids >= 0) & (best >= 0))[0]:
         g = gids[i]
-        x = mujoco.mju_rayGeom(mj_data.geom_xpos[g], mj_data.geom_xmat[g], mj_model.geom_size[g],
-                               pnt, vec[i], int(mj_model.geom_type[g]))
+        x = mujoco.mju_rayGeom(
+            mj_data.geom_xpos[g],
+            mj_data.geom_xmat[g],
+            mj_model.geom_size[g],
+            pnt,
+            vec[i],
+            int(mj_model.geom_type[g]),
+        )
         out[i] = x >= 0 and abs(x - best[i]) <= rtol * best[i]
     return out.reshape(np.shape(geom_id))

@@ -83,13 +83,14 @@ ZONE_HALF = 0.05
 
 @dataclasses.dataclass(frozen=True)
 class ObjectDef:
-  """A free object of the clutter scene: collision-box half sizes, colour, mass (kg), whether it
-  is drawn as an open bowl, and its parking spot (x, y) in the off-stage row."""
-  half: tuple[float, float, float]
-  rgba: tuple[float, float, float, float]
-  mass: float
-  park: tuple[float, float]
-  bowl: bool = False
+    """A free object of the clutter scene: collision-box half sizes, colour, mass (kg), whether it
+    is drawn as an open bowl, and its parking spot (x, y) in the off-stage row."""
+
+    half: tuple[float, float, float]
+    rgba: tuple[float, float, float, float]
+    mass: float
+    park: tuple[float, float]
+    bowl: bool = False
 
 
 # Scenes (SCENES[name] = the suites built on it). The goal scene is frozen; the spatial, object
@@ -125,108 +126,222 @@ _NOCOL = 'contype="0" conaffinity="0"'
 
 
 def _look_at(pos, target):
-  """xyaxes of a MuJoCo camera at `pos` looking at `target` (camera looks along its -z, y up)."""
-  pos, target = np.asarray(pos, float), np.asarray(target, float)
-  f = target - pos
-  f /= np.linalg.norm(f)
-  right = np.cross(f, [0.0, 0.0, 1.0])
-  right /= np.linalg.norm(right)
-  up = np.cross(right, f)
-  return " ".join(f"{v:.6f}" for v in (*right, *up))
+    """xyaxes of a MuJoCo camera at `pos` looking at `target` (camera looks along its -z, y up)."""
+    pos, target = np.asarray(pos, float), np.asarray(target, float)
+    f = target - pos
+    f /= np.linalg.norm(f)
+    right = np.cross(f, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, f)
+    return " ".join(f"{v:.6f}" for v in (*right, *up))
 
 
 def _fmt(*v):
-  return " ".join(f"{x:g}" for x in v)
+    return " ".join(f"{x:g}" for x in v)
 
 
 def _box(name, pos, half, rgba, cls, group=0, extra=""):
-  return (f'<geom name="{name}" type="box" pos="{_fmt(*pos)}" size="{_fmt(*half)}" '
-          f'rgba="{_fmt(*rgba)}" {cls} group="{group}" {extra}/>')
+    return (
+        f'<geom name="{name}" type="box" pos="{_fmt(*pos)}" size="{_fmt(*half)}" '
+        f'rgba="{_fmt(*rgba)}" {cls} group="{group}" {extra}/>'
+    )
 
 
 def _free_object(name, pos, half, rgba, mass, bowl=False):
-  """XML of one free object body: a collision box (or, `bowl=True`, an open box drawn from thin
-  walls that collides as one box hull in geom group 3, like the goal scene's bowl) + a centre site."""
-  x, y = pos
-  inner = "" if not bowl else "".join(
-      _box(f"{name}_{g}", p, h, rgba, _NOCOL, extra='mass="0"') for g, p, h in (
-          ("bottom", (0, 0, -half[2] + 0.003), (half[0] - 0.002, half[1] - 0.002, 0.003)),
-          ("wall0", (half[0] - 0.003, 0, 0), (0.003, half[1], half[2])),
-          ("wall1", (-half[0] + 0.003, 0, 0), (0.003, half[1], half[2])),
-          ("wall2", (0, half[1] - 0.003, 0), (half[0] - 0.006, 0.003, half[2])),
-          ("wall3", (0, -half[1] + 0.003, 0), (half[0] - 0.006, 0.003, half[2]))))
-  return f"""
+    """XML of one free object body: a collision box (or, `bowl=True`, an open box drawn from thin
+    walls that collides as one box hull in geom group 3, like the goal scene's bowl) + a centre site."""
+    x, y = pos
+    inner = (
+        ""
+        if not bowl
+        else "".join(
+            _box(f"{name}_{g}", p, h, rgba, _NOCOL, extra='mass="0"')
+            for g, p, h in (
+                ("bottom", (0, 0, -half[2] + 0.003), (half[0] - 0.002, half[1] - 0.002, 0.003)),
+                ("wall0", (half[0] - 0.003, 0, 0), (0.003, half[1], half[2])),
+                ("wall1", (-half[0] + 0.003, 0, 0), (0.003, half[1], half[2])),
+                ("wall2", (0, half[1] - 0.003, 0), (half[0] - 0.006, 0.003, half[2])),
+                ("wall3", (0, -half[1] + 0.003, 0), (half[0] - 0.006, 0.003, half[2])),
+            )
+        )
+    )
+    return f"""
     <body name="{name}" pos="{_fmt(x, y, half[2] + 0.001)}">
       <freejoint name="{name}_jnt"/>
-      {_box(name, (0, 0, 0), half, rgba, _OBJECT, group=3 if bowl else 0,
-            extra=f'mass="{mass:g}" friction="1.5 0.005 0.0001"')}{inner}
+      {
+        _box(
+            name,
+            (0, 0, 0),
+            half,
+            rgba,
+            _OBJECT,
+            group=3 if bowl else 0,
+            extra=f'mass="{mass:g}" friction="1.5 0.005 0.0001"',
+        )
+    }{inner}
       <site name="{name}" size="0.005" rgba="0 0 0 0"/>
     </body>"""
 
 
 def build_mjcf(name: str = "goal") -> str:
-  """Returns the MJCF text of scene `name` (SCENES; module docstring for conventions).
+    """Returns the MJCF text of scene `name` (SCENES; module docstring for conventions).
 
-  "goal" is the goal suite's scene (kept byte-identical: datasets and tests depend on it);
-  "clutter" (spatial, object and long suites) has the same robot, fixtures and physics, no push
-  zone, a drawer bottom that objects rest on (static contact class) with a `drawer_inside` site,
-  and the twelve free objects of CLUTTER_OBJECTS."""
-  if name not in SCENES:
-    raise ValueError(f"unknown scene {name!r}; valid scenes: {', '.join(SCENES)}")
-  goal = name == "goal"
-  bx, by = BASKET_POS
-  bi, (bt, bh) = BASKET_INNER, BASKET_WALL
-  walls = []
-  for i, (dx, dy, hx, hy) in enumerate([(bi + bt, 0, bt, bi + 2 * bt), (-bi - bt, 0, bt, bi + 2 * bt),
-                                        (0, bi + bt, bi, bt), (0, -bi - bt, bi, bt)]):
-    walls.append(_box(f"basket_wall{i}", (bx + dx, by + dy, bh / 2), (hx, hy, bh / 2),
-                      (0.55, 0.35, 0.2, 1), _STATIC, extra='material="wood"'))
-  cx, cy = CABINET_POS
-  chx, chy, chz = CABINET_HALF
-  px, py = BUTTON_POS
-  drawer_len = 2 * chy - 0.02
-  front_y = -chy  # drawer front face (closed), in cabinet coordinates
-  pad_x, pad_y, pad_z = PAD_HALF
-  agent_pos = (0.0, 0.62, 0.62)
-  agent_xy = _look_at(agent_pos, (0.0, -0.06, 0.0))
-  objects_xml = f"""
+    "goal" is the goal suite's scene (kept byte-identical: datasets and tests depend on it);
+    "clutter" (spatial, object and long suites) has the same robot, fixtures and physics, no push
+    zone, a drawer bottom that objects rest on (static contact class) with a `drawer_inside` site,
+    and the twelve free objects of CLUTTER_OBJECTS."""
+    if name not in SCENES:
+        raise ValueError(f"unknown scene {name!r}; valid scenes: {', '.join(SCENES)}")
+    goal = name == "goal"
+    bx, by = BASKET_POS
+    bi, (bt, bh) = BASKET_INNER, BASKET_WALL
+    walls = []
+    for i, (dx, dy, hx, hy) in enumerate(
+        [
+            (bi + bt, 0, bt, bi + 2 * bt),
+            (-bi - bt, 0, bt, bi + 2 * bt),
+            (0, bi + bt, bi, bt),
+            (0, -bi - bt, bi, bt),
+        ]
+    ):
+        walls.append(
+            _box(
+                f"basket_wall{i}",
+                (bx + dx, by + dy, bh / 2),
+                (hx, hy, bh / 2),
+                (0.55, 0.35, 0.2, 1),
+                _STATIC,
+                extra='material="wood"',
+            )
+        )
+    cx, cy = CABINET_POS
+    chx, chy, chz = CABINET_HALF
+    px, py = BUTTON_POS
+    drawer_len = 2 * chy - 0.02
+    front_y = -chy  # drawer front face (closed), in cabinet coordinates
+    pad_x, pad_y, pad_z = PAD_HALF
+    agent_pos = (0.0, 0.62, 0.62)
+    agent_xy = _look_at(agent_pos, (0.0, -0.06, 0.0))
+    objects_xml = f"""
     <body name="red_block" pos="0 -0.13 {BLOCK_HALF + 0.001}">
       <freejoint name="red_block_jnt"/>
-      {_box("red_block", (0, 0, 0), (BLOCK_HALF,) * 3, (0.85, 0.1, 0.1, 1), _OBJECT,
-            extra='mass="0.05" friction="1.5 0.005 0.0001"')}
+      {
+        _box(
+            "red_block",
+            (0, 0, 0),
+            (BLOCK_HALF,) * 3,
+            (0.85, 0.1, 0.1, 1),
+            _OBJECT,
+            extra='mass="0.05" friction="1.5 0.005 0.0001"',
+        )
+    }
       <site name="red_block" size="0.005" rgba="0 0 0 0"/>
     </body>
     <body name="green_block" pos="0.13 -0.08 {BLOCK_HALF + 0.001}">
       <freejoint name="green_block_jnt"/>
-      {_box("green_block", (0, 0, 0), (BLOCK_HALF,) * 3, (0.1, 0.7, 0.15, 1), _OBJECT,
-            extra='mass="0.05" friction="1.5 0.005 0.0001"')}
+      {
+        _box(
+            "green_block",
+            (0, 0, 0),
+            (BLOCK_HALF,) * 3,
+            (0.1, 0.7, 0.15, 1),
+            _OBJECT,
+            extra='mass="0.05" friction="1.5 0.005 0.0001"',
+        )
+    }
       <site name="green_block" size="0.005" rgba="0 0 0 0"/>
     </body>
     <body name="bowl" pos="-0.04 0.05 {BOWL_HALF[2] + 0.001}">
       <freejoint name="bowl_jnt"/>
-      {_box("bowl", (0, 0, 0), BOWL_HALF, (0.2, 0.4, 0.9, 1), _OBJECT, group=3,
-            extra='mass="0.1" friction="1.5 0.005 0.0001"')}
-      {_box("bowl_bottom", (0, 0, -0.017), (0.028, 0.028, 0.003), (0.2, 0.4, 0.9, 1), _NOCOL,
-            extra='mass="0"')}
-      {_box("bowl_wall0", (0.027, 0, 0.0), (0.003, 0.03, 0.02), (0.2, 0.4, 0.9, 1), _NOCOL, extra='mass="0"')}
-      {_box("bowl_wall1", (-0.027, 0, 0.0), (0.003, 0.03, 0.02), (0.2, 0.4, 0.9, 1), _NOCOL, extra='mass="0"')}
-      {_box("bowl_wall2", (0, 0.027, 0.0), (0.024, 0.003, 0.02), (0.2, 0.4, 0.9, 1), _NOCOL, extra='mass="0"')}
-      {_box("bowl_wall3", (0, -0.027, 0.0), (0.024, 0.003, 0.02), (0.2, 0.4, 0.9, 1), _NOCOL, extra='mass="0"')}
+      {
+        _box(
+            "bowl",
+            (0, 0, 0),
+            BOWL_HALF,
+            (0.2, 0.4, 0.9, 1),
+            _OBJECT,
+            group=3,
+            extra='mass="0.1" friction="1.5 0.005 0.0001"',
+        )
+    }
+      {
+        _box(
+            "bowl_bottom",
+            (0, 0, -0.017),
+            (0.028, 0.028, 0.003),
+            (0.2, 0.4, 0.9, 1),
+            _NOCOL,
+            extra='mass="0"',
+        )
+    }
+      {
+        _box(
+            "bowl_wall0",
+            (0.027, 0, 0.0),
+            (0.003, 0.03, 0.02),
+            (0.2, 0.4, 0.9, 1),
+            _NOCOL,
+            extra='mass="0"',
+        )
+    }
+      {
+        _box(
+            "bowl_wall1",
+            (-0.027, 0, 0.0),
+            (0.003, 0.03, 0.02),
+            (0.2, 0.4, 0.9, 1),
+            _NOCOL,
+            extra='mass="0"',
+        )
+    }
+      {
+        _box(
+            "bowl_wall2",
+            (0, 0.027, 0.0),
+            (0.024, 0.003, 0.02),
+            (0.2, 0.4, 0.9, 1),
+            _NOCOL,
+            extra='mass="0"',
+        )
+    }
+      {
+        _box(
+            "bowl_wall3",
+            (0, -0.027, 0.0),
+            (0.024, 0.003, 0.02),
+            (0.2, 0.4, 0.9, 1),
+            _NOCOL,
+            extra='mass="0"',
+        )
+    }
       <site name="bowl" size="0.005" rgba="0 0 0 0"/>
     </body>"""
-  if not goal:
-    objects_xml = "".join(_free_object(n, o.park, o.half, o.rgba, o.mass, o.bowl)
-                          for n, o in CLUTTER_OBJECTS.items())
-  zone_xml = f"""
+    if not goal:
+        objects_xml = "".join(
+            _free_object(n, o.park, o.half, o.rgba, o.mass, o.bowl)
+            for n, o in CLUTTER_OBJECTS.items()
+        )
+    zone_xml = (
+        f"""
     {_box("zone", (*ZONE_POS, 0.0005), (ZONE_HALF, ZONE_HALF, 0.0005), (0.95, 0.85, 0.1, 1), _NOCOL)}
-    <site name="zone" pos="{_fmt(*ZONE_POS, 0)}" size="0.005" rgba="0 0 0 0"/>""" if goal else ""
-  drawer_bottom_cls = _NOCOL if goal else _STATIC
-  drawer_site = "" if goal else (
-      f'\n        <site name="drawer_inside" pos="0 {_fmt(front_y + 0.016 + DRAWER_INSIDE)} 0.035" '
-      'size="0.005" rgba="0 0 0 0"/>')
-  return f"""<mujoco model="leevla_{name}_scene">
+    <site name="zone" pos="{_fmt(*ZONE_POS, 0)}" size="0.005" rgba="0 0 0 0"/>"""
+        if goal
+        else ""
+    )
+    drawer_bottom_cls = _NOCOL if goal else _STATIC
+    drawer_site = (
+        ""
+        if goal
+        else (
+            f'\n        <site name="drawer_inside" pos="0 {_fmt(front_y + 0.016 + DRAWER_INSIDE)} 0.035" '
+            'size="0.005" rgba="0 0 0 0"/>'
+        )
+    )
+    return f"""<mujoco model="leevla_{name}_scene">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{TIMESTEP}" integrator="Euler" solver="CG" jacobian="sparse" iterations="30" ls_iterations="10"
+  <option timestep="{
+        TIMESTEP
+    }" integrator="Euler" solver="CG" jacobian="sparse" iterations="30" ls_iterations="10"
           cone="pyramidal" gravity="0 0 -9.81"/>
   <custom><numeric name="max_geom_pairs" data="{MAX_GEOM_PAIRS}"/></custom>
   <visual><global offwidth="640" offheight="480"/></visual>
@@ -250,39 +365,133 @@ def build_mjcf(name: str = "goal") -> str:
     <camera name="agentview" pos="{_fmt(*agent_pos)}" xyaxes="{agent_xy}" fovy="45"/>
 
     <!-- fixtures -->
-    {_box("plate", (*PLATE_POS, PLATE_HALF[2]), PLATE_HALF, (0.95, 0.95, 0.92, 1), _STATIC,
-          extra='friction="1.5 0.005 0.0001"')}
+    {
+        _box(
+            "plate",
+            (*PLATE_POS, PLATE_HALF[2]),
+            PLATE_HALF,
+            (0.95, 0.95, 0.92, 1),
+            _STATIC,
+            extra='friction="1.5 0.005 0.0001"',
+        )
+    }
     <site name="plate" pos="{_fmt(*PLATE_POS, 2 * PLATE_HALF[2])}" size="0.005" rgba="0 0 0 0"/>
     {"".join(walls)}
     <site name="basket" pos="{_fmt(bx, by, 0)}" size="0.005" rgba="0 0 0 0"/>{zone_xml}
 
     <body name="cabinet" pos="{_fmt(cx, cy, 0)}">
-      {_box("cab_top", (0, 0, 2 * chz - 0.01), (chx, chy, 0.01), (0.5, 0.32, 0.18, 1), _NOCOL, extra='material="wood"')}
-      {_box("cab_bottom", (0, 0, 0.005), (chx, chy, 0.005), (0.5, 0.32, 0.18, 1), _NOCOL, extra='material="wood"')}
-      {_box("cab_left", (-chx + 0.01, 0, chz), (0.01, chy, chz), (0.5, 0.32, 0.18, 1), _NOCOL, extra='material="wood"')}
-      {_box("cab_right", (chx - 0.01, 0, chz), (0.01, chy, chz), (0.5, 0.32, 0.18, 1), _NOCOL, extra='material="wood"')}
-      {_box("cab_back", (0, chy - 0.01, chz), (chx, 0.01, chz), (0.5, 0.32, 0.18, 1), _NOCOL, extra='material="wood"')}
+      {
+        _box(
+            "cab_top",
+            (0, 0, 2 * chz - 0.01),
+            (chx, chy, 0.01),
+            (0.5, 0.32, 0.18, 1),
+            _NOCOL,
+            extra='material="wood"',
+        )
+    }
+      {
+        _box(
+            "cab_bottom",
+            (0, 0, 0.005),
+            (chx, chy, 0.005),
+            (0.5, 0.32, 0.18, 1),
+            _NOCOL,
+            extra='material="wood"',
+        )
+    }
+      {
+        _box(
+            "cab_left",
+            (-chx + 0.01, 0, chz),
+            (0.01, chy, chz),
+            (0.5, 0.32, 0.18, 1),
+            _NOCOL,
+            extra='material="wood"',
+        )
+    }
+      {
+        _box(
+            "cab_right",
+            (chx - 0.01, 0, chz),
+            (0.01, chy, chz),
+            (0.5, 0.32, 0.18, 1),
+            _NOCOL,
+            extra='material="wood"',
+        )
+    }
+      {
+        _box(
+            "cab_back",
+            (0, chy - 0.01, chz),
+            (chx, 0.01, chz),
+            (0.5, 0.32, 0.18, 1),
+            _NOCOL,
+            extra='material="wood"',
+        )
+    }
       <site name="cabinet" pos="0 {_fmt(front_y)} 0" size="0.005" rgba="0 0 0 0"/>
       <body name="drawer" pos="0 0 0">
-        <joint name="drawer" type="slide" axis="0 -1 0" range="0 {DRAWER_RANGE}" damping="8" armature="0.2"/>
-        {_box("drawer_front", (0, front_y + 0.008, chz), (chx - 0.025, 0.008, chz - 0.03), (0.62, 0.42, 0.25, 1), _NOCOL, extra='mass="0.3"')}
-        {_box("drawer_bottom", (0, front_y + drawer_len / 2, 0.03), (chx - 0.03, drawer_len / 2, 0.005), (0.45, 0.3, 0.16, 1), drawer_bottom_cls, extra='mass="0.2"')}{drawer_site}
-        <geom name="handle_post0" type="capsule" fromto="-0.04 {_fmt(front_y)} {HANDLE_Z} -0.04 {_fmt(front_y - HANDLE_STANDOFF)} {HANDLE_Z}"
+        <joint name="drawer" type="slide" axis="0 -1 0" range="0 {
+        DRAWER_RANGE
+    }" damping="8" armature="0.2"/>
+        {
+        _box(
+            "drawer_front",
+            (0, front_y + 0.008, chz),
+            (chx - 0.025, 0.008, chz - 0.03),
+            (0.62, 0.42, 0.25, 1),
+            _NOCOL,
+            extra='mass="0.3"',
+        )
+    }
+        {
+        _box(
+            "drawer_bottom",
+            (0, front_y + drawer_len / 2, 0.03),
+            (chx - 0.03, drawer_len / 2, 0.005),
+            (0.45, 0.3, 0.16, 1),
+            drawer_bottom_cls,
+            extra='mass="0.2"',
+        )
+    }{drawer_site}
+        <geom name="handle_post0" type="capsule" fromto="-0.04 {_fmt(front_y)} {HANDLE_Z} -0.04 {
+        _fmt(front_y - HANDLE_STANDOFF)
+    } {HANDLE_Z}"
               size="0.005" material="metal" {_NOCOL} mass="0.01"/>
-        <geom name="handle_post1" type="capsule" fromto="0.04 {_fmt(front_y)} {HANDLE_Z} 0.04 {_fmt(front_y - HANDLE_STANDOFF)} {HANDLE_Z}"
+        <geom name="handle_post1" type="capsule" fromto="0.04 {_fmt(front_y)} {HANDLE_Z} 0.04 {
+        _fmt(front_y - HANDLE_STANDOFF)
+    } {HANDLE_Z}"
               size="0.005" material="metal" {_NOCOL} mass="0.01"/>
-        <geom name="handle" type="capsule" fromto="-0.05 {_fmt(front_y - HANDLE_STANDOFF)} {HANDLE_Z} 0.05 {_fmt(front_y - HANDLE_STANDOFF)} {HANDLE_Z}"
-              size="{HANDLE_RADIUS}" material="metal" {_ARTIC} mass="0.05" friction="1 0.005 0.0001"/>
-        <site name="handle" pos="0 {_fmt(front_y - HANDLE_STANDOFF)} {HANDLE_Z}" size="0.005" rgba="0 0 0 0"/>
+        <geom name="handle" type="capsule" fromto="-0.05 {_fmt(front_y - HANDLE_STANDOFF)} {
+        HANDLE_Z
+    } 0.05 {_fmt(front_y - HANDLE_STANDOFF)} {HANDLE_Z}"
+              size="{HANDLE_RADIUS}" material="metal" {
+        _ARTIC
+    } mass="0.05" friction="1 0.005 0.0001"/>
+        <site name="handle" pos="0 {_fmt(front_y - HANDLE_STANDOFF)} {
+        HANDLE_Z
+    }" size="0.005" rgba="0 0 0 0"/>
       </body>
     </body>
 
     <body name="button_base" pos="{_fmt(px, py, 0)}">
-      {_box("button_base", (0, 0, BUTTON_BASE_HALF[2]), BUTTON_BASE_HALF, (0.3, 0.3, 0.32, 1), _NOCOL, extra='material="metal"')}
+      {
+        _box(
+            "button_base",
+            (0, 0, BUTTON_BASE_HALF[2]),
+            BUTTON_BASE_HALF,
+            (0.3, 0.3, 0.32, 1),
+            _NOCOL,
+            extra='material="metal"',
+        )
+    }
       <body name="button" pos="0 0 {2 * BUTTON_BASE_HALF[2] + BUTTON_CAP_HALF[2]}">
         <joint name="button" type="slide" axis="0 0 1" range="{-BUTTON_TRAVEL} 0" stiffness="300"
                springref="0" damping="3" armature="0.05"/>
-        {_box("button", (0, 0, 0), BUTTON_CAP_HALF, (0.9, 0.1, 0.6, 1), _ARTIC, extra='mass="0.02"')}
+        {
+        _box("button", (0, 0, 0), BUTTON_CAP_HALF, (0.9, 0.1, 0.6, 1), _ARTIC, extra='mass="0.02"')
+    }
         <site name="button" pos="0 0 {BUTTON_CAP_HALF[2]}" size="0.005" rgba="0 0 0 0"/>
       </body>
     </body>
@@ -294,34 +503,58 @@ def build_mjcf(name: str = "goal") -> str:
             {_NOCOL} group="1"/>
       <body name="shoulder" pos="0 0 0.09" gravcomp="1">
         <joint name="shoulder_pan" axis="0 0 1" range="-3.14 3.14" damping="40"/>
-        <geom type="capsule" fromto="0 0 -0.04 0 0 0.02" size="0.045" rgba="0.3 0.45 0.7 1" {_NOCOL} group="1"/>
+        <geom type="capsule" fromto="0 0 -0.04 0 0 0.02" size="0.045" rgba="0.3 0.45 0.7 1" {
+        _NOCOL
+    } group="1"/>
         <body name="upper_arm" pos="0 0 0" gravcomp="1">
           <joint name="shoulder_lift" axis="1 0 0" range="-3.14 3.14" damping="40"/>
-          <geom type="capsule" fromto="0 0 0 0 0 0.40" size="0.04" rgba="0.75 0.75 0.78 1" {_NOCOL} group="1"/>
+          <geom type="capsule" fromto="0 0 0 0 0 0.40" size="0.04" rgba="0.75 0.75 0.78 1" {
+        _NOCOL
+    } group="1"/>
           <body name="forearm" pos="0 0 0.40" gravcomp="1">
             <joint name="elbow" axis="1 0 0" range="-3.14 3.14" damping="40"/>
-            <geom type="capsule" fromto="0 0 0 0 0 0.36" size="0.032" rgba="0.75 0.75 0.78 1" {_NOCOL} group="1"/>
+            <geom type="capsule" fromto="0 0 0 0 0 0.36" size="0.032" rgba="0.75 0.75 0.78 1" {
+        _NOCOL
+    } group="1"/>
             <body name="wrist1" pos="0 0 0.36" gravcomp="1">
               <joint name="wrist_1" axis="1 0 0" range="-3.14 3.14" damping="40"/>
-              <geom type="capsule" fromto="0 0 0 0 0 0.07" size="0.03" rgba="0.3 0.45 0.7 1" {_NOCOL} group="1"/>
+              <geom type="capsule" fromto="0 0 0 0 0 0.07" size="0.03" rgba="0.3 0.45 0.7 1" {
+        _NOCOL
+    } group="1"/>
               <body name="wrist2" pos="0 0 0.07" gravcomp="1">
                 <joint name="wrist_2" axis="0 1 0" range="-3.14 3.14" damping="40"/>
-                <geom type="capsule" fromto="0 0 0 0 0 0.05" size="0.028" rgba="0.3 0.45 0.7 1" {_NOCOL} group="1"/>
+                <geom type="capsule" fromto="0 0 0 0 0 0.05" size="0.028" rgba="0.3 0.45 0.7 1" {
+        _NOCOL
+    } group="1"/>
                 <body name="hand" pos="0 0 0.06" gravcomp="1">
                   <joint name="wrist_3" axis="0 0 1" range="-3.14 3.14" damping="40"/>
                   <geom name="palm" type="box" pos="0 0 0.015" size="0.055 0.02 0.015" rgba="0.15 0.15 0.17 1"
                         {_NOCOL} group="2" mass="0.3"/>
                   <camera name="eye_in_hand" pos="0 -0.03 0.03" xyaxes="1 0 0 0 -1 0" fovy="75"/>
-                  <site name="tool" pos="0 0 {0.03 + 2 * pad_z - TOOL_TIP}" size="0.006" rgba="1 0 0 0"/>
+                  <site name="tool" pos="0 0 {
+        0.03 + 2 * pad_z - TOOL_TIP
+    }" size="0.006" rgba="1 0 0 0"/>
                   <body name="finger_r" pos="0 0 0.03" gravcomp="1">
-                    <joint name="finger_r" type="slide" axis="1 0 0" range="0 {FINGER_OPEN}" armature="0.02" damping="12"/>
-                    <geom name="pad_r" type="box" pos="{pad_x} 0 {pad_z}" size="{_fmt(*PAD_HALF)}" rgba="0.25 0.25 0.28 1"
-                          {_PAD} group="1" mass="0.05" friction="1.5 0.005 0.0001" solimp="0.95 0.99 0.001" solref="0.005 1"/>
+                    <joint name="finger_r" type="slide" axis="1 0 0" range="0 {
+        FINGER_OPEN
+    }" armature="0.02" damping="12"/>
+                    <geom name="pad_r" type="box" pos="{pad_x} 0 {pad_z}" size="{
+        _fmt(*PAD_HALF)
+    }" rgba="0.25 0.25 0.28 1"
+                          {
+        _PAD
+    } group="1" mass="0.05" friction="1.5 0.005 0.0001" solimp="0.95 0.99 0.001" solref="0.005 1"/>
                   </body>
                   <body name="finger_l" pos="0 0 0.03" gravcomp="1">
-                    <joint name="finger_l" type="slide" axis="-1 0 0" range="0 {FINGER_OPEN}" armature="0.02" damping="12"/>
-                    <geom name="pad_l" type="box" pos="{-pad_x} 0 {pad_z}" size="{_fmt(*PAD_HALF)}" rgba="0.25 0.25 0.28 1"
-                          {_PAD} group="1" mass="0.05" friction="1.5 0.005 0.0001" solimp="0.95 0.99 0.001" solref="0.005 1"/>
+                    <joint name="finger_l" type="slide" axis="-1 0 0" range="0 {
+        FINGER_OPEN
+    }" armature="0.02" damping="12"/>
+                    <geom name="pad_l" type="box" pos="{-pad_x} 0 {pad_z}" size="{
+        _fmt(*PAD_HALF)
+    }" rgba="0.25 0.25 0.28 1"
+                          {
+        _PAD
+    } group="1" mass="0.05" friction="1.5 0.005 0.0001" solimp="0.95 0.99 0.001" solref="0.005 1"/>
                   </body>
                 </body>
               </body>
@@ -350,28 +583,30 @@ def build_mjcf(name: str = "goal") -> str:
 
 @functools.lru_cache(maxsize=None)
 def load_model(name: str = "goal") -> mujoco.MjModel:
-  """The native model of scene `name` (cached; treat as read-only). The home pose is set by
-  callers (`robot.home_qpos()`)."""
-  return mujoco.MjModel.from_xml_string(build_mjcf(name))
+    """The native model of scene `name` (cached; treat as read-only). The home pose is set by
+    callers (`robot.home_qpos()`)."""
+    return mujoco.MjModel.from_xml_string(build_mjcf(name))
 
 
 @functools.lru_cache(maxsize=None)
 def load_mjx_model(name: str = "goal"):
-  """`mjx.put_model(load_model(name))`, cached: every env of a scene shares one device model."""
-  from mujoco import mjx
-  return mjx.put_model(load_model(name))
+    """`mjx.put_model(load_model(name))`, cached: every env of a scene shares one device model."""
+    from mujoco import mjx
+
+    return mjx.put_model(load_model(name))
 
 
 @functools.lru_cache(maxsize=None)
 def make_mjx_data(name: str = "goal"):
-  """A template `mjx.make_data` of scene `name` (cached; JAX arrays are immutable)."""
-  from mujoco import mjx
-  return mjx.make_data(load_mjx_model(name))
+    """A template `mjx.make_data` of scene `name` (cached; JAX arrays are immutable)."""
+    from mujoco import mjx
+
+    return mjx.make_data(load_mjx_model(name))
 
 
 def name2id(m: mujoco.MjModel, objtype: str, name: str) -> int:
-  """MuJoCo id of a named element; raises KeyError naming the element if it does not exist."""
-  i = mujoco.mj_name2id(m, getattr(mujoco.mjtObj, f"mjOBJ_{objtype.upper()}"), name)
-  if i < 0:
-    raise KeyError(f"no {objtype} named {name!r} in the scene")
-  return i
+    """MuJoCo id of a named element; raises KeyError naming the element if it does not exist."""
+    i = mujoco.mj_name2id(m, getattr(mujoco.mjtObj, f"mjOBJ_{objtype.upper()}"), name)
+    if i < 0:
+        raise KeyError(f"no {objtype} named {name!r} in the scene")
+    return i

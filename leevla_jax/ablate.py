@@ -54,18 +54,35 @@ ROWS: dict[str, tuple[str, ...]] = {
     "full_no_alpha": ("alpha",),
 }
 LABELS = {
-    "baseline": "baseline (OFT)", "p2p": "+P2P", "p2p_mc": "+P2P +MC",
-    "p2p_mc_dpp": "+P2P +MC +DPP", "full": "full (+SDG)", "p2p_no_reorder": "+P2P w/o reorder",
+    "baseline": "baseline (OFT)",
+    "p2p": "+P2P",
+    "p2p_mc": "+P2P +MC",
+    "p2p_mc_dpp": "+P2P +MC +DPP",
+    "full": "full (+SDG)",
+    "p2p_no_reorder": "+P2P w/o reorder",
     "full_no_alpha": "full w/o α",
 }
 # SPEC §10: the paper's LIBERO-Goal ablation at LEEVLA-mini (averages only).
-PAPER_GOAL = {"baseline": 94.8, "p2p": 95.2, "p2p_mc": 95.6, "p2p_mc_dpp": 96.3, "full": 97.0,
-              "p2p_no_reorder": 94.7, "full_no_alpha": 95.8}
+PAPER_GOAL = {
+    "baseline": 94.8,
+    "p2p": 95.2,
+    "p2p_mc": 95.6,
+    "p2p_mc_dpp": 96.3,
+    "full": 97.0,
+    "p2p_no_reorder": 94.7,
+    "full_no_alpha": 95.8,
+}
 TABLES = (
-    ("Table 4: components, added one at a time",
-     ("baseline", "p2p", "p2p_mc", "p2p_mc_dpp", "full"), "baseline"),
-    ("Table 5: P2P with and without prototype-to-periphery reordering",
-     ("p2p_no_reorder", "p2p"), "p2p_no_reorder"),
+    (
+        "Table 4: components, added one at a time",
+        ("baseline", "p2p", "p2p_mc", "p2p_mc_dpp", "full"),
+        "baseline",
+    ),
+    (
+        "Table 5: P2P with and without prototype-to-periphery reordering",
+        ("p2p_no_reorder", "p2p"),
+        "p2p_no_reorder",
+    ),
     ("Table 6: the α floor of the DGDP weight", ("full_no_alpha", "full"), "full_no_alpha"),
 )
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -78,10 +95,23 @@ def run_name(row: str, seed: int) -> str:
 
 
 def train_command(row: str, seed: int, args) -> list[str]:
-    cmd = [sys.executable, os.path.join(REPO, "train.py"), "--scale", args.scale,
-           "--suite", args.suite, "--data", args.data, "--seed", str(seed),
-           "--out", os.path.join(args.out, run_name(row, seed)), "--eval-episodes", "0",
-           "--no-progress"]
+    cmd = [
+        sys.executable,
+        os.path.join(REPO, "train.py"),
+        "--scale",
+        args.scale,
+        "--suite",
+        args.suite,
+        "--data",
+        args.data,
+        "--seed",
+        str(seed),
+        "--out",
+        os.path.join(args.out, run_name(row, seed)),
+        "--eval-episodes",
+        "0",
+        "--no-progress",
+    ]
     if args.steps:
         cmd += ["--steps", str(args.steps)]
     return cmd + [f"--no-{flag}" for flag in ROWS[row]]
@@ -89,9 +119,23 @@ def train_command(row: str, seed: int, args) -> list[str]:
 
 def eval_command(row: str, seed: int, args) -> list[str]:
     run = os.path.join(args.out, run_name(row, seed))
-    return [sys.executable, os.path.join(REPO, "eval.py"), "--checkpoint", run, "--suite",
-            args.suite, "--episodes", str(args.episodes), "--seeds", "1", "--videos", "0",
-            "--out", os.path.join(run, "eval"), "--no-progress"]
+    return [
+        sys.executable,
+        os.path.join(REPO, "eval.py"),
+        "--checkpoint",
+        run,
+        "--suite",
+        args.suite,
+        "--episodes",
+        str(args.episodes),
+        "--seeds",
+        "1",
+        "--videos",
+        "0",
+        "--out",
+        os.path.join(run, "eval"),
+        "--no-progress",
+    ]
 
 
 def _read_json(path: str):
@@ -105,16 +149,39 @@ def heldout_dir(args) -> str:
 
 def collect_heldout_command(args) -> list[str]:
     from leevla_jax.config import get_scale
-    return [sys.executable, "-m", "leevla_jax.data.collect", "--suite", args.suite, "--episodes",
-            str(args.heldout_demos), "--out", heldout_dir(args), "--seed", str(HELDOUT_SEED),
-            "--image-size", str(get_scale(args.scale).image_size), "--batch", "64"]
+
+    return [
+        sys.executable,
+        "-m",
+        "leevla_jax.data.collect",
+        "--suite",
+        args.suite,
+        "--episodes",
+        str(args.heldout_demos),
+        "--out",
+        heldout_dir(args),
+        "--seed",
+        str(HELDOUT_SEED),
+        "--image-size",
+        str(get_scale(args.scale).image_size),
+        "--batch",
+        "64",
+    ]
 
 
 def heldout_command(row: str, seed: int, args) -> list[str]:
     run = os.path.join(args.out, run_name(row, seed))
-    return [sys.executable, "-m", "leevla_jax.evaluation.heldout", "--checkpoint", run, "--data",
-            os.path.join(heldout_dir(args), args.suite), "--out",
-            os.path.join(run, "eval", "heldout.json")]
+    return [
+        sys.executable,
+        "-m",
+        "leevla_jax.evaluation.heldout",
+        "--checkpoint",
+        run,
+        "--data",
+        os.path.join(heldout_dir(args), args.suite),
+        "--out",
+        os.path.join(run, "eval", "heldout.json"),
+    ]
 
 
 def load_study(out: str) -> dict:
@@ -135,9 +202,11 @@ def update_study(out: str, change) -> None:
 def record_time(out: str, run: str, step: str, seconds: float) -> None:
     """Adds to the step's seconds: over all invocations the study's record is the time it cost
     (a resumed training, a collection that only found its files complete)."""
+
     def add(study):
         times = study["runs"].setdefault(run, {})
         times[f"{step}_s"] = round(times.get(f"{step}_s", 0.0) + seconds, 1)
+
     update_study(out, add)
 
 
@@ -179,8 +248,11 @@ def load_results(out: str, suite: str) -> dict[str, list[dict]]:
     found = {}
     names = sorted(os.listdir(out)) if os.path.isdir(out) else []
     for row in ROWS:
-        seeds = sorted(int(n[len(row) + 2:]) for n in names
-                       if n.startswith(row + "-s") and n[len(row) + 2:].isdigit())
+        seeds = sorted(
+            int(n[len(row) + 2 :])
+            for n in names
+            if n.startswith(row + "-s") and n[len(row) + 2 :].isdigit()
+        )
         for seed in seeds:
             run = os.path.join(out, run_name(row, seed))
             path = os.path.join(run, "eval", "results.json")
@@ -199,14 +271,18 @@ def aggregate(entries: list[dict]) -> dict:
     tasks = list(entries[0]["tasks"])
     for e in entries[1:]:
         if list(e["tasks"]) != tasks:
-            raise ValueError(f"runs of one row evaluated different tasks: {tasks} vs {list(e['tasks'])}")
+            raise ValueError(
+                f"runs of one row evaluated different tasks: {tasks} vs {list(e['tasks'])}"
+            )
     avg = [e["success"] for e in entries]
     per_task = {t: [e["tasks"][t]["success"] for e in entries] for t in tasks}
     mean = lambda xs: sum(xs) / len(xs)
     std = lambda xs: math.sqrt(sum((x - mean(xs)) ** 2 for x in xs) / len(xs))
     row = {
-        "seeds": len(entries), "episodes": sum(e["episodes"] for e in entries),
-        "success": mean(avg), "std": std(avg),
+        "seeds": len(entries),
+        "episodes": sum(e["episodes"] for e in entries),
+        "success": mean(avg),
+        "std": std(avg),
         "tasks": {t: mean(v) for t, v in per_task.items()},
         "instructions": {t: entries[0]["tasks"][t]["instruction"] for t in tasks},
     }
@@ -221,11 +297,13 @@ def noise_floor(a: dict, b: dict) -> float:
     error is the larger of the binomial one, sqrt(p(1-p)/episodes), and the seed-to-seed one,
     std/sqrt(seeds - 1) (when there are >= 2 seeds); a difference below this is called "inside
     the noise"."""
+
     def se(r):
         p = min(max(r["success"], 0.0), 1.0)
         binom = math.sqrt(max(p * (1 - p), 0.25 / r["episodes"]) / r["episodes"])
         seed = r["std"] / math.sqrt(r["seeds"] - 1) if r["seeds"] > 1 else 0.0
         return max(binom, seed)
+
     return 2.0 * math.sqrt(se(a) ** 2 + se(b) ** 2)
 
 
@@ -251,27 +329,39 @@ def l1_noise_floor(a: dict, b: dict, seed_std: float) -> float:
 
 
 def ablation_markdown(rows: dict[str, dict], meta: dict) -> str:
-    lines = ["# Ablation study (paper Tables 4–6) at `%s` scale, suite `%s`" % (meta["scale"],
-                                                                                meta["suite"]), ""]
-    lines += [f"Commands (every invocation of the study, in order): {meta['command']}", "",
-              f"Schedule: {meta['schedule']}", "",
-              "Success in %, mean ± std over training seeds (each run evaluated on "
-              f"{meta['episodes']} episodes per task, one evaluation seed). The paper's numbers are "
-              "LEEVLA-mini on LIBERO-Goal (SPEC §10): other scenes, a pretrained 0.5 B backbone and "
-              "far longer training, so only the direction of the differences is comparable. "
-              "\"Δ\" is the difference to the table's reference row; it is *inside the noise* "
-              "when |Δ| is below two standard errors of the difference (the larger of the "
-              "binomial and the seed-to-seed error of each row, `leevla_jax.ablate.noise_floor`).", "",
-              "\"Held-out L1\" is the training loss Eq. (l1_loss) of the final checkpoint on fresh "
-              "expert demonstrations never trained on (`leevla_jax.evaluation.heldout`, "
-              f"{meta.get('heldout', 'see the driver')}); lower is better. Its difference is "
-              "inside the noise when below two standard errors from the training-seed spread "
-              "pooled over the rows run with several seeds (`l1_noise_floor`); "
-              "\"?\" where no row has two seeds.", ""]
+    lines = [
+        "# Ablation study (paper Tables 4–6) at `%s` scale, suite `%s`"
+        % (meta["scale"], meta["suite"]),
+        "",
+    ]
+    lines += [
+        f"Commands (every invocation of the study, in order): {meta['command']}",
+        "",
+        f"Schedule: {meta['schedule']}",
+        "",
+        "Success in %, mean ± std over training seeds (each run evaluated on "
+        f"{meta['episodes']} episodes per task, one evaluation seed). The paper's numbers are "
+        "LEEVLA-mini on LIBERO-Goal (SPEC §10): other scenes, a pretrained 0.5 B backbone and "
+        "far longer training, so only the direction of the differences is comparable. "
+        '"Δ" is the difference to the table\'s reference row; it is *inside the noise* '
+        "when |Δ| is below two standard errors of the difference (the larger of the "
+        "binomial and the seed-to-seed error of each row, `leevla_jax.ablate.noise_floor`).",
+        "",
+        '"Held-out L1" is the training loss Eq. (l1_loss) of the final checkpoint on fresh '
+        "expert demonstrations never trained on (`leevla_jax.evaluation.heldout`, "
+        f"{meta.get('heldout', 'see the driver')}); lower is better. Its difference is "
+        "inside the noise when below two standard errors from the training-seed spread "
+        "pooled over the rows run with several seeds (`l1_noise_floor`); "
+        '"?" where no row has two seeds.',
+        "",
+    ]
     if meta.get("budget"):
         lines += [f"Budget: {meta['budget']}", ""]
-    lines += ["This file is written by the driver; what the figures mean is discussed in "
-              "docs/RESULTS.md (\"The ablation study\").", ""]
+    lines += [
+        "This file is written by the driver; what the figures mean is discussed in "
+        'docs/RESULTS.md ("The ablation study").',
+        "",
+    ]
     any_row = next(iter(rows.values()), None)
     if any_row is None:
         return "\n".join(lines + ["No run has finished yet."]) + "\n"
@@ -279,20 +369,30 @@ def ablation_markdown(rows: dict[str, dict], meta: dict) -> str:
     seed_std = pooled_l1_seed_std(rows)
     if seed_std is not None:
         lines += [f"Pooled training-seed std of the held-out L1: {seed_std:.4f}.", ""]
-    lines += ["Instructions: " + "; ".join(f"I{i + 1} = \"{any_row['instructions'][t]}\""
-                                            for i, t in enumerate(tasks)), ""]
+    lines += [
+        "Instructions: "
+        + "; ".join(f'I{i + 1} = "{any_row["instructions"][t]}"' for i, t in enumerate(tasks)),
+        "",
+    ]
     for title, names, ref in TABLES:
-        lines += [f"## {title}", "",
-                  "| method | " + " | ".join(f"I{i + 1}" for i in range(len(tasks)))
-                  + " | Avg (ours) | seeds | Δ | inside noise? | held-out L1 | L1 Δ "
-                  "| inside noise? | Avg (paper) |",
-                  "|" + "---|" * (len(tasks) + 9)]
+        lines += [
+            f"## {title}",
+            "",
+            "| method | "
+            + " | ".join(f"I{i + 1}" for i in range(len(tasks)))
+            + " | Avg (ours) | seeds | Δ | inside noise? | held-out L1 | L1 Δ "
+            "| inside noise? | Avg (paper) |",
+            "|" + "---|" * (len(tasks) + 9),
+        ]
         for name in names:
             r = rows.get(name)
             paper = f"{PAPER_GOAL[name]:.1f}"
             if r is None:
-                lines.append(f"| {LABELS[name]} | " + " | ".join("—" for _ in tasks)
-                             + f" | not run | 0 | | | | | | {paper} |")
+                lines.append(
+                    f"| {LABELS[name]} | "
+                    + " | ".join("—" for _ in tasks)
+                    + f" | not run | 0 | | | | | | {paper} |"
+                )
                 continue
             cells = " | ".join(f"{100 * r['tasks'][t]:.0f}" for t in tasks)
             delta, noise = "", ""
@@ -307,11 +407,18 @@ def ablation_markdown(rows: dict[str, dict], meta: dict) -> str:
                 if name != ref and "l1" in rows.get(ref, {}):
                     d = r["l1"] - rows[ref]["l1"]
                     l1_delta = f"{d:+.4f}"
-                    l1_noise = ("?" if seed_std is None else
-                                "yes" if abs(d) < l1_noise_floor(r, rows[ref], seed_std) else "no")
-            lines.append(f"| {LABELS[name]} | {cells} | {100 * r['success']:.1f} ± "
-                         f"{100 * r['std']:.1f} | {r['seeds']} | {delta} | {noise} | {l1} | "
-                         f"{l1_delta} | {l1_noise} | {paper} |")
+                    l1_noise = (
+                        "?"
+                        if seed_std is None
+                        else "yes"
+                        if abs(d) < l1_noise_floor(r, rows[ref], seed_std)
+                        else "no"
+                    )
+            lines.append(
+                f"| {LABELS[name]} | {cells} | {100 * r['success']:.1f} ± "
+                f"{100 * r['std']:.1f} | {r['seeds']} | {delta} | {noise} | {l1} | "
+                f"{l1_delta} | {l1_noise} | {paper} |"
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -329,29 +436,43 @@ def study_meta(args, found: dict[str, list[dict]], study: dict) -> dict:
     per_task = {e["episodes"] // max(len(e["tasks"]), 1) for es in found.values() for e in es}
     seconds = sum(v for run in study["runs"].values() for v in run.values())
     commands = "; ".join(f"`{c}`" for c in study["invocations"]) or "(not recorded)"
-    return {"scale": args.scale, "suite": args.suite,
-            "episodes": "/".join(str(n) for n in sorted(per_task)) or "?",
-            "command": commands,
-            "schedule": f"{len(found)} rows; training seeds per row: {seeds or 'none'}; "
-                        f"training steps per run: {', '.join(map(str, sorted(steps))) or '?'}",
-            "heldout": f"{args.heldout_demos} demos per task collected with seed {HELDOUT_SEED} "
-                       f"into {heldout_dir(args)}",
-            "budget": f"{seconds / 60:.1f} min of step time spent over all invocations (collection "
-                      "of the held-out demos, training, evaluation and held-out L1 of every run; "
-                      f"`{os.path.join(args.out, STUDY)}`)" if seconds else ""}
+    return {
+        "scale": args.scale,
+        "suite": args.suite,
+        "episodes": "/".join(str(n) for n in sorted(per_task)) or "?",
+        "command": commands,
+        "schedule": f"{len(found)} rows; training seeds per row: {seeds or 'none'}; "
+        f"training steps per run: {', '.join(map(str, sorted(steps))) or '?'}",
+        "heldout": f"{args.heldout_demos} demos per task collected with seed {HELDOUT_SEED} "
+        f"into {heldout_dir(args)}",
+        "budget": f"{seconds / 60:.1f} min of step time spent over all invocations (collection "
+        "of the held-out demos, training, evaluation and held-out L1 of every run; "
+        f"`{os.path.join(args.out, STUDY)}`)"
+        if seconds
+        else "",
+    }
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--scale", default="mini")
     p.add_argument("--suite", default="goal")
     p.add_argument("--seeds", type=int, default=1, help="training seeds 0..N-1 per row")
-    p.add_argument("--rows", default=",".join(ROWS), help="comma-separated subset of " + ", ".join(ROWS))
-    p.add_argument("--steps", type=int, default=None, help="training steps per run (default: the scale's)")
+    p.add_argument(
+        "--rows", default=",".join(ROWS), help="comma-separated subset of " + ", ".join(ROWS)
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="training steps per run (default: the scale's)"
+    )
     p.add_argument("--episodes", type=int, default=20, help="evaluation episodes per task")
     p.add_argument("--data", default="data")
-    p.add_argument("--heldout", default=None,
-                   help="held-out demos (default DATA/heldout; collected if missing)")
+    p.add_argument(
+        "--heldout",
+        default=None,
+        help="held-out demos (default DATA/heldout; collected if missing)",
+    )
     p.add_argument("--heldout-demos", type=int, default=5, help="held-out demos per task")
     p.add_argument("--out", default="runs/ablation")
     p.add_argument("--doc", default=os.path.join(REPO, "docs", "ABLATION.md"))
@@ -368,8 +489,7 @@ def main(argv=None) -> int:
         print(f"ablate: unknown rows {unknown}; valid: {list(ROWS)}", file=sys.stderr)
         return 2
     if args.seeds < 1 or args.episodes < 1 or args.heldout_demos < 2:
-        print("ablate: --seeds and --episodes must be >= 1, --heldout-demos >= 2",
-              file=sys.stderr)
+        print("ablate: --seeds and --episodes must be >= 1, --heldout-demos >= 2", file=sys.stderr)
         return 2
     seeds = range(args.seeds)
     if args.dry_run:

@@ -69,8 +69,14 @@ def _wide_terminal():
             os.environ["COLUMNS"] = old
 
 
-def parse(f: Callable[..., Any] | type, argv: list[str], *, default: Any = None, prog: str,
-          description: str | None = None) -> Any:
+def parse(
+    f: Callable[..., Any] | type,
+    argv: list[str],
+    *,
+    default: Any = None,
+    prog: str,
+    description: str | None = None,
+) -> Any:
     """tyro.cli(f, args=argv, default=default) with a bad command line raised as UsageError
     (one line). `--help` prints and exits (code 0) as tyro does."""
     err = io.StringIO()

@@ -53,12 +53,12 @@ class VisionTowerConfig:
     mlp_dim: int
     patch: int
     image_size: int
-    num_prefix_tokens: int = 0      # class token (+ register tokens), dropped from the output
-    layer_scale: bool = False       # DINOv2 LayerScale
+    num_prefix_tokens: int = 0  # class token (+ register tokens), dropped from the output
+    layer_scale: bool = False  # DINOv2 LayerScale
     gelu_approximate: bool = False  # SigLIP uses the tanh GELU
-    map_head: bool = False          # SigLIP's attention-pooling head (published count only)
+    map_head: bool = False  # SigLIP's attention-pooling head (published count only)
     feature_layers: int | None = None  # None -> all layers
-    final_norm: bool = True         # LayerNorm on the features (False for second-to-last layer)
+    final_norm: bool = True  # LayerNorm on the features (False for second-to-last layer)
     ln_eps: float = 1e-6
 
     @property
@@ -93,8 +93,10 @@ class ConvTowerConfig:
 
     def __post_init__(self):
         if self.image_size % (2 ** len(self.channels)):
-            raise ValueError(f"image_size {self.image_size} is not divisible by 2^{len(self.channels)} "
-                             "(one halving per conv stage)")
+            raise ValueError(
+                f"image_size {self.image_size} is not divisible by 2^{len(self.channels)} "
+                "(one halving per conv stage)"
+            )
         for c in (self.stem, *self.channels, self.width):
             if c % self.groups:
                 raise ValueError(f"conv channels {c} are not a multiple of groups={self.groups}")
@@ -174,14 +176,15 @@ class ModelConfig:
     vision: tyro.conf.Suppress[VisionConfig]  # not flags (a tuple of towers): --model-config
     backbone: BackboneConfig
     decoder: DecoderConfig
-    chunk: int = 8        # T
-    action_dim: int = 7   # F
+    chunk: int = 8  # T
+    action_dim: int = 7  # F
     proprio_dim: int = 8
     head_blocks: int = 2  # residual blocks of the OFT action head
     # Action tokens per chunk step: None = F (OFT's T*F empty tokens); 1 = one token per step, its
     # hidden state decoded into all F dims by the action head (a `mini` choice, docs/MODEL.md).
-    action_tokens_per_step: int | None = dataclasses.field(default=None,
-                                                           metadata={"omit_if_default": True})
+    action_tokens_per_step: int | None = dataclasses.field(
+        default=None, metadata={"omit_if_default": True}
+    )
     # Language bytes per backbone token: g consecutive token embeddings are concatenated and
     # projected back to d ("lang_proj"), so the backbone sees ceil(M/g) language tokens. 1 = off.
     lang_group: int = dataclasses.field(default=1, metadata={"omit_if_default": True})
@@ -192,9 +195,12 @@ class ModelConfig:
             # output independent of the amount of padding.
             raise ValueError(f"lang_group must be 1, 2, 4, 8 or 16, got {self.lang_group}")
         if self.action_tokens_per_step is not None and not (
-                1 <= self.action_tokens_per_step <= self.action_dim):
-            raise ValueError(f"action_tokens_per_step must be in [1, {self.action_dim}] or None, "
-                             f"got {self.action_tokens_per_step}")
+            1 <= self.action_tokens_per_step <= self.action_dim
+        ):
+            raise ValueError(
+                f"action_tokens_per_step must be in [1, {self.action_dim}] or None, "
+                f"got {self.action_tokens_per_step}"
+            )
 
     @property
     def num_vision_tokens(self) -> int:
@@ -203,7 +209,9 @@ class ModelConfig:
 
     @property
     def tokens_per_step(self) -> int:
-        return self.action_dim if self.action_tokens_per_step is None else self.action_tokens_per_step
+        return (
+            self.action_dim if self.action_tokens_per_step is None else self.action_tokens_per_step
+        )
 
     @property
     def num_action_tokens(self) -> int:
@@ -224,20 +232,55 @@ class ModelConfig:
 
 # Published tower shapes (SPEC §3). Features = second-to-last layer, no final norm (Prismatic).
 DINOV2_L14 = VisionTowerConfig(
-    width=1024, layers=24, heads=16, mlp_dim=4096, patch=14, image_size=224,
+    width=1024,
+    layers=24,
+    heads=16,
+    mlp_dim=4096,
+    patch=14,
+    image_size=224,
     num_prefix_tokens=5,  # class token + 4 registers (OpenVLA uses dinov2 ViT-L/14 "reg4")
-    layer_scale=True, feature_layers=23, final_norm=False)
+    layer_scale=True,
+    feature_layers=23,
+    final_norm=False,
+)
 SIGLIP_SO400M14 = VisionTowerConfig(
-    width=1152, layers=27, heads=16, mlp_dim=4304, patch=14, image_size=224,
-    num_prefix_tokens=0, gelu_approximate=True, map_head=True, feature_layers=26,
-    final_norm=False)
+    width=1152,
+    layers=27,
+    heads=16,
+    mlp_dim=4304,
+    patch=14,
+    image_size=224,
+    num_prefix_tokens=0,
+    gelu_approximate=True,
+    map_head=True,
+    feature_layers=26,
+    final_norm=False,
+)
 
 QWEN25_05B = BackboneConfig(
-    hidden=896, layers=24, heads=14, kv_heads=2, ffn=4864, vocab=151936, qkv_bias=True,
-    rope_theta=1e6, rms_eps=1e-6, tied_embeddings=True)
+    hidden=896,
+    layers=24,
+    heads=14,
+    kv_heads=2,
+    ffn=4864,
+    vocab=151936,
+    qkv_bias=True,
+    rope_theta=1e6,
+    rms_eps=1e-6,
+    tied_embeddings=True,
+)
 LLAMA2_7B = BackboneConfig(
-    hidden=4096, layers=32, heads=32, kv_heads=32, ffn=11008, vocab=32000, qkv_bias=False,
-    rope_theta=1e4, rms_eps=1e-5, tied_embeddings=False)
+    hidden=4096,
+    layers=32,
+    heads=32,
+    kv_heads=32,
+    ffn=11008,
+    vocab=32000,
+    qkv_bias=False,
+    rope_theta=1e4,
+    rms_eps=1e-5,
+    tied_embeddings=False,
+)
 
 # Published parameter counts the paper scales are checked against (SPEC §3).
 PUBLISHED_PARAMS = {
@@ -250,42 +293,61 @@ PUBLISHED_PARAMS = {
 SCALES: dict[str, ModelConfig] = {
     "tiny": ModelConfig(
         name="tiny",
-        vision=VisionConfig((VisionTowerConfig(
-            width=16, layers=1, heads=2, mlp_dim=32, patch=8, image_size=16),)),
+        vision=VisionConfig(
+            (VisionTowerConfig(width=16, layers=1, heads=2, mlp_dim=32, patch=8, image_size=16),)
+        ),
         backbone=BackboneConfig(hidden=32, layers=2, heads=4, kv_heads=2, ffn=64),
         decoder=DecoderConfig(layers=1, heads=4, kv_heads=2, ffn=64),
-        chunk=2, action_dim=7),
-    # The design search of docs/RESULTS.md (session 6): a ConvNet whose 4x4 cells are the
-    # patches (16 tokens per view), one action token per chunk step and 8 language bytes per
-    # token give a 47-token sequence instead of the ViT's 233 and the lowest held-out L1 at equal
-    # wall-clock. `MINI_VIT` is the session 1-5 `mini` (its "vit" row).
+        chunk=2,
+        action_dim=7,
+    ),
+    # A ConvNet whose 4x4 cells are the patches (16 tokens per view), one action token per chunk
+    # step and 8 language bytes per token: a 47-token sequence instead of the ViT's 233, and the
+    # lowest held-out L1 at equal wall-clock in the design search (docs/RESULTS.md). `MINI_VIT`
+    # is the ViT alternative (the search's "vit" row).
     "mini": ModelConfig(
         name="mini",
-        vision=VisionConfig((ConvTowerConfig(
-            width=128, channels=(32, 64, 128, 128), image_size=64, stem=16, blocks=1),)),
+        vision=VisionConfig(
+            (
+                ConvTowerConfig(
+                    width=128, channels=(32, 64, 128, 128), image_size=64, stem=16, blocks=1
+                ),
+            )
+        ),
         backbone=BackboneConfig(hidden=128, layers=4, heads=4, kv_heads=2, ffn=512),
         decoder=DecoderConfig(layers=1, heads=4, kv_heads=2, ffn=256),
-        chunk=8, action_dim=7, action_tokens_per_step=1, lang_group=8),
+        chunk=8,
+        action_dim=7,
+        action_tokens_per_step=1,
+        lang_group=8,
+    ),
     "mini-paper": ModelConfig(
         name="mini-paper",
         vision=VisionConfig((DINOV2_L14, SIGLIP_SO400M14)),
         backbone=QWEN25_05B,
         decoder=DecoderConfig(layers=2, heads=14, kv_heads=2, ffn=4864),
-        chunk=8, action_dim=7),
+        chunk=8,
+        action_dim=7,
+    ),
     "large-paper": ModelConfig(
         name="large-paper",
         vision=VisionConfig((DINOV2_L14, SIGLIP_SO400M14)),
         backbone=LLAMA2_7B,
         decoder=DecoderConfig(layers=2, heads=32, kv_heads=32, ffn=11008),
-        chunk=8, action_dim=7),
+        chunk=8,
+        action_dim=7,
+    ),
 }
 
 
 MINI_VIT = dataclasses.replace(
     SCALES["mini"],
-    vision=VisionConfig((VisionTowerConfig(
-        width=128, layers=4, heads=4, mlp_dim=256, patch=8, image_size=64),)),
-    action_tokens_per_step=None, lang_group=1)
+    vision=VisionConfig(
+        (VisionTowerConfig(width=128, layers=4, heads=4, mlp_dim=256, patch=8, image_size=64),)
+    ),
+    action_tokens_per_step=None,
+    lang_group=1,
+)
 
 
 def get_scale(name: str) -> ModelConfig:
@@ -311,29 +373,30 @@ class AuxLossConfig:
     SDG only modulates DPP's θ, so use_sdg without use_dpp is rejected.
     """
 
-    num_clusters: int = 16         # L, k-means clusters of the future features (P2P order)
-    kmeans_iters: int = 10         # Lloyd iterations after k-means++ seeding
-    k: int = 10                    # K: nearest neighbours of the MC positive set
-    m: int = 5                     # M: mutual neighbours kept of the K
-    tau_c: float = 0.1             # τ_c, InfoNCE temperature of the MC loss
-    tau: float = 1.0               # τ, SDG temperature
-    delta: float = 0.25            # δ, SDG drift margin
+    num_clusters: int = 16  # L, k-means clusters of the future features (P2P order)
+    kmeans_iters: int = 10  # Lloyd iterations after k-means++ seeding
+    k: int = 10  # K: nearest neighbours of the MC positive set
+    m: int = 5  # M: mutual neighbours kept of the K
+    tau_c: float = 0.1  # τ_c, InfoNCE temperature of the MC loss
+    tau: float = 1.0  # τ, SDG temperature
+    delta: float = 0.25  # δ, SDG drift margin
     tau_gain: float | None = None  # SDG gain temperature (None = tau)
-    alpha: float = 1.0             # α, the P2P weight's constant part
-    use_p2p: Annotated[bool, _alias("--p2p")] = True      # the P2P future-feature loss
-    use_mc: Annotated[bool, _alias("--mc")] = True        # the mutual-contrastive loss
-    use_dpp: Annotated[bool, _alias("--dpp")] = True      # DPP patch weights θ (SDG needs it)
-    use_sdg: Annotated[bool, _alias("--sdg")] = True      # SDG modulation of θ
+    alpha: float = 1.0  # α, the P2P weight's constant part
+    use_p2p: Annotated[bool, _alias("--p2p")] = True  # the P2P future-feature loss
+    use_mc: Annotated[bool, _alias("--mc")] = True  # the mutual-contrastive loss
+    use_dpp: Annotated[bool, _alias("--dpp")] = True  # DPP patch weights θ (SDG needs it)
+    use_sdg: Annotated[bool, _alias("--sdg")] = True  # SDG modulation of θ
     use_alpha: Annotated[bool, _alias("--alpha")] = True  # α in the weights (off: α = 0)
     reorder: Annotated[bool, _alias("--reorder")] = True  # k-means P2P order (off: raster)
-    mc_logits: str = "pred"        # MC logits: "pred" or "pred_target"
+    mc_logits: str = "pred"  # MC logits: "pred" or "pred_target"
 
     def __post_init__(self):
         if self.use_sdg and not self.use_dpp:
             raise ValueError("AuxLossConfig: use_sdg=True needs use_dpp=True (SDG modulates θ)")
         if self.mc_logits not in ("pred", "pred_target"):
-            raise ValueError(f"AuxLossConfig.mc_logits must be 'pred' or 'pred_target', "
-                             f"got {self.mc_logits!r}")
+            raise ValueError(
+                f"AuxLossConfig.mc_logits must be 'pred' or 'pred_target', got {self.mc_logits!r}"
+            )
         if self.num_clusters < 1 or self.kmeans_iters < 0:
             raise ValueError("AuxLossConfig: num_clusters >= 1 and kmeans_iters >= 0 required")
 
@@ -351,33 +414,33 @@ class TrainConfig:
     (≤ 2(α+1)) and L_action (~0.5) at initialization.
     """
 
-    steps: Annotated[int, _alias("--steps")] = 2000          # optimizer steps in all
+    steps: Annotated[int, _alias("--steps")] = 2000  # optimizer steps in all
     batch_size: Annotated[int, _alias("--batch-size")] = 32  # global batch (all devices)
-    seed: Annotated[int, _alias("--seed")] = 0               # parameters, batches, step keys
-    lr: Annotated[float, _alias("--lr")] = 3e-4              # peak learning rate
-    warmup_steps: int = 100        # linear warm-up to lr
+    seed: Annotated[int, _alias("--seed")] = 0  # parameters, batches, step keys
+    lr: Annotated[float, _alias("--lr")] = 3e-4  # peak learning rate
+    warmup_steps: int = 100  # linear warm-up to lr
     end_lr_fraction: float = 0.05  # cosine decay to lr * end_lr_fraction
-    weight_decay: float = 0.01     # AdamW decoupled weight decay
-    b1: float = 0.9                # AdamW β1
-    b2: float = 0.95               # AdamW β2
-    grad_clip: float = 1.0         # global gradient-norm clip
-    ema_decay: float = 0.99        # target encoder; 1.0 = frozen (pretrained E_v)
-    lambda_action: float = 1.0     # λ1
-    lambda_p2p: float = 1.0        # λ2
-    lambda_mc: float = 0.1         # λ3
+    weight_decay: float = 0.01  # AdamW decoupled weight decay
+    b1: float = 0.9  # AdamW β1
+    b2: float = 0.95  # AdamW β2
+    grad_clip: float = 1.0  # global gradient-norm clip
+    ema_decay: float = 0.99  # target encoder; 1.0 = frozen (pretrained E_v)
+    lambda_action: float = 1.0  # λ1
+    lambda_p2p: float = 1.0  # λ2
+    lambda_mc: float = 0.1  # λ3
     # DGDP + SFFG hyperparameters and the ablation switches (SPEC §2).
     aux: AuxLossConfig = AuxLossConfig()
     # OFT-style augmentation (random_resized_crop scale 0.9 ratio 1, colour jitter).
-    augment: bool = True           # augmentation on (evaluation then centre-crops)
-    crop_area: float = 0.9         # random_resized_crop area fraction
-    brightness: float = 0.2        # colour jitter ranges
+    augment: bool = True  # augmentation on (evaluation then centre-crops)
+    crop_area: float = 0.9  # random_resized_crop area fraction
+    brightness: float = 0.2  # colour jitter ranges
     contrast: float = 0.2
     saturation: float = 0.2
     hue: float = 0.05
     # Checkpointing / logging.
     save_every: Annotated[int, _alias("--save-every")] = 500  # checkpoint period (steps)
-    keep_checkpoints: int = 3      # newest checkpoints kept
-    log_every: int = 10            # metrics.jsonl / TensorBoard period (steps)
+    keep_checkpoints: int = 3  # newest checkpoints kept
+    log_every: int = 10  # metrics.jsonl / TensorBoard period (steps)
 
     @property
     def use_decoder(self) -> bool:
@@ -390,13 +453,18 @@ class TrainConfig:
 
 
 TRAIN_DEFAULTS: dict[str, TrainConfig] = {
-    "tiny": TrainConfig(steps=20, batch_size=4, warmup_steps=2, save_every=5, log_every=1,
-                        aux=AuxLossConfig(num_clusters=4, k=3, m=2, kmeans_iters=3)),
-    # The 45-minute budget on the slowest machine measured (docs/RESULTS.md, session 8): two-
-    # process collection ~5 min and the final evaluation ~7 min leave ~32 min of training; that
-    # VM's step drifted between 0.23 and 0.39 s (0.35 s over a whole run), so 5,000 steps fit at
-    # its slowest. Peak lr 3e-4: lower held-out L1 than 5e-4, 1e-3 and 2e-4 at equal steps in
-    # the design search.
+    "tiny": TrainConfig(
+        steps=20,
+        batch_size=4,
+        warmup_steps=2,
+        save_every=5,
+        log_every=1,
+        aux=AuxLossConfig(num_clusters=4, k=3, m=2, kmeans_iters=3),
+    ),
+    # Sized for the 45-minute run (docs/RESULTS.md): two-process collection ~6 min and the final
+    # evaluation ~7 min leave ~32 min of training, 5,000 steps at 0.35-0.40 s/step on the 2-core
+    # development VM (46.7 min measured on its slowest day). Peak lr 3e-4: lower held-out L1
+    # than 5e-4, 1e-3 and 2e-4 at equal steps in the design search.
     "mini": TrainConfig(batch_size=16, steps=5000, warmup_steps=50, lr=3e-4, save_every=1000),
     "mini-paper": TrainConfig(lr=2e-5, steps=20000, batch_size=64, ema_decay=1.0),
     "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
@@ -409,21 +477,24 @@ DATA_DEFAULTS = {"tiny": (2, 1), "mini": (50, 10), "mini-paper": (50, 10), "larg
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
     """The demonstrations: collected (or reused) under ROOT/<image px>/<suite>/."""
-    root: Annotated[str, _alias("--data")] = "data"                 # demonstration cache folder
-    suite: Annotated[str, _alias("--suite")] = "goal"               # suite to train on, or 'all'
+
+    root: Annotated[str, _alias("--data")] = "data"  # demonstration cache folder
+    suite: Annotated[str, _alias("--suite")] = "goal"  # suite to train on, or 'all'
     tasks: Annotated[tuple[str, ...] | None, _alias("--tasks")] = None  # a subset of its tasks
-    demos_per_task: Annotated[int, _alias("--demos")] = 50          # successful demos per task
+    demos_per_task: Annotated[int, _alias("--demos")] = 50  # successful demos per task
 
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     """The closed-loop evaluation at the end of training (eval.py, one seed)."""
+
     episodes: Annotated[int, _alias("--eval-episodes")] = 10  # episodes per task; 0 skips it
 
 
 @dataclasses.dataclass(frozen=True)
 class PretrainedConfig:
     """Start from Hugging Face weights (docs/PRETRAINED.md); all empty = from scratch."""
+
     backbone: Annotated[str | None, _alias("--backbone")] = None  # Qwen2/Llama model folder
     vision: Annotated[tuple[str, ...], _alias("--vision")] = ()  # DINOv2/SigLIP folders, fused
     lora_rank: Annotated[int, _alias("--lora-rank")] = 0  # LoRA on the backbone (0 = off)
@@ -437,15 +508,23 @@ class PretrainedConfig:
 class MeshConfig:
     """The device mesh of training (training/sharding.py `make_run_mesh`); config.json
     records it, a resume that contradicts it is refused."""
-    kind: Annotated[Literal["auto", "single", "data", "fsdp"], _alias("--mesh")] = "auto"  # auto (data parallel when several devices), single, data, fsdp
-    fsdp: Annotated[int | None, _alias("--fsdp")] = None  # with --mesh fsdp: devices per FSDP group (default all)
+
+    kind: Annotated[Literal["auto", "single", "data", "fsdp"], _alias("--mesh")] = (
+        "auto"  # auto (data parallel when several devices), single, data, fsdp
+    )
+    fsdp: Annotated[int | None, _alias("--fsdp")] = (
+        None  # with --mesh fsdp: devices per FSDP group (default all)
+    )
 
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
     """Everything a training run's result depends on; config.json records it."""
+
     scale: str = "mini"  # preset: tiny, mini, mini-paper, large-paper
-    model: ModelConfig = SCALES["mini"]  # the scale's (or --model-config FILE's), then --model.* flags
+    model: ModelConfig = SCALES[
+        "mini"
+    ]  # the scale's (or --model-config FILE's), then --model.* flags
     train: TrainConfig = TrainConfig()
     data: DataConfig = DataConfig()
     eval: EvalConfig = EvalConfig()
@@ -456,13 +535,24 @@ class RunConfig:
 def run_preset(scale: str) -> RunConfig:
     """`--scale NAME`: the scale's model, TrainConfig and data / evaluation sizes."""
     demos, episodes = DATA_DEFAULTS[scale]
-    return RunConfig(scale=scale, model=get_scale(scale), train=TRAIN_DEFAULTS[scale],
-                     data=DataConfig(demos_per_task=demos), eval=EvalConfig(episodes=episodes))
+    return RunConfig(
+        scale=scale,
+        model=get_scale(scale),
+        train=TRAIN_DEFAULTS[scale],
+        data=DataConfig(demos_per_task=demos),
+        eval=EvalConfig(episodes=episodes),
+    )
 
 
 ABLATION_FLAGS = ("p2p", "mc", "dpp", "sdg", "alpha", "reorder")
-ABLATION_FIELDS = {"p2p": "use_p2p", "mc": "use_mc", "dpp": "use_dpp", "sdg": "use_sdg",
-                   "alpha": "use_alpha", "reorder": "reorder"}  # --no-NAME -> AuxLossConfig field
+ABLATION_FIELDS = {
+    "p2p": "use_p2p",
+    "mc": "use_mc",
+    "dpp": "use_dpp",
+    "sdg": "use_sdg",
+    "alpha": "use_alpha",
+    "reorder": "reorder",
+}  # --no-NAME -> AuxLossConfig field
 
 
 def with_ablations(cfg: TrainConfig, disabled: tuple[str, ...] | list[str]) -> TrainConfig:
@@ -524,8 +614,19 @@ def model_config_from_dict(d: dict) -> ModelConfig:
             vision=VisionConfig(tuple(_tower(t) for t in d["vision"]["towers"])),
             backbone=BackboneConfig(**d["backbone"]),
             decoder=DecoderConfig(**d["decoder"]),
-            **{k: d[k] for k in ("chunk", "action_dim", "proprio_dim", "head_blocks",
-                                 "action_tokens_per_step", "lang_group") if k in d})
+            **{
+                k: d[k]
+                for k in (
+                    "chunk",
+                    "action_dim",
+                    "proprio_dim",
+                    "head_blocks",
+                    "action_tokens_per_step",
+                    "lang_group",
+                )
+                if k in d
+            },
+        )
     except (KeyError, TypeError) as e:
         raise ValueError(f"bad model config dict: {e}") from e
 
@@ -534,6 +635,7 @@ def model_config_from_file(path: str) -> ModelConfig:
     """A ModelConfig JSON file: bare, or a run's config.json (its "model" entry). Raises
     OSError / ValueError (json.JSONDecodeError is one) naming what is wrong."""
     import json
+
     with open(path) as f:
         raw = json.load(f)
     return model_config_from_dict(raw.get("model", raw))
@@ -567,8 +669,9 @@ def run_config_to_json(run: RunConfig, dataset: dict | None = None) -> dict:
     demos_per_task, **dataset (dir, frames, max_tokens)}, "eval", "pretrained" (when used),
     "mesh"}."""
     d = config_to_dict(run)
-    d["data"] = dict(d["data"], tasks=list(run.data.tasks) if run.data.tasks else None,
-                     **(dataset or {}))
+    d["data"] = dict(
+        d["data"], tasks=list(run.data.tasks) if run.data.tasks else None, **(dataset or {})
+    )
     d["pretrained"] = dict(d["pretrained"], vision=list(run.pretrained.vision))
     if not run.pretrained.used:
         del d["pretrained"]
@@ -580,9 +683,10 @@ def _old_data_root(data: dict) -> tuple[str, tuple[str, ...] | None]:
     ROOT/<px>/<suite> (ROOT/<px> for 'all') or the list ROOT/<px>/<suite>/<task>_demo.hdf5 of a
     --tasks run."""
     import os
+
     d = data["dir"]
     if isinstance(d, list):
-        tasks = tuple(os.path.basename(f)[:-len("_demo.hdf5")] for f in d)
+        tasks = tuple(os.path.basename(f)[: -len("_demo.hdf5")] for f in d)
         return os.path.dirname(os.path.dirname(os.path.dirname(d[0]))), tasks
     for _ in range(1 if data.get("suite") == "all" else 2):
         d = os.path.dirname(d)
@@ -607,12 +711,17 @@ def run_config_from_json(raw: dict) -> RunConfig:
     if unknown:
         raise ValueError(f"unknown mesh keys: {unknown}")
     return RunConfig(
-        scale=raw["scale"], model=model_config_from_dict(raw["model"]),
+        scale=raw["scale"],
+        model=model_config_from_dict(raw["model"]),
         train=train_config_from_dict(raw["train"]),
-        data=DataConfig(root=root, suite=data["suite"], tasks=tasks,
-                        demos_per_task=data["demos_per_task"]),
+        data=DataConfig(
+            root=root, suite=data["suite"], tasks=tasks, demos_per_task=data["demos_per_task"]
+        ),
         eval=EvalConfig(**raw.get("eval", {"episodes": eval_default})),
-        pretrained=PretrainedConfig(backbone=pre.get("backbone"),
-                                    vision=tuple(pre.get("vision", ())),
-                                    lora_rank=pre.get("lora_rank", 0)),
-        mesh=MeshConfig(**mesh))
+        pretrained=PretrainedConfig(
+            backbone=pre.get("backbone"),
+            vision=tuple(pre.get("vision", ())),
+            lora_rank=pre.get("lora_rank", 0),
+        ),
+        mesh=MeshConfig(**mesh),
+    )

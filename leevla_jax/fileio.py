@@ -59,8 +59,9 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[str]:
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
     remove_stale_temporaries(path)
-    tmp = os.path.join(directory, f".{os.path.basename(path)}.{os.getpid()}."
-                                  f"{uuid.uuid4().hex[:12]}.tmp{suffix}")
+    tmp = os.path.join(
+        directory, f".{os.path.basename(path)}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp{suffix}"
+    )
     try:
         yield tmp
         with open(tmp, "rb") as f:

@@ -23,13 +23,17 @@ def synthetic_batch(cfg, step: int) -> dict:
     rng = np.random.default_rng([7, step])
     s, b = cfg.image_size, GLOBAL_BATCH
     img = lambda: rng.integers(0, 256, (b, s, s, 3), dtype=np.uint8)
-    return {"agentview_rgb": img(), "eye_in_hand_rgb": img(), "future_agentview_rgb": img(),
-            "future_eye_in_hand_rgb": img(),
-            "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32),
-            "actions": rng.uniform(-1, 1, (b, cfg.chunk, 7)).astype(np.float32),
-            "action_mask": np.ones((b, cfg.chunk), bool),
-            "tokens": rng.integers(1, 257, (b, TOKENS)).astype(np.int32),
-            "token_mask": np.ones((b, TOKENS), bool)}
+    return {
+        "agentview_rgb": img(),
+        "eye_in_hand_rgb": img(),
+        "future_agentview_rgb": img(),
+        "future_eye_in_hand_rgb": img(),
+        "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (b, cfg.chunk, 7)).astype(np.float32),
+        "action_mask": np.ones((b, cfg.chunk), bool),
+        "tokens": rng.integers(1, 257, (b, TOKENS)).astype(np.int32),
+        "token_mask": np.ones((b, TOKENS), bool),
+    }
 
 
 def main(coordinator: str, num_processes: int, process_id: int, out: str) -> None:
@@ -39,17 +43,25 @@ def main(coordinator: str, num_processes: int, process_id: int, out: str) -> Non
     from leevla_jax.config import TRAIN_DEFAULTS, get_scale
     from leevla_jax.training.loop import train
     from leevla_jax.training.sharding import make_mesh
+
     cfg, tcfg = get_scale("tiny"), TRAIN_DEFAULTS["tiny"]
     local = GLOBAL_BATCH // num_processes
 
     def batch(step):
         full = synthetic_batch(cfg, step)
-        return {k: v[process_id * local:(process_id + 1) * local] for k, v in full.items()}
+        return {k: v[process_id * local : (process_id + 1) * local] for k, v in full.items()}
 
     mesh = make_mesh() if num_processes > 1 else None
     losses = []
-    state, _ = train(cfg, tcfg, batch, num_steps=STEPS, num_tokens=TOKENS, mesh=mesh,
-                     on_metrics=lambda step, m: losses.append(m["loss"]))
+    state, _ = train(
+        cfg,
+        tcfg,
+        batch,
+        num_steps=STEPS,
+        num_tokens=TOKENS,
+        mesh=mesh,
+        on_metrics=lambda step, m: losses.append(m["loss"]),
+    )
     leaves = jax.tree_util.tree_leaves_with_path(state.params)
     arrays = {jax.tree_util.keystr(p): np.asarray(x.addressable_data(0)) for p, x in leaves}
     arrays["__losses__"] = np.asarray(losses)

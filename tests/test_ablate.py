@@ -18,8 +18,22 @@ def test_rows_use_known_switches_and_cover_the_paper():
 
 
 def test_dry_run_commands(capsys):
-    assert ablate.main(["--dry-run", "--rows", "p2p_no_reorder", "--seeds", "2", "--steps", "7",
-                        "--out", "/tmp/x"]) == 0
+    assert (
+        ablate.main(
+            [
+                "--dry-run",
+                "--rows",
+                "p2p_no_reorder",
+                "--seeds",
+                "2",
+                "--steps",
+                "7",
+                "--out",
+                "/tmp/x",
+            ]
+        )
+        == 0
+    )
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 7  # held-out collection, then train + eval + held-out L1 per seed
     assert "leevla_jax.data.collect" in lines[0] and "--seed 1" in lines[0]
@@ -38,9 +52,15 @@ def test_unknown_row_is_refused(capsys):
 
 
 def _write(out, row, seed, per_task, episodes=10, l1=None):
-    tasks = {f"t{i}": {"instruction": f"do {i}", "success": float(s)} for i, s in enumerate(per_task)}
-    entry = {"success": float(np.mean(per_task)), "std": 0.0, "episodes": episodes * len(per_task),
-             "tasks": tasks}
+    tasks = {
+        f"t{i}": {"instruction": f"do {i}", "success": float(s)} for i, s in enumerate(per_task)
+    }
+    entry = {
+        "success": float(np.mean(per_task)),
+        "std": 0.0,
+        "episodes": episodes * len(per_task),
+        "tasks": tasks,
+    }
     d = out / ablate.run_name(row, seed) / "eval"
     d.mkdir(parents=True)
     (d / "results.json").write_text(json.dumps({"suites": {"goal": entry}, "protocol": {}}))
@@ -50,8 +70,12 @@ def _write(out, row, seed, per_task, episodes=10, l1=None):
 
 def test_table_from_results(tmp_path):
     out, doc = tmp_path / "runs", tmp_path / "ABLATION.md"
-    base = np.array([[0.2, 0.4, 0.3, 0.1, 0.5, 0.3, 0.2, 0.4, 0.3, 0.3],
-                     [0.3, 0.3, 0.4, 0.2, 0.4, 0.3, 0.3, 0.3, 0.2, 0.3]])
+    base = np.array(
+        [
+            [0.2, 0.4, 0.3, 0.1, 0.5, 0.3, 0.2, 0.4, 0.3, 0.3],
+            [0.3, 0.3, 0.4, 0.2, 0.4, 0.3, 0.3, 0.3, 0.2, 0.3],
+        ]
+    )
     full = base + 0.5
     for s in range(2):
         _write(out, "baseline", s, base[s])
@@ -76,7 +100,7 @@ def test_noise_floor_matches_binomial_formula():
     assert ablate.noise_floor(a, b) == pytest.approx(want)
     # Seed-to-seed spread larger than the binomial error takes over.
     c = dict(a, seeds=3, std=0.2)
-    assert ablate.noise_floor(c, b) == pytest.approx(2 * np.sqrt(0.2 ** 2 / 2 + 0.6 * 0.4 / 100))
+    assert ablate.noise_floor(c, b) == pytest.approx(2 * np.sqrt(0.2**2 / 2 + 0.6 * 0.4 / 100))
 
 
 def test_heldout_columns_and_pooled_seed_noise(tmp_path):
@@ -121,8 +145,8 @@ def test_rerun_skips_finished_steps_and_adds_up_their_time(tmp_path, monkeypatch
     """A run with results.json only gets its held-out L1; a finished run nothing; the study's
     seconds add up over invocations."""
     out = tmp_path / "runs"
-    _write(out, "full", 0, [0.5] * 10)               # trained + evaluated, no held-out L1
-    _write(out, "baseline", 0, [0.5] * 10, l1=0.5)   # finished
+    _write(out, "full", 0, [0.5] * 10)  # trained + evaluated, no held-out L1
+    _write(out, "baseline", 0, [0.5] * 10, l1=0.5)  # finished
     calls = []
 
     def fake_call(cmd, **kw):
@@ -138,7 +162,7 @@ def test_rerun_skips_finished_steps_and_adds_up_their_time(tmp_path, monkeypatch
     assert ablate.main(argv) == 0
     assert ["leevla_jax.data.collect" in c for c in calls] == [True, False]
     assert "full-s0" in " ".join(calls[1]) and "leevla_jax.evaluation.heldout" in calls[1]
-    assert ablate.main(argv) == 0                    # nothing left but the collection check
+    assert ablate.main(argv) == 0  # nothing left but the collection check
     assert len(calls) == 3 and "leevla_jax.data.collect" in calls[2]
     study = json.loads((out / "study.json").read_text())
     assert len(study["invocations"]) == 2 and set(study["runs"]) == {"heldout-demos", "full-s0"}

@@ -25,12 +25,15 @@ SIZE = 16  # the tiny scale's image size
 
 
 def task_demo(rng, length=12):
-    return {"obs/agentview_rgb": rng.integers(0, 255, (length, SIZE, SIZE, 3), np.uint8),
-            "obs/eye_in_hand_rgb": rng.integers(0, 255, (length, SIZE, SIZE, 3), np.uint8),
-            "obs/ee_pos": rng.normal(size=(length, 3)), "obs/ee_ori": rng.normal(size=(length, 3)),
-            "obs/gripper_states": rng.normal(size=(length, 2)),
-            "obs/joint_states": rng.normal(size=(length, 6)),
-            "actions": rng.uniform(-1, 1, (length, 7))}
+    return {
+        "obs/agentview_rgb": rng.integers(0, 255, (length, SIZE, SIZE, 3), np.uint8),
+        "obs/eye_in_hand_rgb": rng.integers(0, 255, (length, SIZE, SIZE, 3), np.uint8),
+        "obs/ee_pos": rng.normal(size=(length, 3)),
+        "obs/ee_ori": rng.normal(size=(length, 3)),
+        "obs/gripper_states": rng.normal(size=(length, 2)),
+        "obs/joint_states": rng.normal(size=(length, 6)),
+        "actions": rng.uniform(-1, 1, (length, 7)),
+    }
 
 
 def write_cache(root, demos=2):
@@ -38,10 +41,14 @@ def write_cache(root, demos=2):
     instruction and this code's collection version."""
     rng = np.random.default_rng(0)
     path = os.path.join(root, f"{SIZE}px", "goal", collection.task_file_name(TASK))
-    write_task_file(path, [task_demo(rng) for _ in range(demos)],
-                    language_instruction=env_tasks.TASKS[TASK].instruction, env_name=TASK,
-                    env_args={"image_size": SIZE, "collection_version": collection.COLLECTION_VERSION},
-                    chunk_frames=4)
+    write_task_file(
+        path,
+        [task_demo(rng) for _ in range(demos)],
+        language_instruction=env_tasks.TASKS[TASK].instruction,
+        env_name=TASK,
+        env_args={"image_size": SIZE, "collection_version": collection.COLLECTION_VERSION},
+        chunk_frames=4,
+    )
     assert collection.is_complete(path, demos, SIZE, env_tasks.TASKS[TASK].instruction)
     return path
 
@@ -64,15 +71,29 @@ def snapshot(folder):
 def make_run(folder, data_root, stats="ok"):
     """A run folder as train.py writes it, without training: config.json + norm_stats.json."""
     from leevla_jax.training import run_dir
-    _, run = train.build_run(["--scale", "tiny", "--tasks", TASK, "--demos", "2", "--data",
-                              data_root, "--eval-episodes", "0"])
+
+    _, run = train.build_run(
+        [
+            "--scale",
+            "tiny",
+            "--tasks",
+            TASK,
+            "--demos",
+            "2",
+            "--data",
+            data_root,
+            "--eval-episodes",
+            "0",
+        ]
+    )
     os.makedirs(folder)
-    run_dir.save_json_config(folder, run_config_to_json(run, {"dir": [], "frames": 24,
-                                                              "max_tokens": 30}))
+    run_dir.save_json_config(
+        folder, run_config_to_json(run, {"dir": [], "frames": 24, "max_tokens": 30})
+    )
     rng = np.random.default_rng(1)
     text = json.dumps(compute_stats(rng.normal(size=(20, 7)), rng.normal(size=(20, 8))).to_json())
     with open(os.path.join(folder, "norm_stats.json"), "w") as f:
-        f.write(text if stats == "ok" else text[:len(text) // 2])
+        f.write(text if stats == "ok" else text[: len(text) // 2])
     return folder
 
 
@@ -82,8 +103,7 @@ def one_line(capsys):
     return err
 
 
-TINY = ["--scale", "tiny", "--tasks", TASK, "--demos", "2", "--eval-episodes", "0",
-        "--no-progress"]
+TINY = ["--scale", "tiny", "--tasks", TASK, "--demos", "2", "--eval-episodes", "0", "--no-progress"]
 
 # (train.py flags, culprit in the message)
 TRAIN_ROWS = {
@@ -96,8 +116,10 @@ TRAIN_ROWS = {
     "eval_episodes_neg": (["--eval-episodes", "-1"], "--eval-episodes -1: must be >= 0"),
     "suite": (["--suite", "nope"], "--suite 'nope': no such suite"),
     "tasks": (["--tasks", "nope_task"], "--tasks: nope_task not in suite 'goal'"),
-    "model_config": (["--model-config", "/nonexistent/model.json"],
-                     "--model-config /nonexistent/model.json"),
+    "model_config": (
+        ["--model-config", "/nonexistent/model.json"],
+        "--model-config /nonexistent/model.json",
+    ),
     "fsdp": (["--mesh", "fsdp", "--fsdp", "3"], "--fsdp 3: must be >= 1 and divide the 1 devices"),
     "fsdp_without_mesh": (["--fsdp", "2"], "--fsdp 2: only with --mesh fsdp"),
     "resume_empty_out": (["--resume"], "has no config.json; nothing to resume"),
@@ -147,7 +169,9 @@ def test_resume_config_of_an_older_layout_loads(tmp_path):
     run = run_config_from_json(raw)
     assert run.scale == "mini" and run.data.suite == "goal"
     assert run.data.root == os.path.dirname(os.path.dirname(raw["data"]["dir"]))
-    assert run.train.steps == raw["train"]["steps"] and run.eval.episodes == DATA_DEFAULTS["mini"][1]
+    assert (
+        run.train.steps == raw["train"]["steps"] and run.eval.episodes == DATA_DEFAULTS["mini"][1]
+    )
     assert run.train.aux.num_clusters == raw["train"]["num_clusters"]
     assert run_config_from_json(json.loads(json.dumps(run_config_to_json(run)))) == run
     folder = tmp_path / "old"
@@ -166,23 +190,52 @@ def test_help_lists_every_field_with_default_and_docstring(capsys):
         train.parse_args(["--scale", "tiny", "--help"])
     assert e.value.code == 0
     text = capsys.readouterr().out
-    for flag in ("--train.lr", "--lr", "--steps", "--train.aux.tau-gain", "--train.aux.k",
-                 "--no-p2p", "--no-reorder", "--data.root", "--data", "--demos",
-                 "--eval-episodes", "--model-config", "--backbone", "--lora-rank", "--mesh",
-                 "--train.keep-checkpoints", "--no-progress"):
+    for flag in (
+        "--train.lr",
+        "--lr",
+        "--steps",
+        "--train.aux.tau-gain",
+        "--train.aux.k",
+        "--no-p2p",
+        "--no-reorder",
+        "--data.root",
+        "--data",
+        "--demos",
+        "--eval-episodes",
+        "--model-config",
+        "--backbone",
+        "--lora-rank",
+        "--mesh",
+        "--train.keep-checkpoints",
+        "--no-progress",
+    ):
         assert flag in text, flag
     assert "peak learning rate (default: 0.0003)" in text
     assert "optimizer steps in all (default: 20)" in text  # the tiny preset's value
 
 
 def test_flags_set_nested_fields():
-    args, run = train.build_run(["--scale", "tiny", "--train.lr", "1e-3", "--steps", "7",
-                                 "--train.aux.tau-gain", "0.5", "--no-dpp",
-                                 "--tasks", "a,b", "--no-progress"])
+    args, run = train.build_run(
+        [
+            "--scale",
+            "tiny",
+            "--train.lr",
+            "1e-3",
+            "--steps",
+            "7",
+            "--train.aux.tau-gain",
+            "0.5",
+            "--no-dpp",
+            "--tasks",
+            "a,b",
+            "--no-progress",
+        ]
+    )
     assert (run.train.lr, run.train.steps, run.train.aux.tau_gain) == (1e-3, 7, 0.5)
     assert not run.train.aux.use_dpp and not run.train.aux.use_sdg and not args.progress
     assert run.data.tasks == ("a", "b") and run.data.demos_per_task == 2  # tiny preset
     from leevla_jax.config import TRAIN_DEFAULTS, SCALES
+
     _, mini = train.build_run([])
     assert mini.scale == "mini" and mini.train == TRAIN_DEFAULTS["mini"]
     assert mini.model == SCALES["mini"] and mini.data.demos_per_task == 50
@@ -196,8 +249,12 @@ def test_stray_file_in_data_folder(cache, tmp_path, capsys):
         f.write(b"not an HDF5 file")
     before = snapshot(root)
     out = tmp_path / "run"
-    assert train.main([*TINY[:2], "--demos", "2", "--eval-episodes", "0", "--data", root,
-                       "--out", str(out)]) == 2
+    assert (
+        train.main(
+            [*TINY[:2], "--demos", "2", "--eval-episodes", "0", "--data", root, "--out", str(out)]
+        )
+        == 2
+    )
     assert "notes.hdf5" in one_line(capsys)
     assert not out.exists() and snapshot(root) == before
 
@@ -223,8 +280,10 @@ def edit_action(path, value=333.4, drop_range=False):
 DATA_ROWS = {
     "image_chunk": (corrupt_image_chunk, ["data/demo_1/obs/agentview_rgb", "corrupted"]),
     "action_value": (edit_action, ["data/demo_0/actions", "333.4", "recorded at collection"]),
-    "action_value_old_cache": (lambda p: edit_action(p, drop_range=True),
-                               ["data/demo_0/actions", "333.4", "[-1, 1]"]),
+    "action_value_old_cache": (
+        lambda p: edit_action(p, drop_range=True),
+        ["data/demo_0/actions", "333.4", "[-1, 1]"],
+    ),
 }
 
 
@@ -251,6 +310,7 @@ def test_old_cache_without_checksums_loads(tmp_path):
     """A file written before checksums / value_range (plain gzip chunks, no attribute) loads."""
     path = write_cache(str(tmp_path))
     with h5py.File(path, "r") as src, h5py.File(tmp_path / "old.hdf5", "w") as dst:
+
         def copy(name, obj):
             if isinstance(obj, h5py.Dataset):
                 dst.create_dataset(name, data=obj[()], compression=obj.compression)
@@ -258,25 +318,30 @@ def test_old_cache_without_checksums_loads(tmp_path):
                 dst.require_group(name)
             for k, v in obj.attrs.items():
                 dst[name].attrs[k] = v
+
         src.visititems(copy)
         for k, v in src["data"].attrs.items():
             if k != VALUE_RANGE_ATTR:
                 dst["data"].attrs[k] = v
         assert not dst["data/demo_0/actions"].fletcher32
     new = LiberoDataset(path, LoaderConfig(batch_size=2, chunk=2, image_size=SIZE, prefetch=0))
-    old = LiberoDataset(str(tmp_path / "old.hdf5"),
-                        LoaderConfig(batch_size=2, chunk=2, image_size=SIZE, prefetch=0))
+    old = LiberoDataset(
+        str(tmp_path / "old.hdf5"), LoaderConfig(batch_size=2, chunk=2, image_size=SIZE, prefetch=0)
+    )
     np.testing.assert_array_equal(new.raw_actions, old.raw_actions)
-    np.testing.assert_array_equal(new.get_batch([3, 5])["agentview_rgb"],
-                                  old.get_batch([3, 5])["agentview_rgb"])
+    np.testing.assert_array_equal(
+        new.get_batch([3, 5])["agentview_rgb"], old.get_batch([3, 5])["agentview_rgb"]
+    )
 
 
 def test_read_only_out(cache, tmp_path, capsys, monkeypatch):
     from leevla_jax import fileio
+
     root, _ = cache
 
     def read_only(path, write):
         raise OSError(errno.EROFS, "Read-only file system", path)
+
     monkeypatch.setattr(fileio, "write_atomic", read_only)
     out = tmp_path / "run"
     assert train.main([*TINY, "--data", root, "--out", str(out)]) == 2
@@ -293,6 +358,7 @@ def test_full_disk_while_saving_a_checkpoint(tmp_path, monkeypatch):
     from leevla_jax.training.checkpoint import Checkpointer
     from leevla_jax.training.state import abstract_train_state, create_train_state
     import jax
+
     cfg, tcfg = SCALES["tiny"], TRAIN_DEFAULTS["tiny"]
     state = create_train_state(cfg, tcfg, jax.random.key(0))
     ckpt = Checkpointer(str(tmp_path / "ckpt"))
@@ -301,6 +367,7 @@ def test_full_disk_while_saving_a_checkpoint(tmp_path, monkeypatch):
 
     async def no_space(self):
         raise OSError(errno.ENOSPC, "No space left on device")
+
     monkeypatch.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", no_space)
     with pytest.raises(OSError, match="checkpoint of step 1 not written.*No space left"):
         ckpt.save(full)
@@ -352,16 +419,37 @@ def test_collect_rows(row, tmp_path, capsys):
 def test_recollected_cache_file_says_so(tmp_path, capsys):
     """A truncated or key-less cached file is recollected, with a line naming it and why."""
     from test_collect import SUITES, _make
-    first = collection.collect_suite("toy", 2, str(tmp_path), seed=1, image_size=6, batch=8,
-                                  make_env=_make, suites=SUITES, progress=False, segment=4)
+
+    first = collection.collect_suite(
+        "toy",
+        2,
+        str(tmp_path),
+        seed=1,
+        image_size=6,
+        batch=8,
+        make_env=_make,
+        suites=SUITES,
+        progress=False,
+        segment=4,
+    )
     a, b = (t.path for t in first.tasks)
     with open(a, "r+b") as f:
         f.truncate(os.path.getsize(a) // 2)
     with h5py.File(b, "r+") as f:
         del f["data/demo_0/actions"]
     capsys.readouterr()
-    again = collection.collect_suite("toy", 2, str(tmp_path), seed=1, image_size=6, batch=8,
-                                  make_env=_make, suites=SUITES, progress=False, segment=4)
+    again = collection.collect_suite(
+        "toy",
+        2,
+        str(tmp_path),
+        seed=1,
+        image_size=6,
+        batch=8,
+        make_env=_make,
+        suites=SUITES,
+        progress=False,
+        segment=4,
+    )
     err = capsys.readouterr().err
     assert f"recollecting {a}: " in err and f"recollecting {b}: " in err and "actions" in err
     assert not any(t.skipped for t in again.tasks) and all(t.complete for t in again.tasks)
@@ -381,8 +469,9 @@ def test_mesh_recorded_and_a_contradicting_resume_refused(cache, tmp_path, capsy
     assert raw["mesh"] == {"kind": "auto", "fsdp": None}
     before = snapshot(run)
     for flags, culprit in (
-            (["--mesh", "fsdp"], "--mesh.kind 'fsdp' contradicts mesh.kind = 'auto'"),
-            (["--mesh.fsdp", "1"], "--mesh.fsdp 1 contradicts mesh.fsdp = None")):
+        (["--mesh", "fsdp"], "--mesh.kind 'fsdp' contradicts mesh.kind = 'auto'"),
+        (["--mesh.fsdp", "1"], "--mesh.fsdp 1 contradicts mesh.fsdp = None"),
+    ):
         assert train.main(["--resume", run, *flags]) == 2
         assert culprit in one_line(capsys)
     assert snapshot(run) == before
@@ -436,9 +525,20 @@ def test_model_fields_are_flags(cache, tmp_path, capsys):
     """--model.* sets ModelConfig fields of the scale's model (or of --model-config FILE's);
     the towers stay the preset's; a resume that contradicts the recorded model is refused."""
     from leevla_jax.config import SCALES, config_to_dict
+
     tiny = SCALES["tiny"]
-    _, run = train.build_run(["--scale", "tiny", "--model.chunk", "4",
-                              "--model.backbone.layers", "3", "--model.decoder.ffn", "32"])
+    _, run = train.build_run(
+        [
+            "--scale",
+            "tiny",
+            "--model.chunk",
+            "4",
+            "--model.backbone.layers",
+            "3",
+            "--model.decoder.ffn",
+            "32",
+        ]
+    )
     assert (run.model.chunk, run.model.backbone.layers, run.model.decoder.ffn) == (4, 3, 32)
     assert run.model.vision == tiny.vision and run.model.backbone.hidden == tiny.backbone.hidden
     path = tmp_path / "model.json"
@@ -457,40 +557,79 @@ def test_eval_flags_keep_their_names():
     """eval.py's typed CLI (EvalArgs): every flag of the former argparse CLI, and the commands
     that train.py, bench/learning_curve.py, bench/design_search.py and ablate.py run."""
     args = eval_cli.parse_args(
-        ["--checkpoint", "R", "--suite", "all", "--episodes", "4", "--seeds", "2",
-         "--first-seed", "100", "--tasks", "a", "b", "--videos", "0", "--out", "O", "--step",
-         "7", "--no-progress", "--replan-every", "2", "--temporal-ensemble", "0.5"])
-    assert args == eval_cli.EvalArgs(checkpoint="R", suite="all", episodes=4, seeds=2,
-                                     first_seed=100, tasks=("a", "b"), videos=0, out="O",
-                                     step=7, progress=False, replan_every=2,
-                                     temporal_ensemble=0.5)
+        [
+            "--checkpoint",
+            "R",
+            "--suite",
+            "all",
+            "--episodes",
+            "4",
+            "--seeds",
+            "2",
+            "--first-seed",
+            "100",
+            "--tasks",
+            "a",
+            "b",
+            "--videos",
+            "0",
+            "--out",
+            "O",
+            "--step",
+            "7",
+            "--no-progress",
+            "--replan-every",
+            "2",
+            "--temporal-ensemble",
+            "0.5",
+        ]
+    )
+    assert args == eval_cli.EvalArgs(
+        checkpoint="R",
+        suite="all",
+        episodes=4,
+        seeds=2,
+        first_seed=100,
+        tasks=("a", "b"),
+        videos=0,
+        out="O",
+        step=7,
+        progress=False,
+        replan_every=2,
+        temporal_ensemble=0.5,
+    )
     assert eval_cli.parse_args(["--checkpoint", "R"]) == eval_cli.EvalArgs(checkpoint="R")
     from leevla_jax import ablate
+
     cmd = ablate.eval_command("baseline", 0, argparse_ns(out="O", suite="goal", episodes=3))
-    assert eval_cli.parse_args(cmd[cmd.index("--checkpoint"):]).episodes == 3
+    assert eval_cli.parse_args(cmd[cmd.index("--checkpoint") :]).episodes == 3
     for script in ("learning_curve.py", "design_search.py"):  # their eval.py flags
         with open(os.path.join(os.path.dirname(__file__), "..", "bench", script)) as f:
             text = f.read()
-        flags = {f for f in re_flags(text[text.index('eval.py"'):]) if f}
+        flags = {f for f in re_flags(text[text.index('eval.py"') :]) if f}
         known = {"--" + f.name.replace("_", "-") for f in dataclasses.fields(eval_cli.EvalArgs)}
         assert flags <= known | {"--no-progress"}, (script, flags - known)
 
 
 def argparse_ns(**kw):
     import argparse
+
     return argparse.Namespace(**kw)
 
 
 def re_flags(text):
     """The "--flag" strings of the first command list in `text` (up to its closing bracket)."""
     import re
-    return re.findall(r'"(--[a-z-]+)"', text[:text.index("]")])
+
+    return re.findall(r'"(--[a-z-]+)"', text[: text.index("]")])
 
 
 # (eval.py flags, culprit)
 EVAL_TYRO_ROWS = {
-    "suite": (["--checkpoint", "R", "--suite", "nope"],
-              "invalid choice 'nope' for argument '--suite'"),
+    "suite": (
+        ["--checkpoint", "R", "--suite", "nope"],
+        "invalid choice 'nope' for argument '--suite'",
+    ),
     "type": (["--checkpoint", "R", "--episodes", "x"], "--episodes: invalid literal for int()"),
     "unknown": (["--checkpoint", "R", "--bogus"], "Unrecognized options: --bogus"),
     "required": (["--episodes", "3"], "missing --checkpoint"),
@@ -514,11 +653,15 @@ def test_full_disk_during_training(cache, tmp_path, capsys, monkeypatch):
     from orbax.checkpoint._src.path import atomicity
 
     from leevla_jax.training import loop, run_dir
+
     root, _ = cache
 
     def stub_step(state, batch, key):
-        return state.replace(step=state.step + 1), {"loss": np.float32(0.5),
-                                                     "action": np.float32(0.5)}
+        return state.replace(step=state.step + 1), {
+            "loss": np.float32(0.5),
+            "action": np.float32(0.5),
+        }
+
     monkeypatch.setattr(loop, "make_train_step", lambda *a, **kw: stub_step)
     finalize = atomicity.AtomicRenameTemporaryPath.finalize
 
@@ -526,17 +669,21 @@ def test_full_disk_during_training(cache, tmp_path, capsys, monkeypatch):
         if os.path.basename(str(self.get_final())) == "4":
             raise OSError(errno.ENOSPC, "No space left on device")
         return await finalize(self, *a, **kw)
+
     monkeypatch.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", no_space_at_4)
     write = run_dir.MetricsLog._write
 
     def half_row_at_3(self, data):
         if data.startswith(b'{"step": 3,'):
-            os.write(self._fd, data[:len(data) // 2])
+            os.write(self._fd, data[: len(data) // 2])
             raise OSError(errno.ENOSPC, "No space left on device")
         write(self, data)
+
     flags = [*TINY, "--data", root, "--steps", "6", "--save-every", "2"]
-    for name, culprit, rows in (("ckpt", "checkpoint of step 4 not written", 4),
-                                ("metrics", "metrics.jsonl: row of step 3 not written", 3)):
+    for name, culprit, rows in (
+        ("ckpt", "checkpoint of step 4 not written", 4),
+        ("metrics", "metrics.jsonl: row of step 3 not written", 3),
+    ):
         if name == "metrics":
             monkeypatch.setattr(run_dir.MetricsLog, "_write", half_row_at_3)
         out = tmp_path / name
@@ -550,20 +697,27 @@ def test_full_disk_during_training(cache, tmp_path, capsys, monkeypatch):
         assert [json.loads(x)["step"] for x in lines] == list(range(rows))
         assert all(x.endswith("\n") for x in lines)
     from leevla_jax.evaluation.checkpoint import load_run
+
     assert load_run(str(out)).step == 2
 
 
 def test_flatten_box_utf8_and_ascii():
     """Both of tyro's drawings (UTF-8 when stdout is UTF-8, ASCII otherwise) flatten alike."""
     from leevla_jax.cli import flatten_box
-    utf8 = ("╭─ Unrecognized options ─────────────╮\n│ Unrecognized options: --stepz, 3 │\n"
-            "│ ──────────────────────────────── │\n│ Perhaps you meant:               │\n"
-            "│     --steps, --train.steps INT   │\n│ ──────────────────────────────── │\n"
-            "│ For full helptext, run train.py --help │\n╰────────────────────────────────╯\n")
-    ascii_ = (" Unrecognized options      \n ------------------------- \n"
-              "  Unrecognized options: --stepz, 3\n  -----------------------\n"
-              "  Perhaps you meant:\n      --steps, --train.steps INT\n  ---------------\n"
-              "  For full helptext, run train.py --help\n")
+
+    utf8 = (
+        "╭─ Unrecognized options ─────────────╮\n│ Unrecognized options: --stepz, 3 │\n"
+        "│ ──────────────────────────────── │\n│ Perhaps you meant:               │\n"
+        "│     --steps, --train.steps INT   │\n│ ──────────────────────────────── │\n"
+        "│ For full helptext, run train.py --help │\n╰────────────────────────────────╯\n"
+    )
+    ascii_ = (
+        " Unrecognized options      \n ------------------------- \n"
+        "  Unrecognized options: --stepz, 3\n  -----------------------\n"
+        "  Perhaps you meant:\n      --steps, --train.steps INT\n  ---------------\n"
+        "  For full helptext, run train.py --help\n"
+    )
     for text in (utf8, ascii_):
-        assert flatten_box(text) == ("Unrecognized options: --stepz, 3 (perhaps you meant "
-                                     "--steps, --train.steps INT)")
+        assert flatten_box(text) == (
+            "Unrecognized options: --stepz, 3 (perhaps you meant --steps, --train.steps INT)"
+        )

@@ -22,17 +22,41 @@ def quick_run(tmp_path_factory):
     (run / "config.json").write_text(json.dumps({"scale": "mini"}))
     rng = np.random.default_rng(0)
     steps = np.arange(0, 300, 10)
-    rows = [{"step": int(s), "loss": float(5 - s / 100 + rng.normal(0, 0.1)),
-             "action": float(3 - s / 200), "p2p": float(1.5 - s / 400), "mc": 4.0} for s in steps]
+    rows = [
+        {
+            "step": int(s),
+            "loss": float(5 - s / 100 + rng.normal(0, 0.1)),
+            "action": float(3 - s / 200),
+            "p2p": float(1.5 - s / 400),
+            "mc": 4.0,
+        }
+        for s in steps
+    ]
     with open(run / "metrics.jsonl", "w") as fh:
         for r in rows:
             fh.write(json.dumps(r) + "\n")
     doc = tmp / "BENCHMARKS.md"
     out = tmp / "results"
     proc = subprocess.run(
-        [sys.executable, "-m", "bench", "--quick", "--only", "loader,curves", "--metrics",
-         str(run / "metrics.jsonl"), "--doc", str(doc), "--out-dir", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120)
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "--quick",
+            "--only",
+            "loader,curves",
+            "--metrics",
+            str(run / "metrics.jsonl"),
+            "--doc",
+            str(doc),
+            "--out-dir",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return rows, doc.read_text(), json.loads((out / "results.json").read_text()), out
 
@@ -63,6 +87,7 @@ def test_document_has_tables_and_machine(quick_run):
 def test_bad_metrics_path_is_reported(tmp_path):
     sys.path.insert(0, ROOT)
     from bench import run_all
+
     with pytest.raises(FileNotFoundError, match="--metrics"):
         run_all.find_metrics(str(tmp_path / "missing.jsonl"))
     bad = tmp_path / "m.jsonl"
@@ -83,8 +108,12 @@ def test_expert_bench_merge(tmp_path):
     for name, res in (("a", a), ("b", b)):
         (tmp_path / f"{name}.json").write_text(json.dumps(res))
     out = tmp_path / "out.json"
-    assert experts.main(["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
-                         "--out", str(out)]) == 0
+    assert (
+        experts.main(
+            ["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"), "--out", str(out)]
+        )
+        == 0
+    )
     res = json.loads(out.read_text())
     s = res["summary"]["long"][task]
     assert (s["episodes"], s["successes"], s["longest"], s["median"]) == (3, 2, 150, 145)
@@ -92,14 +121,16 @@ def test_expert_bench_merge(tmp_path):
     b["per_key"][task]["0"] = [False, -1, False]
     (tmp_path / "b.json").write_text(json.dumps(b))
     with pytest.raises(SystemExit, match="key 0"):
-        experts.main(["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
-                      "--out", str(out)])
+        experts.main(
+            ["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"), "--out", str(out)]
+        )
 
 
 def test_merge_remeasures_only_the_named_sections(quick_run, tmp_path):
     """`--merge --only curves`: the curves come from the new metrics, the loader figures stay
     those of the first run, and each section says which run measured it."""
     import shutil
+
     rows, _, first, out = quick_run
     results = tmp_path / "results"
     shutil.copytree(out, results)
@@ -107,9 +138,26 @@ def test_merge_remeasures_only_the_named_sections(quick_run, tmp_path):
     metrics.write_text("".join(json.dumps(dict(r, action=1.0)) + "\n" for r in rows))
     doc = tmp_path / "BENCHMARKS.md"
     proc = subprocess.run(
-        [sys.executable, "-m", "bench", "--quick", "--only", "curves", "--merge", "--metrics",
-         str(metrics), "--doc", str(doc), "--out-dir", str(results)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120)
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "--quick",
+            "--only",
+            "curves",
+            "--merge",
+            "--metrics",
+            str(metrics),
+            "--doc",
+            str(doc),
+            "--out-dir",
+            str(results),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     raw = json.loads((results / "results.json").read_text())
     assert raw["results"]["loader"] == first["results"]["loader"]
@@ -120,7 +168,24 @@ def test_merge_remeasures_only_the_named_sections(quick_run, tmp_path):
     assert f"Measured {first['started']} UTC by `{first['command']}`" in text
     assert text.count("Measured ") == 2
     # A full-mode merge into quick results is refused.
-    proc = subprocess.run([sys.executable, "-m", "bench", "--only", "curves", "--merge",
-                           "--metrics", str(metrics), "--doc", str(doc), "--out-dir", str(results)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "--only",
+            "curves",
+            "--merge",
+            "--metrics",
+            str(metrics),
+            "--doc",
+            str(doc),
+            "--out-dir",
+            str(results),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode != 0 and "quick run" in proc.stderr

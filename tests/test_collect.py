@@ -29,7 +29,7 @@ _XML = """<mujoco><worldbody><body><joint name="j0" type="hinge"/><geom size=".1
 @struct.dataclass
 class _Data:
     time: jax.Array
-    qpos: jax.Array   # [6] = point position (3), target (3)
+    qpos: jax.Array  # [6] = point position (3), target (3)
     qvel: jax.Array
 
 
@@ -45,8 +45,8 @@ class _State:
 
 @struct.dataclass
 class _Params:
-    centre: jax.Array      # f32[3] centre of the target distribution (differs per task)
-    max_steps: jax.Array   # i32[]
+    centre: jax.Array  # f32[3] centre of the target distribution (differs per task)
+    max_steps: jax.Array  # i32[]
 
 
 class PointEnv:
@@ -55,20 +55,24 @@ class PointEnv:
     far targets fail. Exposes both the interface-(A) API and the task-agnostic `*_with` API of
     envs/env.py (one compiled rollout for all tasks; rendering from qpos)."""
 
-    def __init__(self, centre=0.0, image_size=6, max_steps=6, instruction="reach the red dot",
-                 render=True):
+    def __init__(
+        self, centre=0.0, image_size=6, max_steps=6, instruction="reach the red dot", render=True
+    ):
         self.image_size, self.max_steps, self.instruction = image_size, max_steps, instruction
         self.render_images = render
         self.mj_model = mujoco.MjModel.from_xml_string(_XML)
-        self.params = _Params(centre=jnp.full((3,), centre, jnp.float32),
-                              max_steps=jnp.asarray(max_steps, jnp.int32))
+        self.params = _Params(
+            centre=jnp.full((3,), centre, jnp.float32), max_steps=jnp.asarray(max_steps, jnp.int32)
+        )
 
     def render(self, data, camera):
         h = self.image_size
         q = data.qpos
         yy, xx = jnp.mgrid[0:h, 0:h]
         base = jnp.abs(q[0]) * 997 + jnp.abs(q[1]) * 613 + yy * 7 + xx * 3
-        rgb = (jnp.floor(jnp.stack([base, base + q[2] * 311, base + q[3] * 101], -1)) % 256).astype(jnp.uint8)
+        rgb = (jnp.floor(jnp.stack([base, base + q[2] * 311, base + q[3] * 101], -1)) % 256).astype(
+            jnp.uint8
+        )
         if camera == "eye_in_hand":
             rgb = 255 - rgb
         return rgb, jnp.zeros((h, h)), jnp.zeros((h, h), jnp.int32)
@@ -82,23 +86,45 @@ class PointEnv:
             agent, wrist = self.render(data, "agentview")[0], self.render(data, "eye_in_hand")[0]
         else:
             agent = wrist = jnp.zeros((h, h, 3), jnp.uint8)
-        proprio = jnp.concatenate([data.qpos[:3], jnp.array([0.1, 0.2, 0.3]), jnp.stack([grip, -grip])])
-        return {"agentview_rgb": agent, "eye_in_hand_rgb": wrist, "proprio": proprio.astype(jnp.float32)}
+        proprio = jnp.concatenate(
+            [data.qpos[:3], jnp.array([0.1, 0.2, 0.3]), jnp.stack([grip, -grip])]
+        )
+        return {
+            "agentview_rgb": agent,
+            "eye_in_hand_rgb": wrist,
+            "proprio": proprio.astype(jnp.float32),
+        }
 
     def reset_with(self, params, key):
         target = params.centre + jax.random.uniform(key, (3,), minval=-0.4, maxval=0.4)
-        data = _Data(time=jnp.zeros(()), qpos=jnp.concatenate([jnp.zeros(3), target]), qvel=jnp.zeros(2))
-        return _State(data=data, obs=self._obs(data, jnp.float32(0.04)), reward=jnp.array(0.0),
-                      done=jnp.zeros((), bool), metrics={}, info={"success": jnp.zeros((), bool)})
+        data = _Data(
+            time=jnp.zeros(()), qpos=jnp.concatenate([jnp.zeros(3), target]), qvel=jnp.zeros(2)
+        )
+        return _State(
+            data=data,
+            obs=self._obs(data, jnp.float32(0.04)),
+            reward=jnp.array(0.0),
+            done=jnp.zeros((), bool),
+            metrics={},
+            info={"success": jnp.zeros((), bool)},
+        )
 
     def step_with(self, params, state, action):
         q = state.data.qpos
         pos = q[:3] + 0.05 * jnp.clip(action[:3], -1, 1)
         success = state.info["success"] | (jnp.linalg.norm(pos - q[3:]) < 0.03)
         grip = jnp.where(action[6] > 0, 0.0, 0.04).astype(jnp.float32)
-        data = _Data(time=state.data.time + 0.05, qpos=jnp.concatenate([pos, q[3:]]), qvel=action[:2])
-        return _State(data=data, obs=self._obs(data, grip), reward=success.astype(jnp.float32),
-                      done=success, metrics={}, info={"success": success})
+        data = _Data(
+            time=state.data.time + 0.05, qpos=jnp.concatenate([pos, q[3:]]), qvel=action[:2]
+        )
+        return _State(
+            data=data,
+            obs=self._obs(data, grip),
+            reward=success.astype(jnp.float32),
+            done=success,
+            metrics={},
+            info={"success": success},
+        )
 
     def expert_action_with(self, params, state, key):
         q = state.data.qpos
@@ -138,13 +164,18 @@ SUITES = {"toy": ["reach_a", "reach_b"]}
 
 
 def _make(task, image_size=6, render=True):
-    return PointEnv(centre=CENTRES[task], image_size=image_size, render=render,
-                    instruction=f"reach the dot of {task}")
+    return PointEnv(
+        centre=CENTRES[task],
+        image_size=image_size,
+        render=render,
+        instruction=f"reach the dot of {task}",
+    )
 
 
 def _make_generic(task, image_size=6):
-    return GenericPointEnv(centre=CENTRES[task], image_size=image_size,
-                           instruction=f"reach the dot of {task}")
+    return GenericPointEnv(
+        centre=CENTRES[task], image_size=image_size, instruction=f"reach the dot of {task}"
+    )
 
 
 def replay_episode(env, seed, noise, task, attempt):
@@ -169,9 +200,19 @@ def collected(request, tmp_path_factory):
     out = tmp_path_factory.mktemp("collect_" + request.param)
     make = _make if request.param == "shared" else _make_generic
     # segment=4 < max_steps=6: episodes span segments while finished slots are recycled.
-    summary = collection.collect_suite("toy", 5, str(out), seed=1, image_size=6, batch=8,
-                                    action_noise=0.1, make_env=make, suites=SUITES, progress=False,
-                                    segment=4)
+    summary = collection.collect_suite(
+        "toy",
+        5,
+        str(out),
+        seed=1,
+        image_size=6,
+        batch=8,
+        action_noise=0.1,
+        make_env=make,
+        suites=SUITES,
+        progress=False,
+        segment=4,
+    )
     return out, summary, request.param
 
 
@@ -216,13 +257,32 @@ def test_rerun_skips_complete_tasks(collected):
     out, first, kind = collected
     make = _make if kind == "shared" else _make_generic
     mtimes = {t.path: os.path.getmtime(t.path) for t in first.tasks}
-    again = collection.collect_suite("toy", 5, str(out), seed=1, image_size=6, batch=8,
-                                  make_env=make, suites=SUITES, progress=False)
+    again = collection.collect_suite(
+        "toy",
+        5,
+        str(out),
+        seed=1,
+        image_size=6,
+        batch=8,
+        make_env=make,
+        suites=SUITES,
+        progress=False,
+    )
     assert all(t.skipped for t in again.tasks)
     assert {t.path: os.path.getmtime(t.path) for t in again.tasks} == mtimes
     # Asking for more demos than a file holds makes it incomplete -> recollected.
-    more = collection.collect_suite("toy", 6, str(out), seed=1, image_size=6, batch=8, tasks=["reach_a"],
-                                 make_env=make, suites=SUITES, progress=False)
+    more = collection.collect_suite(
+        "toy",
+        6,
+        str(out),
+        seed=1,
+        image_size=6,
+        batch=8,
+        tasks=["reach_a"],
+        make_env=make,
+        suites=SUITES,
+        progress=False,
+    )
     assert not more.tasks[0].skipped and len(inspect_task_file(more.tasks[0].path).demos) == 6
     # A file of an older collection (other noise / proprio semantics) is not reused.
     path = more.tasks[0].path
@@ -237,27 +297,47 @@ def test_rerun_skips_complete_tasks(collected):
 def test_bounded_attempts_and_errors(tmp_path):
     hard = {"toy": ["reach_a"]}
     make = lambda task, image_size=6, render=True: PointEnv(max_steps=1, render=render)
-    res = collection.collect_suite("toy", 4, str(tmp_path), batch=8, make_env=make, suites=hard,
-                                progress=False, max_attempts_factor=4.0).tasks[0]
+    res = collection.collect_suite(
+        "toy",
+        4,
+        str(tmp_path),
+        batch=8,
+        make_env=make,
+        suites=hard,
+        progress=False,
+        max_attempts_factor=4.0,
+    ).tasks[0]
     assert res.attempts == 16 and not res.complete and res.demos < 4
     with pytest.raises(ValueError, match="128"):
-        collection.collect_suite("toy", 2, str(tmp_path / "b"), batch=129, make_env=_make,
-                              suites=SUITES, progress=False)
+        collection.collect_suite(
+            "toy", 2, str(tmp_path / "b"), batch=129, make_env=_make, suites=SUITES, progress=False
+        )
     with pytest.raises(ValueError, match="unknown suite 'nope'"):
         collection.collect_suite("nope", 1, str(tmp_path), make_env=_make, suites=SUITES)
 
 
-@pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
-                    reason="compiles the real MJX scene (minutes on 2 cores); set LEEVLA_SLOW_TESTS=1")
+@pytest.mark.skipif(
+    not os.environ.get("LEEVLA_SLOW_TESTS"),
+    reason="compiles the real MJX scene (minutes on 2 cores); set LEEVLA_SLOW_TESTS=1",
+)
 def test_collect_real_env_round_trip(tmp_path):
     """2 demos of one real task at 16x16 (shared path: physics without rendering, frames rendered
     from qpos) -> file; replaying the recorded actions through the env's own jitted reset/step
     reproduces the recorded observations, and the task succeeds at the last frame."""
     import envs
+
     suite = "goal" if "goal" in envs.SUITES else next(iter(envs.SUITES))
     task = envs.SUITES[suite][0]
-    summary = collection.collect_suite(suite, 2, str(tmp_path), image_size=16, batch=4, tasks=[task],
-                                    progress=False, max_attempts_factor=2.0)
+    summary = collection.collect_suite(
+        suite,
+        2,
+        str(tmp_path),
+        image_size=16,
+        batch=4,
+        tasks=[task],
+        progress=False,
+        max_attempts_factor=2.0,
+    )
     res = summary.tasks[0]
     assert res.demos >= 1, f"expert never succeeded on {task}: {res}"
     env = envs.make(task, image_size=16)
@@ -271,6 +351,8 @@ def test_collect_real_env_round_trip(tmp_path):
         img = np.asarray(state.obs["agentview_rgb"]).astype(int)
         # Same kinematics + renderer, separately compiled: allow rare +-1 rounding differences.
         assert np.mean(np.abs(img - got["obs/agentview_rgb"][t])) < 0.05
-        np.testing.assert_allclose(np.asarray(state.obs["proprio"][:3]), got["obs/ee_pos"][t], atol=1e-4)
+        np.testing.assert_allclose(
+            np.asarray(state.obs["proprio"][:3]), got["obs/ee_pos"][t], atol=1e-4
+        )
         state = step(state, jnp.asarray(got["actions"][t], jnp.float32))
     assert bool(state.info["success"])

@@ -15,10 +15,23 @@ import h5py
 import numpy as np
 import pytest
 
-from leevla_jax.data import (BATCH_KEYS, DatasetError, LiberoDataset, LoaderConfig, NormStats,
-                             chunk_indices, compute_stats, inspect_task_file, normalize_actions,
-                             normalize_proprio, read_demo, tokenizer, unnormalize_actions,
-                             unnormalize_proprio, write_task_file)
+from leevla_jax.data import (
+    BATCH_KEYS,
+    DatasetError,
+    LiberoDataset,
+    LoaderConfig,
+    NormStats,
+    chunk_indices,
+    compute_stats,
+    inspect_task_file,
+    normalize_actions,
+    normalize_proprio,
+    read_demo,
+    tokenizer,
+    unnormalize_actions,
+    unnormalize_proprio,
+    write_task_file,
+)
 
 
 def make_demo(rng, T, hw=8, joints=6, offset=0):
@@ -30,9 +43,11 @@ def make_demo(rng, T, hw=8, joints=6, offset=0):
     return {
         "obs/agentview_rgb": rng.integers(0, 256, (T, hw, hw, 3), dtype=np.uint8),
         "obs/eye_in_hand_rgb": rng.integers(0, 256, (T, hw, hw, 3), dtype=np.uint8),
-        "obs/ee_pos": ee_pos, "obs/ee_ori": rng.normal(size=(T, 3)),
+        "obs/ee_pos": ee_pos,
+        "obs/ee_ori": rng.normal(size=(T, 3)),
         "obs/gripper_states": rng.uniform(0, 0.04, size=(T, 2)),
-        "obs/joint_states": rng.normal(size=(T, joints)), "actions": act,
+        "obs/joint_states": rng.normal(size=(T, joints)),
+        "actions": act,
     }
 
 
@@ -43,8 +58,10 @@ def small_dir(tmp_path_factory):
     rng = np.random.default_rng(0)
     demos = {}
     off = 0
-    for name, lens, instr in (("task_a", (3, 12, 5), "open the top drawer"),
-                              ("task_b", (9, 1, 8), "put the bowl on the plate")):
+    for name, lens, instr in (
+        ("task_a", (3, 12, 5), "open the top drawer"),
+        ("task_b", (9, 1, 8), "put the bowl on the plate"),
+    ):
         ds = []
         for L in lens:
             ds.append(make_demo(rng, L, offset=off))
@@ -77,7 +94,8 @@ def test_round_trip_keys_dtypes_attrs(small_dir):
         assert [int(g[f"demo_{i}"].attrs["num_samples"]) for i in range(3)] == [3, 12, 5]
         np.testing.assert_array_equal(
             g["demo_1/obs/ee_states"][()],
-            np.concatenate([ds[1]["obs/ee_pos"], ds[1]["obs/ee_ori"]], 1))
+            np.concatenate([ds[1]["obs/ee_pos"], ds[1]["obs/ee_ori"]], 1),
+        )
     info = inspect_task_file(path)
     assert [x.length for x in info.demos] == [3, 12, 5] and info.language_instruction == instr
 
@@ -89,8 +107,9 @@ def test_demo_order_is_numeric(tmp_path):
     names = [x.name for x in inspect_task_file(p).demos]
     assert names == [f"demo_{i}" for i in range(12)]  # demo_10 after demo_9, not after demo_1
     ds_ = LiberoDataset(p, LoaderConfig(image_size=None, batch_size=2))
-    np.testing.assert_array_equal(ds_.raw_proprio[:, 0],
-                                  np.concatenate([d["obs/ee_pos"][:, 0] for d in ds]))
+    np.testing.assert_array_equal(
+        ds_.raw_proprio[:, 0], np.concatenate([d["obs/ee_pos"][:, 0] for d in ds])
+    )
 
 
 def _write_real_libero(path, rng, T=6, n_demos=2):
@@ -101,19 +120,30 @@ def _write_real_libero(path, rng, T=6, n_demos=2):
     with h5py.File(path, "w") as f:
         grp = f.create_group("data")
         grp.attrs["env_name"] = "Libero_Kitchen_Tabletop_Manipulation"
-        grp.attrs["problem_info"] = json.dumps({
-            "problem_name": "libero_kitchen_tabletop_manipulation", "domain_name": "robosuite",
-            "language_instruction": "open the top drawer of the cabinet"})
+        grp.attrs["problem_info"] = json.dumps(
+            {
+                "problem_name": "libero_kitchen_tabletop_manipulation",
+                "domain_name": "robosuite",
+                "language_instruction": "open the top drawer of the cabinet",
+            }
+        )
         grp.attrs["macros_image_convention"] = "opengl"
-        grp.attrs["bddl_file_name"] = "libero/bddl_files/libero_goal/open_the_top_drawer_of_the_cabinet.bddl"
+        grp.attrs["bddl_file_name"] = (
+            "libero/bddl_files/libero_goal/open_the_top_drawer_of_the_cabinet.bddl"
+        )
         grp.attrs["bddl_file_content"] = "(define (problem x))"
-        grp.attrs["env_args"] = json.dumps({"type": 1, "env_name": "x", "problem_name": "y",
-                                            "bddl_file": "z", "env_kwargs": {}})
+        grp.attrs["env_args"] = json.dumps(
+            {"type": 1, "env_name": "x", "problem_name": "y", "bddl_file": "z", "env_kwargs": {}}
+        )
         total = 0
         for i in range(n_demos):
             yy, xx = np.mgrid[0:128, 0:128]
-            up = np.stack([np.stack([yy * 2 % 256, xx * 2 % 256, (yy + 3 * xx + 40 * t + i) % 256], -1)
-                           for t in range(T)]).astype(np.uint8)
+            up = np.stack(
+                [
+                    np.stack([yy * 2 % 256, xx * 2 % 256, (yy + 3 * xx + 40 * t + i) % 256], -1)
+                    for t in range(T)
+                ]
+            ).astype(np.uint8)
             up_w = (255 - up).astype(np.uint8)
             upright.append((up, up_w))
             g = grp.create_group(f"demo_{i}")
@@ -124,7 +154,7 @@ def _write_real_libero(path, rng, T=6, n_demos=2):
             obs.create_dataset("ee_states", data=ee)
             obs.create_dataset("ee_pos", data=ee[:, :3])
             obs.create_dataset("ee_ori", data=ee[:, 3:])
-            obs.create_dataset("agentview_rgb", data=up[:, ::-1, ::-1])        # stored upside-down
+            obs.create_dataset("agentview_rgb", data=up[:, ::-1, ::-1])  # stored upside-down
             obs.create_dataset("eye_in_hand_rgb", data=up_w[:, ::-1, ::-1])
             g.create_dataset("actions", data=rng.uniform(-1, 1, size=(T, 7)))
             states = rng.normal(size=(T, 47))
@@ -184,8 +214,9 @@ def test_chunks_and_future_frames_match_plain_loop(small_dir):
                 for key in ("agentview_rgb", "eye_in_hand_rgb"):
                     np.testing.assert_array_equal(b[key][g], demo[f"obs/{key}"][t])
                     np.testing.assert_array_equal(b["future_" + key][g], demo[f"obs/{key}"][f])
-                prop = np.concatenate([demo["obs/ee_pos"][t], demo["obs/ee_ori"][t],
-                                       demo["obs/gripper_states"][t]])
+                prop = np.concatenate(
+                    [demo["obs/ee_pos"][t], demo["obs/ee_ori"][t], demo["obs/gripper_states"][t]]
+                )
                 np.testing.assert_array_equal(b["proprio"][g], normalize_proprio(prop, ds.stats))
                 np.testing.assert_array_equal(b["tokens"][g], ids)
                 np.testing.assert_array_equal(b["token_mask"][g], mask)
@@ -216,10 +247,10 @@ def _manual_quantile(x, q):
 def test_normalization_stats_round_trip_constant_and_gripper(tmp_path):
     rng = np.random.default_rng(3)
     a = rng.normal(size=(500, 7)) * [1, 2, 3, 0.1, 0.2, 0.3, 1]
-    a[:, 4] = 0.25                                 # constant action dim
+    a[:, 4] = 0.25  # constant action dim
     a[:, 6] = rng.choice([-1.0, 1.0], size=500)
     p = rng.normal(size=(500, 8))
-    p[:, 7] = -3.0                                 # constant proprio dim
+    p[:, 7] = -3.0  # constant proprio dim
     s = compute_stats(a, p)
     for j in range(7):
         assert s.action_q01[j] == pytest.approx(_manual_quantile(a[:, j], 0.01), abs=1e-12)
@@ -241,8 +272,9 @@ def test_normalization_stats_round_trip_constant_and_gripper(tmp_path):
     np.testing.assert_array_equal(x[:, 6], a[:, 6])
     np.testing.assert_array_equal(x[:, 4], np.float32(0.25))
     yy = rng.uniform(-1, 1, size=(100, 8))
-    np.testing.assert_allclose(normalize_proprio(unnormalize_proprio(yy, s), s)[:, :7], yy[:, :7],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        normalize_proprio(unnormalize_proprio(yy, s), s)[:, :7], yy[:, :7], atol=1e-6
+    )
     np.testing.assert_array_equal(unnormalize_proprio(yy, s)[:, 7], np.float32(-3.0))
     # JSON save / load is lossless.
     s.save(tmp_path / "stats.json")
@@ -258,6 +290,7 @@ def test_normalization_stats_round_trip_constant_and_gripper(tmp_path):
 def test_unnormalize_under_jit_matches_numpy():
     import jax
     import jax.numpy as jnp
+
     rng = np.random.default_rng(4)
     s = compute_stats(rng.normal(size=(50, 7)), rng.normal(size=(50, 8)))
     y = rng.uniform(-1.2, 1.2, size=(3, 8, 7)).astype(np.float32)
@@ -268,9 +301,13 @@ def test_unnormalize_under_jit_matches_numpy():
 # ----------------------------------------------------------------------------------------------
 def _broken(tmp_path, mutate, name="broken.hdf5"):
     rng = np.random.default_rng(5)
-    p = write_task_file(tmp_path / name, [make_demo(rng, 4), make_demo(rng, 5)],
-                        language_instruction="pick up the block", env_name="t",
-                        compression=None)
+    p = write_task_file(
+        tmp_path / name,
+        [make_demo(rng, 4), make_demo(rng, 5)],
+        language_instruction="pick up the block",
+        env_name="t",
+        compression=None,
+    )
     with h5py.File(p, "a") as f:
         mutate(f)
     return p
@@ -282,31 +319,80 @@ def _replace(f, key, data):
 
 
 BROKEN = {
-    "missing_key": (lambda f: f.__delitem__("data/demo_1/obs/ee_ori"), "demo_1/obs/ee_ori", "missing"),
-    "misspelled_key": (lambda f: f.move("data/demo_1/obs/agentview_rgb", "data/demo_1/obs/agentview_image"),
-                       "demo_1/obs/agentview_rgb", "agentview_image"),
-    "image_dtype": (lambda f: _replace(f, "data/demo_0/obs/eye_in_hand_rgb", np.zeros((4, 8, 8, 3), np.float32)),
-                    "demo_0/obs/eye_in_hand_rgb", "uint8"),
-    "action_dtype": (lambda f: _replace(f, "data/demo_0/actions", np.zeros((4, 7), np.int64)),
-                     "demo_0/actions", "floating"),
-    "action_shape": (lambda f: _replace(f, "data/demo_1/actions", np.zeros((5, 6))),
-                     "demo_1/actions", "(T, 7)"),
-    "image_shape": (lambda f: _replace(f, "data/demo_1/obs/agentview_rgb", np.zeros((5, 8, 8), np.uint8)),
-                    "demo_1/obs/agentview_rgb", "(T, H, W, 3)"),
-    "length_mismatch": (lambda f: _replace(f, "data/demo_1/obs/agentview_rgb", np.zeros((6, 8, 8, 3), np.uint8)),
-                        "demo_1/obs/agentview_rgb", "length 6 does not match actions' length 5"),
-    "empty_demo": (lambda f: [_replace(f, f"data/demo_0/{k}", np.zeros((0, *f[f'data/demo_0/{k}'].shape[1:]),
-                                                                       f[f"data/demo_0/{k}"].dtype))
-                              for k in ("obs/agentview_rgb", "obs/eye_in_hand_rgb", "obs/ee_pos",
-                                        "obs/ee_ori", "obs/gripper_states", "obs/joint_states",
-                                        "actions", "rewards", "dones")],
-                   "demo_0/actions", "empty demo"),
-    "num_samples": (lambda f: f["data/demo_0"].attrs.__setitem__("num_samples", 9),
-                    "demo_0/attrs[num_samples]", "does not match"),
-    "problem_info": (lambda f: f["data"].attrs.__setitem__("problem_info", "{not json"),
-                     "problem_info", "not JSON"),
-    "no_instruction": (lambda f: f["data"].attrs.__setitem__("problem_info", json.dumps({"x": 1})),
-                       "problem_info", "language_instruction"),
+    "missing_key": (
+        lambda f: f.__delitem__("data/demo_1/obs/ee_ori"),
+        "demo_1/obs/ee_ori",
+        "missing",
+    ),
+    "misspelled_key": (
+        lambda f: f.move("data/demo_1/obs/agentview_rgb", "data/demo_1/obs/agentview_image"),
+        "demo_1/obs/agentview_rgb",
+        "agentview_image",
+    ),
+    "image_dtype": (
+        lambda f: _replace(
+            f, "data/demo_0/obs/eye_in_hand_rgb", np.zeros((4, 8, 8, 3), np.float32)
+        ),
+        "demo_0/obs/eye_in_hand_rgb",
+        "uint8",
+    ),
+    "action_dtype": (
+        lambda f: _replace(f, "data/demo_0/actions", np.zeros((4, 7), np.int64)),
+        "demo_0/actions",
+        "floating",
+    ),
+    "action_shape": (
+        lambda f: _replace(f, "data/demo_1/actions", np.zeros((5, 6))),
+        "demo_1/actions",
+        "(T, 7)",
+    ),
+    "image_shape": (
+        lambda f: _replace(f, "data/demo_1/obs/agentview_rgb", np.zeros((5, 8, 8), np.uint8)),
+        "demo_1/obs/agentview_rgb",
+        "(T, H, W, 3)",
+    ),
+    "length_mismatch": (
+        lambda f: _replace(f, "data/demo_1/obs/agentview_rgb", np.zeros((6, 8, 8, 3), np.uint8)),
+        "demo_1/obs/agentview_rgb",
+        "length 6 does not match actions' length 5",
+    ),
+    "empty_demo": (
+        lambda f: [
+            _replace(
+                f,
+                f"data/demo_0/{k}",
+                np.zeros((0, *f[f"data/demo_0/{k}"].shape[1:]), f[f"data/demo_0/{k}"].dtype),
+            )
+            for k in (
+                "obs/agentview_rgb",
+                "obs/eye_in_hand_rgb",
+                "obs/ee_pos",
+                "obs/ee_ori",
+                "obs/gripper_states",
+                "obs/joint_states",
+                "actions",
+                "rewards",
+                "dones",
+            )
+        ],
+        "demo_0/actions",
+        "empty demo",
+    ),
+    "num_samples": (
+        lambda f: f["data/demo_0"].attrs.__setitem__("num_samples", 9),
+        "demo_0/attrs[num_samples]",
+        "does not match",
+    ),
+    "problem_info": (
+        lambda f: f["data"].attrs.__setitem__("problem_info", "{not json"),
+        "problem_info",
+        "not JSON",
+    ),
+    "no_instruction": (
+        lambda f: f["data"].attrs.__setitem__("problem_info", json.dumps({"x": 1})),
+        "problem_info",
+        "language_instruction",
+    ),
     "bad_group": (lambda f: f["data"].create_group("episode_3"), "data/episode_3", "demo_<i>"),
 }
 
@@ -337,8 +423,9 @@ def test_writer_rejects_bad_demos_before_writing(tmp_path):
     bad = make_demo(rng, 4)
     bad["actions"] = bad["actions"][:3]
     with pytest.raises(DatasetError, match=r"demo_1/.*length 4 does not match actions' length 3"):
-        write_task_file(tmp_path / "w.hdf5", [make_demo(rng, 3), bad], language_instruction="x",
-                        env_name="t")
+        write_task_file(
+            tmp_path / "w.hdf5", [make_demo(rng, 3), bad], language_instruction="x", env_name="t"
+        )
     nan = make_demo(rng, 3)
     nan["obs/ee_pos"][1, 1] = np.nan
     with pytest.raises(DatasetError, match="demo_0/obs/ee_pos: non-finite"):
@@ -436,8 +523,12 @@ def _wide_stats():
 
 @pytest.mark.parametrize("cache", ["memory", "stream"])
 def test_iterator_deterministic_and_covers_each_frame_once(iter_dir, cache):
-    cfg = LoaderConfig(image_size=None, batch_size=5, drop_last=False,
-                       cache_bytes=(1 << 30) if cache == "memory" else 8 * 8 * 6 * 20)
+    cfg = LoaderConfig(
+        image_size=None,
+        batch_size=5,
+        drop_last=False,
+        cache_bytes=(1 << 30) if cache == "memory" else 8 * 8 * 6 * 20,
+    )
     ds = LiberoDataset(iter_dir, cfg, stats=_wide_stats())
     assert ds.mode == cache
     if cache == "stream":
@@ -445,8 +536,11 @@ def test_iterator_deterministic_and_covers_each_frame_once(iter_dir, cache):
     # Frame ids: proprio[:, 0] is increasing in the global frame index by construction.
     assert np.all(np.diff(ds.proprio[:, 0]) > 0)
     runs = [list(ds.batches(seed=3, epochs=2)) for _ in range(2)]
-    sync = list(LiberoDataset(iter_dir, dataclasses.replace(cfg, prefetch=0), stats=ds.stats)
-                .batches(seed=3, epochs=2))
+    sync = list(
+        LiberoDataset(iter_dir, dataclasses.replace(cfg, prefetch=0), stats=ds.stats).batches(
+            seed=3, epochs=2
+        )
+    )
     for a, b in zip(runs[0], runs[1]):
         for k in BATCH_KEYS:
             np.testing.assert_array_equal(a[k], b[k])
@@ -454,9 +548,15 @@ def test_iterator_deterministic_and_covers_each_frame_once(iter_dir, cache):
     for a, b in zip(runs[0], sync):
         np.testing.assert_array_equal(a["agentview_rgb"], b["agentview_rgb"])
     per_epoch = ds.steps_per_epoch()
-    ids = [np.searchsorted(ds.proprio[:, 0], np.concatenate([b["proprio"][:, 0] for b in
-                                                              runs[0][e * per_epoch:(e + 1) * per_epoch]]))
-           for e in range(2)]
+    ids = [
+        np.searchsorted(
+            ds.proprio[:, 0],
+            np.concatenate(
+                [b["proprio"][:, 0] for b in runs[0][e * per_epoch : (e + 1) * per_epoch]]
+            ),
+        )
+        for e in range(2)
+    ]
     for e in range(2):
         np.testing.assert_array_equal(np.sort(ids[e]), np.arange(ds.num_frames))  # each frame once
         # and the batches are exactly the planned frames' samples
@@ -467,7 +567,7 @@ def test_iterator_deterministic_and_covers_each_frame_once(iter_dir, cache):
     assert not np.array_equal(np.searchsorted(ds.proprio[:, 0], other), ids[0])
     # Samples from the stream are the same samples as get_batch gives.
     b0 = runs[0][0]
-    ref = ds.get_batch(ids[0][:len(b0["proprio"])])
+    ref = ds.get_batch(ids[0][: len(b0["proprio"])])
     for k in BATCH_KEYS:
         np.testing.assert_array_equal(b0[k], ref[k])
 
@@ -485,8 +585,13 @@ def test_drop_last_and_fixed_shapes(iter_dir):
 
 def test_loader_config_errors(small_dir):
     d, _ = small_dir
-    for bad in (dict(image_size=0), dict(image_size=(4,)), dict(batch_size=0), dict(flip="yes"),
-                dict(prefetch=-1)):
+    for bad in (
+        dict(image_size=0),
+        dict(image_size=(4,)),
+        dict(batch_size=0),
+        dict(flip="yes"),
+        dict(prefetch=-1),
+    ):
         with pytest.raises(ValueError):
             LiberoDataset(d, LoaderConfig(**bad))
     with pytest.raises(ValueError, match="longer than max_len"):
@@ -498,8 +603,9 @@ def test_loader_config_errors(small_dir):
 
 def test_get_batch_stream_equals_memory(iter_dir):
     mem = LiberoDataset(iter_dir, LoaderConfig(image_size=None, batch_size=4), stats=_wide_stats())
-    st = LiberoDataset(iter_dir, LoaderConfig(image_size=None, batch_size=4, cache_bytes=1000),
-                       stats=_wide_stats())
+    st = LiberoDataset(
+        iter_dir, LoaderConfig(image_size=None, batch_size=4, cache_bytes=1000), stats=_wide_stats()
+    )
     assert (mem.mode, st.mode) == ("memory", "stream")
     frames = np.random.default_rng(0).choice(mem.num_frames, 23, replace=True)
     a, b = mem.get_batch(frames), st.get_batch(frames)
@@ -521,6 +627,7 @@ def test_atomic_path_keeps_old_file_and_cleans_temporaries(tmp_path):
     """fileio.atomic_path: a failing writer leaves the old file and no temporary; temporaries of
     a dead writer are removed by the next write, those of a live one are kept."""
     from leevla_jax import fileio
+
     target = tmp_path / "out.bin"
     fileio.write_bytes(target, b"old")
     with pytest.raises(RuntimeError, match="boom"):
@@ -528,12 +635,18 @@ def test_atomic_path_keeps_old_file_and_cleans_temporaries(tmp_path):
             open(tmp, "wb").write(b"half")
             raise RuntimeError("boom")
     assert target.read_bytes() == b"old" and os.listdir(tmp_path) == ["out.bin"]
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True, check=True).stdout.strip()
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     (tmp_path / f".out.bin.{dead}.0123abcd.tmp").write_bytes(b"stale")
     (tmp_path / f".out.bin.{os.getppid()}.0123abcd.tmp").write_bytes(b"live")
     with fileio.atomic_path(target, suffix=".mp4") as tmp:
         assert tmp.endswith(".tmp.mp4") and os.path.dirname(tmp) == str(tmp_path)
         open(tmp, "wb").write(b"new")
     assert target.read_bytes() == b"new"
-    assert sorted(os.listdir(tmp_path)) == sorted(["out.bin", f".out.bin.{os.getppid()}.0123abcd.tmp"])
+    assert sorted(os.listdir(tmp_path)) == sorted(
+        ["out.bin", f".out.bin.{os.getppid()}.0123abcd.tmp"]
+    )

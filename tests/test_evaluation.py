@@ -25,9 +25,15 @@ def goal_envs():
 def expert_outcome(goal_envs):
     # 20 episodes through 10 recycled slots, the first 10 (one per task) filmed by the queue
     proto = protocol.EvalProtocol(episodes=2, seeds=(0,), batch_size=10)
-    return proto, evaluator.evaluate_suite("goal", rollout.expert_controller, proto,
-                                           image_size=IMAGE, envs_list=goal_envs, progress=False,
-                                           videos_per_task=1)
+    return proto, evaluator.evaluate_suite(
+        "goal",
+        rollout.expert_controller,
+        proto,
+        image_size=IMAGE,
+        envs_list=goal_envs,
+        progress=False,
+        videos_per_task=1,
+    )
 
 
 def test_expert_scores_through_the_evaluator(expert_outcome):
@@ -55,20 +61,24 @@ def test_queue_order_and_videos(expert_outcome):
         assert clip.dtype == np.uint8 and np.abs(clip[-1].astype(int) - clip[0]).max() > 0
 
 
-SLOW = pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
-                          reason="compiles other jitted rollouts (~1 min each on 2 cores); the slot "
-                                 "and buffer logic is test_recycled_slots_match_batch_and_python_loop"
-                                 " (toy env); set LEEVLA_SLOW_TESTS=1")
+SLOW = pytest.mark.skipif(
+    not os.environ.get("LEEVLA_SLOW_TESTS"),
+    reason="compiles other jitted rollouts (~1 min each on 2 cores); the slot "
+    "and buffer logic is test_recycled_slots_match_batch_and_python_loop"
+    " (toy env); set LEEVLA_SLOW_TESTS=1",
+)
+
 
 @SLOW
 def test_python_loop_matches_jitted(goal_envs, expert_outcome):
     proto, outcome = expert_outcome
     # The quickest success among the episodes loaded into a freed slot (queue position >= slots).
     table, _ = evaluator.episode_queue(list(range(10)), 1, 2, 1, proto.batch_size)
-    later = table[proto.batch_size:]
+    later = table[proto.batch_size :]
     picks = [min(later, key=lambda p: outcome.success_step[p] if outcome.success[p] else 10**6)]
-    for (i, s, e), res in zip(picks, evaluator.evaluate_python_loop(
-            goal_envs, rollout.expert_controller, proto, picks)):
+    for (i, s, e), res in zip(
+        picks, evaluator.evaluate_python_loop(goal_envs, rollout.expert_controller, proto, picks)
+    ):
         assert res["success"] == outcome.success[i, s, e]
         assert res["success_step"] == outcome.success_step[i, s, e]
         # vmapped and unbatched MJX (CG solver) round differently: at the success step (the
@@ -90,7 +100,6 @@ def chunked_expert(env, chunk: int = 3) -> rollout.Controller:
     return rollout.Controller(chunk, act, "chunked-expert")
 
 
-
 @SLOW
 def test_python_loop_matches_jitted_chunk_execution(goal_envs):
     """Chunk execution options (issue 17) on a chunk-3 toy policy, re-queried every 2 steps with
@@ -101,10 +110,16 @@ def test_python_loop_matches_jitted_chunk_execution(goal_envs):
     replan_every, temporal_ensemble = 2, 0.1
     # Task 0: the env whose jitted reset/step the Python loop of the test above already compiled.
     suite_envs = [goal_envs[0]]
-    proto = protocol.EvalProtocol(episodes=3, seeds=(0,), batch_size=2, replan_every=replan_every,
-                                  temporal_ensemble=temporal_ensemble)
-    outcome = evaluator.evaluate_suite("goal", chunked_expert, proto, image_size=IMAGE,
-                                       envs_list=suite_envs, progress=False)
+    proto = protocol.EvalProtocol(
+        episodes=3,
+        seeds=(0,),
+        batch_size=2,
+        replan_every=replan_every,
+        temporal_ensemble=temporal_ensemble,
+    )
+    outcome = evaluator.evaluate_suite(
+        "goal", chunked_expert, proto, image_size=IMAGE, envs_list=suite_envs, progress=False
+    )
     (res,) = evaluator.evaluate_python_loop(suite_envs, chunked_expert, proto, [(0, 0, 2)])
     assert res["success"] == outcome.success[0, 0, 2]
     assert res["success_step"] == outcome.success_step[0, 0, 2]
@@ -120,16 +135,23 @@ def test_recycled_slots_match_batches_and_python_loop_goal(goal_envs):
     suite_envs = [goal_envs[2], goal_envs[0], goal_envs[3]]
     proto = protocol.EvalProtocol(episodes=2, seeds=(0,), batch_size=2)
     run = lambda recycle: evaluator.evaluate_suite(
-        "goal", rollout.expert_controller, proto, image_size=IMAGE, envs_list=suite_envs,
-        progress=False, recycle=recycle)
+        "goal",
+        rollout.expert_controller,
+        proto,
+        image_size=IMAGE,
+        envs_list=suite_envs,
+        progress=False,
+        recycle=recycle,
+    )
     queue, batches = run(True), run(False)
     np.testing.assert_array_equal(queue.success, batches.success)
     np.testing.assert_array_equal(queue.success_step, batches.success_step)
     np.testing.assert_array_equal(queue.diverged, batches.diverged)
     np.testing.assert_allclose(queue.final_qpos, batches.final_qpos, atol=1e-2)  # cf. below
     picks = [(i, 0, e) for i in range(3) for e in range(2)]
-    for (i, s, e), res in zip(picks, evaluator.evaluate_python_loop(
-            suite_envs, rollout.expert_controller, proto, picks)):
+    for (i, s, e), res in zip(
+        picks, evaluator.evaluate_python_loop(suite_envs, rollout.expert_controller, proto, picks)
+    ):
         assert res["success"] == queue.success[i, s, e]
         assert res["success_step"] == queue.success_step[i, s, e]
         assert res["diverged"] == queue.diverged[i, s, e]
@@ -142,7 +164,7 @@ def act_temporal_ensemble(chunks: dict, horizon: int, steps: int, m):
     the populated rows (oldest first) are averaged with weights exp(-m * i), normalized."""
     table = np.full((steps, steps + horizon, 2, 7), np.nan)
     for q, c in chunks.items():  # c: [B, T, 7]
-        table[q, q:q + horizon] = np.swapaxes(c, 0, 1)
+        table[q, q : q + horizon] = np.swapaxes(c, 0, 1)
     out = []
     for s in range(steps):
         col = table[:, s]
@@ -172,8 +194,13 @@ def test_ensemble_buffer_matches_act_loop():
                 if s % k == 0:
                     buffer = rollout.push_chunk(buffer, jnp.asarray(chunks[s]), s, k)
                     predictions.append((s, chunks[s]))
-                np.testing.assert_allclose(np.asarray(rollout.buffer_action(buffer, s, m)),
-                                           want[s], rtol=1e-5, atol=1e-6, err_msg=f"{k=} {m=} {s=}")
+                np.testing.assert_allclose(
+                    np.asarray(rollout.buffer_action(buffer, s, m)),
+                    want[s],
+                    rtol=1e-5,
+                    atol=1e-6,
+                    err_msg=f"{k=} {m=} {s=}",
+                )
                 if m is not None:  # the Python loop's list of covering predictions
                     covering = [c[:, s - q] for q, c in predictions if s - q < T]
                     for b in range(2):
@@ -182,8 +209,11 @@ def test_ensemble_buffer_matches_act_loop():
     # by hand: T = 3, k = 1, step 2 sees the chunks of steps 0, 1, 2 (oldest first)
     w = np.exp(-0.5 * np.arange(3))
     acts = [np.full(7, v, np.float32) for v in (1.0, 2.0, 4.0)]
-    np.testing.assert_allclose(rollout.ensemble_reference(acts, 0.5),
-                               np.full(7, (w * [1, 2, 4]).sum() / w.sum()), rtol=1e-6)
+    np.testing.assert_allclose(
+        rollout.ensemble_reference(acts, 0.5),
+        np.full(7, (w * [1, 2, 4]).sum() / w.sum()),
+        rtol=1e-6,
+    )
 
 
 def test_chunk_execution_options_validated():
@@ -209,8 +239,9 @@ def test_chunk_execution_options_validated():
 
 
 def test_initial_states_fixed_per_seed():
-    data = lambda task, seed, n: np.asarray(jax.random.key_data(
-        protocol.initial_state_keys(task, seed, n)))
+    data = lambda task, seed, n: np.asarray(
+        jax.random.key_data(protocol.initial_state_keys(task, seed, n))
+    )
     a, b, c = data("t", 0, 3), data("t", 0, 5), data("t", 1, 3)
     np.testing.assert_array_equal(a, b[:3])  # episode i is the same whatever the count
     assert not np.array_equal(a, c)
@@ -237,6 +268,7 @@ def test_results_json_and_markdown(tmp_path, expert_outcome):
 
 def test_video_round_trip(tmp_path):
     import cv2
+
     frames = np.zeros((6, 16, 24, 3), np.uint8)
     frames[:, :, :12, 0] = 255  # left half red
     path = tmp_path / "v.mp4"
@@ -259,19 +291,27 @@ def test_heatmaps_are_written_and_not_constant(tmp_path):
     from leevla_jax.config import TRAIN_DEFAULTS, get_scale
     from leevla_jax.evaluation import diagnostics
     from leevla_jax.training.state import create_train_state
+
     cfg, tcfg = get_scale("tiny"), TRAIN_DEFAULTS["tiny"]
     state = create_train_state(cfg, tcfg, jax.random.key(0))
     rng = np.random.default_rng(0)
     s = cfg.image_size
     img = lambda: rng.integers(0, 255, (2, s, s, 3), dtype=np.uint8)
-    batch = {"agentview_rgb": img(), "eye_in_hand_rgb": img(), "future_agentview_rgb": img(),
-             "future_eye_in_hand_rgb": img(), "tokens": rng.integers(1, 200, (2, 8)).astype(np.int32),
-             "token_mask": np.ones((2, 8), bool)}
+    batch = {
+        "agentview_rgb": img(),
+        "eye_in_hand_rgb": img(),
+        "future_agentview_rgb": img(),
+        "future_eye_in_hand_rgb": img(),
+        "tokens": rng.integers(1, 200, (2, 8)).astype(np.int32),
+        "token_mask": np.ones((2, 8), bool),
+    }
     maps = diagnostics.patch_maps(cfg, tcfg, state.params, state.target_params, batch)
     n = 2 * cfg.vision.towers[0].num_patches
     assert all(maps[k].shape == (2, n) for k in diagnostics.MAPS)
     assert np.all((maps["beta"] >= 0.5) & (maps["beta"] < 1.0))
-    paths = diagnostics.write_heatmaps(str(tmp_path), cfg, tcfg, state.params, state.target_params, batch)
+    paths = diagnostics.write_heatmaps(
+        str(tmp_path), cfg, tcfg, state.params, state.target_params, batch
+    )
     assert len(paths) == 2
     for path in paths:
         picture = cv2.imread(path)
@@ -295,16 +335,19 @@ class ToyEnv:
     without MJX, so it compiles in a second."""
 
     def reset_with(self, params, key):
-        return ToyState(ToyData(jax.random.uniform(key, (2,), minval=-1.0, maxval=1.0)),
-                        {"success": jnp.array(False), "diverged": jnp.array(False)},
-                        jnp.zeros((), jnp.float32))
+        return ToyState(
+            ToyData(jax.random.uniform(key, (2,), minval=-1.0, maxval=1.0)),
+            {"success": jnp.array(False), "diverged": jnp.array(False)},
+            jnp.zeros((), jnp.float32),
+        )
 
     def step_with(self, params, state, action):
         x = state.data.qpos + 0.1 * action[:2] + 0.01 * action[6]
         diverged = state.info["diverged"] | jnp.any(jnp.abs(x) > params["bound"])
         success = (state.info["success"] | (jnp.linalg.norm(x - params["goal"]) < 0.15)) & ~diverged
-        return ToyState(ToyData(x), {"success": success, "diverged": diverged},
-                        success.astype(jnp.float32))
+        return ToyState(
+            ToyData(x), {"success": success, "diverged": diverged}, success.astype(jnp.float32)
+        )
 
     def render(self, data, camera):
         """A 2x2 picture of the position (for the filmed queue)."""
@@ -322,10 +365,10 @@ def toy_controller(chunk: int = 3) -> rollout.Controller:
 
     def act(task_params, state, tokens, token_mask, keys):
         jax.debug.callback(lambda: TOY_CALLS.append(1))
-        towards = task_params["goal"] - state.data.qpos                              # [B, 2]
+        towards = task_params["goal"] - state.data.qpos  # [B, 2]
         decay = 1.0 - 0.2 * jnp.arange(chunk, dtype=jnp.float32)[None, :, None]
         noise = jax.vmap(lambda k: 0.3 * jax.random.normal(k, (chunk, 2)))(keys)
-        xy = jnp.clip(towards[:, None] * decay * 3.0 + noise, -1, 1)                 # [B, T, 2]
+        xy = jnp.clip(towards[:, None] * decay * 3.0 + noise, -1, 1)  # [B, T, 2]
         rest = jnp.broadcast_to(jnp.asarray([0, 0, 0, 0, -1.0]), xy.shape[:2] + (5,))
         return jnp.concatenate([xy, rest], axis=-1)
 
@@ -342,8 +385,10 @@ def test_recycled_slots_match_batch_and_python_loop(replan_every, temporal_ensem
     each chunk execution mode; the controller runs once per k global steps (loading aligned)."""
     wait, controller = 2, toy_controller()
     k = protocol.query_interval(controller.chunk, replan_every, temporal_ensemble)
-    goals = {"goal": jnp.asarray([[0.5, 0.5], [-1.5, 0.0], [4.0, 0.0]]),
-             "bound": jnp.asarray([5.0, 5.0, 2.0])}
+    goals = {
+        "goal": jnp.asarray([[0.5, 0.5], [-1.5, 0.0], [4.0, 0.0]]),
+        "bound": jnp.asarray([5.0, 5.0, 2.0]),
+    }
     task = np.asarray([0, 1, 2, 0, 1])
     params = jax.tree_util.tree_map(lambda x: x[task], goals)
     limits = jnp.asarray([wait + (9, 30, 40)[i] for i in task], jnp.int32)
@@ -352,24 +397,60 @@ def test_recycled_slots_match_batch_and_python_loop(replan_every, temporal_ensem
     opts = dict(wait_steps=wait, replan_every=replan_every, temporal_ensemble=temporal_ensemble)
     act_key = jax.random.key(17)
     TOY_CALLS.clear()
-    queue = jax.device_get(rollout.rollout_queue(TOY_ENV, controller, params, keys, tokens, mask,
-                                                 limits, act_key, batch=2, **opts))
+    queue = jax.device_get(
+        rollout.rollout_queue(
+            TOY_ENV, controller, params, keys, tokens, mask, limits, act_key, batch=2, **opts
+        )
+    )
     calls = len(TOY_CALLS)
     horizon = int(limits.max())
-    batch = jax.device_get(rollout.rollout_batch(TOY_ENV, controller, params, keys, tokens, mask,
-                                                 limits, act_key, horizon=horizon, record=2,
-                                                 **opts))
+    batch = jax.device_get(
+        rollout.rollout_batch(
+            TOY_ENV,
+            controller,
+            params,
+            keys,
+            tokens,
+            mask,
+            limits,
+            act_key,
+            horizon=horizon,
+            record=2,
+            **opts,
+        )
+    )
     # the same queue filming its first 2 episodes: same outcomes, the batch's frames to each end
-    filmed = jax.device_get(rollout.rollout_queue(TOY_ENV, controller, params, keys, tokens, mask,
-                                                  limits, act_key, batch=2, record=2,
-                                                  record_steps=horizon, **opts))
+    filmed = jax.device_get(
+        rollout.rollout_queue(
+            TOY_ENV,
+            controller,
+            params,
+            keys,
+            tokens,
+            mask,
+            limits,
+            act_key,
+            batch=2,
+            record=2,
+            record_steps=horizon,
+            **opts,
+        )
+    )
     for name in ("success", "success_step", "diverged", "final_qpos", "steps"):
         np.testing.assert_array_equal(filmed[name], queue[name], err_msg=name)
     assert filmed["frames"].shape == (horizon, 2, 2, 2, 3)
     for j in range(5):
         loop = rollout.rollout_python_loop(
-            TOY_ENV, controller, jax.tree_util.tree_map(lambda x: x[j], params), keys[j],
-            tokens[j], mask[j], int(limits[j]), act_key, **opts)
+            TOY_ENV,
+            controller,
+            jax.tree_util.tree_map(lambda x: x[j], params),
+            keys[j],
+            tokens[j],
+            mask[j],
+            int(limits[j]),
+            act_key,
+            **opts,
+        )
         if j < 2:
             n = int(filmed["frame_count"][j])
             assert n == loop["steps"], (j, n, loop["steps"])
@@ -379,8 +460,13 @@ def test_recycled_slots_match_batch_and_python_loop(replan_every, temporal_ensem
             assert bool(out["success"][j]) == loop["success"], (name, j)
             assert int(out["success_step"][j]) == loop["success_step"], (name, j)
             assert bool(out["diverged"][j]) == loop["diverged"], (name, j)
-            np.testing.assert_allclose(out["final_qpos"][j], loop["final_qpos"], rtol=1e-6,
-                                       atol=1e-6, err_msg=f"{name} {j}")
+            np.testing.assert_allclose(
+                out["final_qpos"][j],
+                loop["final_qpos"],
+                rtol=1e-6,
+                atol=1e-6,
+                err_msg=f"{name} {j}",
+            )
     # the cases the test is about: early successes free slots, a limit, a divergence
     assert queue["success"].any() and not queue["success"].all() and queue["diverged"].any()
     steps = int(queue["steps"])
@@ -407,7 +493,7 @@ def test_buffer_rings_are_per_episode():
         both = rollout.push_chunk(both, jnp.asarray(chunks[q]), s, k, ok)
         for b in range(2):
             if ok[b]:
-                alone[b] = rollout.push_chunk(alone[b], jnp.asarray(chunks[q][b:b + 1]), s[b], k)
+                alone[b] = rollout.push_chunk(alone[b], jnp.asarray(chunks[q][b : b + 1]), s[b], k)
         for off in range(k):
             got = np.asarray(rollout.buffer_action(both, s + off, m))
             for b in range(2):

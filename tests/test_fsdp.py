@@ -18,14 +18,14 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def test_rule_on_shapes():
-    assert fsdp_spec((4096, 11008), 8) == P(None, "fsdp")          # largest divisible axis
+    assert fsdp_spec((4096, 11008), 8) == P(None, "fsdp")  # largest divisible axis
     assert fsdp_spec((32000, 4096), 8) == P("fsdp", None)
-    assert fsdp_spec((257, 32), 4, min_size=0) == P(None, "fsdp")   # 257 is prime
-    assert fsdp_spec((4096,), 8) == P()                             # small: replicated
+    assert fsdp_spec((257, 32), 4, min_size=0) == P(None, "fsdp")  # 257 is prime
+    assert fsdp_spec((4096,), 8) == P()  # small: replicated
     assert fsdp_spec((1, 256, 1024), 8) == P(None, None, "fsdp")
-    assert fsdp_spec((7, 9), 4, min_size=0) == P()                  # nothing divides
+    assert fsdp_spec((7, 9), 4, min_size=0) == P()  # nothing divides
     assert fsdp_spec((), 4, min_size=0) == P()
-    assert fsdp_spec((64, 64), 8, min_size=0) == P("fsdp", None)    # ties: first axis
+    assert fsdp_spec((64, 64), 8, min_size=0) == P("fsdp", None)  # ties: first axis
 
 
 _SCRIPT = textwrap.dedent("""
@@ -127,11 +127,18 @@ _SCRIPT = textwrap.dedent("""
 @pytest.fixture(scope="module")
 def result():
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
-                        " --xla_force_host_platform_device_count=8").strip()
+    env["XLA_FLAGS"] = (
+        env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=8"
+    ).strip()
     env["PYTHONPATH"] = REPO + os.pathsep + env.get("PYTHONPATH", "")
-    out = subprocess.run([sys.executable, "-c", _SCRIPT.format(tests=os.path.join(REPO, "tests"))],
-                         env=env, cwd=REPO, capture_output=True, text=True, timeout=900)
+    out = subprocess.run(
+        [sys.executable, "-c", _SCRIPT.format(tests=os.path.join(REPO, "tests"))],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -163,8 +170,10 @@ def test_large_paper_shardings(result):
     assert n_params > 500  # the walk saw the whole model (32 + 23 + 26 blocks, heads, ...)
     assert sharded_bytes / total > 0.999
     assert per_device < total / 8 * 1.01  # ~ 1/8 of params + target + moments per device
-    print(f"large-paper train state {total / 2**30:.1f} GiB, {per_device / 2**30:.2f} GiB per "
-          "device on 8")
+    print(
+        f"large-paper train state {total / 2**30:.1f} GiB, {per_device / 2**30:.2f} GiB per "
+        "device on 8"
+    )
 
 
 def test_sharded_tiny_step_equals_unsharded(result):

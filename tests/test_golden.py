@@ -8,8 +8,18 @@ import numpy as np
 import pytest
 
 from leevla_jax.reference import golden_losses
-from test_losses import (np_action_l1, np_cosine, np_lloyd, np_mc_loss, np_mutual_neighbors,
-                         np_p2p_loss, np_p2p_order, np_relevance, np_sdg, np_seeding)
+from test_losses import (
+    np_action_l1,
+    np_cosine,
+    np_lloyd,
+    np_mc_loss,
+    np_mutual_neighbors,
+    np_p2p_loss,
+    np_p2p_order,
+    np_relevance,
+    np_sdg,
+    np_seeding,
+)
 
 GOLDEN = os.path.join(os.path.dirname(__file__), "golden")
 MANIFEST, CASES = golden_losses.load(GOLDEN)
@@ -17,9 +27,19 @@ MANIFEST, CASES = golden_losses.load(GOLDEN)
 
 def test_manifest_lists_every_public_loss_function():
     functions = {entry["function"] for entry in MANIFEST["cases"]}
-    assert functions == {"cosine", "kmeans", "p2p_order", "p2p_loss", "mutual_neighbors", "mc_loss",
-                         "dpp_scores", "instruction_relevance", "sdg_factor", "dgdp_weights",
-                         "action_l1"}
+    assert functions == {
+        "cosine",
+        "kmeans",
+        "p2p_order",
+        "p2p_loss",
+        "mutual_neighbors",
+        "mc_loss",
+        "dpp_scores",
+        "instruction_relevance",
+        "sdg_factor",
+        "dgdp_weights",
+        "action_l1",
+    }
 
 
 def test_inputs_are_regenerated_identically():
@@ -39,8 +59,13 @@ def test_code_reproduces_golden(case, expected):
         if value.dtype.kind in "biu":
             np.testing.assert_array_equal(got[name], value, err_msg=case.name)
         else:
-            np.testing.assert_allclose(got[name], value, rtol=golden_losses.RTOL,
-                                       atol=golden_losses.ATOL, err_msg=case.name)
+            np.testing.assert_allclose(
+                got[name],
+                value,
+                rtol=golden_losses.RTOL,
+                atol=golden_losses.ATOL,
+                err_msg=case.name,
+            )
         assert np.all(np.isfinite(value.astype(np.float64))), case.name
 
 
@@ -81,13 +106,17 @@ def test_golden_agrees_with_numpy_loops(case, expected):
         if value.dtype.kind in "biu":
             np.testing.assert_array_equal(expected[name], value, err_msg=case.name)
         else:
-            np.testing.assert_allclose(expected[name], value, rtol=1e-4, atol=1e-5, err_msg=case.name)
+            np.testing.assert_allclose(
+                expected[name], value, rtol=1e-4, atol=1e-5, err_msg=case.name
+            )
 
 
 def test_export_round_trip(tmp_path):
     golden_losses.export(str(tmp_path))
     manifest, cases = golden_losses.load(str(tmp_path))
     assert len(cases) == len(CASES)
-    (tmp_path / "manifest.json").write_text('{"format": "leevla-golden", "version": 99, "cases": []}')
+    (tmp_path / "manifest.json").write_text(
+        '{"format": "leevla-golden", "version": 99, "cases": []}'
+    )
     with pytest.raises(ValueError, match="version"):
         golden_losses.load(str(tmp_path))

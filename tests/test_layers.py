@@ -35,8 +35,12 @@ def imported_modules(path: str, root: str = ROOT) -> list[tuple[int, str]]:
 
 
 def python_files(folder: str, root: str = ROOT) -> list[str]:
-    found = [os.path.join(d, f) for d, _, fs in os.walk(os.path.join(root, folder))
-             for f in fs if f.endswith(".py")]
+    found = [
+        os.path.join(d, f)
+        for d, _, fs in os.walk(os.path.join(root, folder))
+        for f in fs
+        if f.endswith(".py")
+    ]
     assert found, f"no Python files under {folder}"
     return sorted(found)
 
@@ -52,10 +56,13 @@ def violations(folder: str, forbidden: str, root: str = ROOT) -> list[str]:
     return [f"{where} imports {mod}" for where, mod in found.items()]
 
 
-@pytest.mark.parametrize("folder, forbidden", [
-    ("envs", "leevla_jax"),
-    ("leevla_jax/training", "leevla_jax.model.pretrained"),
-])
+@pytest.mark.parametrize(
+    "folder, forbidden",
+    [
+        ("envs", "leevla_jax"),
+        ("leevla_jax/training", "leevla_jax.model.pretrained"),
+    ],
+)
 def test_layers_point_one_way(folder, forbidden):
     assert violations(folder, forbidden) == []
 
@@ -71,4 +78,7 @@ def test_the_checker_sees_every_import_form(tmp_path):
     (pkg / "d.py").write_text("from leevla_jax.model import policy\nimport leevla_jax.model\n")
     got = violations("leevla_jax/training", "leevla_jax.model.pretrained", str(tmp_path))
     assert [g.split(" imports ")[0] for g in got] == [
-        "leevla_jax/training/a.py:1", "leevla_jax/training/b.py:1", "leevla_jax/training/c.py:2"]
+        "leevla_jax/training/a.py:1",
+        "leevla_jax/training/b.py:1",
+        "leevla_jax/training/c.py:2",
+    ]

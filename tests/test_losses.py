@@ -19,6 +19,7 @@ N, D = 24, 6
 
 # ----------------------------------------------------------------------------- NumPy references
 
+
 def np_cosine(a, b):
     out = np.zeros(a.shape[0])
     for i in range(a.shape[0]):
@@ -29,8 +30,9 @@ def np_cosine(a, b):
 
 
 def np_cos_matrix(a, b):
-    return np.array([[np_cosine(a[i:i + 1], b[j:j + 1])[0] for j in range(len(b))]
-                     for i in range(len(a))])
+    return np.array(
+        [[np_cosine(a[i : i + 1], b[j : j + 1])[0] for j in range(len(b))] for i in range(len(a))]
+    )
 
 
 def np_seeding(x, uniforms):
@@ -78,9 +80,14 @@ def np_lloyd(x, c, iters):
 
 def np_p2p_order(x, assign, centroids):
     counts = {l: int(np.sum(assign == l)) for l in range(len(centroids))}
-    key = lambda i: (-counts[assign[i]], assign[i],
-                     math.sqrt(sum((float(x[i, d]) - float(centroids[assign[i], d])) ** 2
-                                   for d in range(x.shape[1]))), i)
+    key = lambda i: (
+        -counts[assign[i]],
+        assign[i],
+        math.sqrt(
+            sum((float(x[i, d]) - float(centroids[assign[i], d])) ** 2 for d in range(x.shape[1]))
+        ),
+        i,
+    )
     return np.array(sorted(range(len(x)), key=key))
 
 
@@ -130,8 +137,9 @@ def np_relevance(x, c, mask):
     out = []
     for i in range(len(x)):
         xi = x[i] / max(np.linalg.norm(x[i]), 1e-12)
-        vals = [float(xi @ (c[j] / max(np.linalg.norm(c[j]), 1e-12)))
-                for j in range(len(c)) if mask[j]]
+        vals = [
+            float(xi @ (c[j] / max(np.linalg.norm(c[j]), 1e-12))) for j in range(len(c)) if mask[j]
+        ]
         out.append(max(vals) if vals else 0.0)
     return np.array(out)
 
@@ -148,11 +156,13 @@ def np_action_l1(pred, target, mask=None):
     steps = [t for t in range(len(pred)) if mask is None or mask[t]]
     if not steps:
         return 0.0
-    return sum(sum(abs(pred[t, f] - target[t, f]) for f in range(pred.shape[1]))
-               for t in steps) / len(steps)
+    return sum(
+        sum(abs(pred[t, f] - target[t, f]) for f in range(pred.shape[1])) for t in steps
+    ) / len(steps)
 
 
 # ----------------------------------------------------------------------------- fixtures
+
 
 def rand(seed, *shape):
     return np.random.default_rng(seed).normal(size=shape).astype(np.float32)
@@ -174,6 +184,7 @@ p2p_jit = jax.jit(losses.p2p_loss)
 
 # ----------------------------------------------------------------------------- cosine
 
+
 def test_cosine_matches_loop_and_zero_vectors():
     a, b = rand(0, N, D), rand(1, N, D)
     a[3] = 0.0
@@ -185,14 +196,16 @@ def test_cosine_matches_loop_and_zero_vectors():
 
 # ----------------------------------------------------------------------------- k-means
 
+
 @pytest.mark.parametrize("num_clusters", [1, 5])
 def test_kmeans_matches_numpy_lloyd_from_same_seeding(num_clusters):
     x = rand(2, N, D)
     key = jax.random.PRNGKey(3)
     uniforms = np.asarray(losses.kmeans_seeding_uniforms(key, num_clusters))
     init, chosen = np_seeding(x, uniforms)
-    np.testing.assert_allclose(np.asarray(losses.kmeans_plus_plus_init(x, uniforms)), init,
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(losses.kmeans_plus_plus_init(x, uniforms)), init, rtol=1e-6
+    )
     assert len(set(chosen)) == num_clusters  # distinct points get distinct seeds
     ref_assign, ref_centroids = np_lloyd(x, init, 10)
     assign, centroids = kmeans_jit(x, num_clusters, key, iters=10)
@@ -219,12 +232,14 @@ def test_kmeans_inertia_close_to_sklearn():
     """Unclustered data: many shallow local optima. Mean inertia over 32 seeds each (one run,
     same iterations) within 1% of scikit-learn's greedy k-means++ + Lloyd."""
     from sklearn.cluster import KMeans
+
     x = np.random.default_rng(5).uniform(size=(256, 8)).astype(np.float32)
     batched = jax.jit(jax.vmap(lambda key: losses.kmeans(x, 16, key, iters=10)))
     assign, centroids = map(np.asarray, batched(jax.random.split(jax.random.PRNGKey(1), 32)))
     ours = np.mean([np.sum((x - c[a]) ** 2) for a, c in zip(assign, centroids)])
-    theirs = np.mean([KMeans(16, n_init=1, max_iter=10, random_state=s).fit(x).inertia_
-                      for s in range(32)])
+    theirs = np.mean(
+        [KMeans(16, n_init=1, max_iter=10, random_state=s).fit(x).inertia_ for s in range(32)]
+    )
     assert ours <= 1.01 * theirs, (ours, theirs)
 
 
@@ -238,7 +253,8 @@ def test_kmeans_degenerate_duplicates_and_too_few_points():
     few = rand(8, 3, D)  # L > N
     a2, c2 = kmeans_jit(few, 5, jax.random.PRNGKey(1), iters=10)
     assert np.all(np.isfinite(np.asarray(c2))) and sorted(set(np.asarray(a2).tolist())) == sorted(
-        set(np.asarray(a2).tolist()))
+        set(np.asarray(a2).tolist())
+    )
     np.testing.assert_allclose(np.asarray(c2)[np.asarray(a2)], few, atol=1e-5)
     zeros = np.zeros((6, D), np.float32)
     a3, c3 = kmeans_jit(zeros, 3, jax.random.PRNGKey(2), iters=3)
@@ -254,6 +270,7 @@ def test_kmeans_empty_cluster_keeps_previous_centroid():
 
 
 # ----------------------------------------------------------------------------- P2P
+
 
 def test_p2p_order_matches_loop_with_ties():
     x = rand(9, N, D)
@@ -271,8 +288,9 @@ def test_p2p_order_matches_loop_with_ties():
     tie_assign = np.array([1, 1, 0, 0, 2], np.int32)
     xs = rand(10, 5, 2)
     cs = np.stack([xs[tie_assign == l].mean(0) for l in range(3)])
-    np.testing.assert_array_equal(np.asarray(losses.p2p_order(xs, tie_assign, cs)),
-                                  np_p2p_order(xs, tie_assign, cs))
+    np.testing.assert_array_equal(
+        np.asarray(losses.p2p_order(xs, tie_assign, cs)), np_p2p_order(xs, tie_assign, cs)
+    )
 
 
 @pytest.mark.parametrize("alpha", [1.0, 0.0])
@@ -287,18 +305,21 @@ def test_p2p_loss_matches_loop(alpha):
 
 # ----------------------------------------------------------------------------- mutual k-NN + MC
 
+
 @pytest.mark.parametrize("k,m", [(4, 2), (10, 5)])
 def test_mutual_neighbors_matches_loop(k, m):
     x = rand(15, N, D)
     sim = np_cos_matrix(x, x).astype(np.float32)
-    np.testing.assert_array_equal(np.asarray(mutual_jit(sim, k=k, m=m)),
-                                  np_mutual_neighbors(sim, k, m))
+    np.testing.assert_array_equal(
+        np.asarray(mutual_jit(sim, k=k, m=m)), np_mutual_neighbors(sim, k, m)
+    )
 
 
 def test_mutual_neighbors_with_ties_and_small_n():
     sim = np.ones((6, 6), np.float32)  # every similarity ties: lower indices win
-    np.testing.assert_array_equal(np.asarray(losses.mutual_neighbors(sim, 2, 1)),
-                                  np_mutual_neighbors(sim, 2, 1))
+    np.testing.assert_array_equal(
+        np.asarray(losses.mutual_neighbors(sim, 2, 1)), np_mutual_neighbors(sim, 2, 1)
+    )
     small = rand(16, 4, D)  # N <= k: every other token is a neighbour
     s = np_cos_matrix(small, small).astype(np.float32)
     got = np.asarray(losses.mutual_neighbors(s, 10, 5))
@@ -310,6 +331,7 @@ def test_neighbour_ranking_with_ties_inf_and_nan():
     """The selection passes rank like a stable descending sort (ties -> lower index), NaN as
     -inf, and never pick an index twice even when a row is mostly -inf/NaN."""
     from leevla_jax.losses.contrastive import _top_neighbors
+
     sim = np.round(rand(19, 12, 12), 1).astype(np.float32)  # many exact ties
     sim[0, 3:] = -np.inf
     sim[1, 2:] = np.nan
@@ -318,8 +340,9 @@ def test_neighbour_ranking_with_ties_inf_and_nan():
     want_rows = np.where(np.isnan(sim), -np.inf, sim)
     for i in range(12):
         assert list(got[i]) == np_topk(want_rows[i], 11, i), i
-    np.testing.assert_array_equal(np.asarray(losses.mutual_neighbors(sim, 3, 2)),
-                                  np_mutual_neighbors(want_rows, 3, 2))
+    np.testing.assert_array_equal(
+        np.asarray(losses.mutual_neighbors(sim, 3, 2)), np_mutual_neighbors(want_rows, 3, 2)
+    )
 
 
 @pytest.mark.parametrize("logits", ["pred", "pred_target"])
@@ -339,12 +362,14 @@ def test_mc_loss_edge_cases_finite():
     # k=1, m=0 on two far clusters with an odd one out: some anchors have no mutual neighbour
     t = np.array([[1, 0], [1, 0.01], [0, 1], [-1, -1]], np.float32)
     p = rand(20, 4, 2)
-    np.testing.assert_allclose(float(losses.mc_loss(p, t, 1, 0, 0.1)),
-                               np_mc_loss(p, t, 1, 0, 0.1), rtol=1e-4)
+    np.testing.assert_allclose(
+        float(losses.mc_loss(p, t, 1, 0, 0.1)), np_mc_loss(p, t, 1, 0, 0.1), rtol=1e-4
+    )
     assert float(losses.mc_loss(pred[:1], target[:1])) == 0.0  # one token: no pair at all
 
 
 # ----------------------------------------------------------------------------- DGDP
+
 
 def test_dpp_relevance_sdg_dgdp_match_loops():
     v_t, v_tT = rand(21, N, D), rand(22, N, D)
@@ -380,17 +405,21 @@ def test_dgdp_edge_cases():
 
 # ----------------------------------------------------------------------------- action L1
 
+
 def test_action_l1_matches_loop():
     pred, target = rand(29, 8, 7), rand(30, 8, 7)
     mask = np.array([1, 1, 1, 0, 1, 0, 0, 1], bool)
-    np.testing.assert_allclose(float(losses.action_l1(pred, target)),
-                               np_action_l1(pred, target), rtol=RTOL)
-    np.testing.assert_allclose(float(losses.action_l1(pred, target, mask)),
-                               np_action_l1(pred, target, mask), rtol=RTOL)
+    np.testing.assert_allclose(
+        float(losses.action_l1(pred, target)), np_action_l1(pred, target), rtol=RTOL
+    )
+    np.testing.assert_allclose(
+        float(losses.action_l1(pred, target, mask)), np_action_l1(pred, target, mask), rtol=RTOL
+    )
     assert float(losses.action_l1(pred, target, np.zeros(8, bool))) == 0.0
 
 
 # ----------------------------------------------------------------------------- gradients
+
 
 def test_gradients_finite_and_match_finite_differences():
     pred, target = rand(31, 8, 4), rand(32, 8, 4)
@@ -399,7 +428,9 @@ def test_gradients_finite_and_match_finite_differences():
     with jax.enable_x64(True):
         p64, t64 = jnp.asarray(pred, jnp.float64), jnp.asarray(target, jnp.float64)
         fns = {
-            "p2p": lambda p: losses.p2p_loss(p, t64, jnp.asarray(assign), jnp.asarray(beta, jnp.float64)),
+            "p2p": lambda p: losses.p2p_loss(
+                p, t64, jnp.asarray(assign), jnp.asarray(beta, jnp.float64)
+            ),
             "mc": lambda p: losses.mc_loss(p, t64, 3, 2, 0.5),
             "mc_pt": lambda p: losses.mc_loss(p, t64, 3, 2, 0.5, logits="pred_target"),
             "dpp": lambda p: jnp.sum(losses.dpp_scores(p, t64)),
@@ -410,8 +441,10 @@ def test_gradients_finite_and_match_finite_differences():
             assert np.all(np.isfinite(np.asarray(grad))), name
             check_grads(fn, (p64,), order=1, modes=["rev"], eps=1e-6, atol=1e-6, rtol=1e-6)
     zero = jnp.zeros((8, 4))
-    for fn in (lambda p: losses.mc_loss(p, jnp.asarray(target)),
-               lambda p: losses.p2p_loss(p, jnp.asarray(target), assign, beta)):
+    for fn in (
+        lambda p: losses.mc_loss(p, jnp.asarray(target)),
+        lambda p: losses.p2p_loss(p, jnp.asarray(target), assign, beta),
+    ):
         assert np.all(np.isfinite(np.asarray(jax.grad(fn)(zero))))  # zero predictions: finite
 
 
@@ -430,7 +463,8 @@ def test_stop_gradients_where_spec_says():
 
 floats = st.floats(-3, 3, allow_nan=False, width=32)
 matrix = st.lists(floats, min_size=N * D, max_size=N * D).map(
-    lambda v: np.array(v, np.float32).reshape(N, D))
+    lambda v: np.array(v, np.float32).reshape(N, D)
+)
 permutation = st.permutations(list(range(N))).map(np.array)
 
 
@@ -438,14 +472,19 @@ permutation = st.permutations(list(range(N))).map(np.array)
 @given(matrix, matrix, permutation)
 def test_property_permutation(pred, target, perm):
     theta = np.asarray(losses.dpp_scores(pred, target))
-    np.testing.assert_allclose(np.asarray(losses.dpp_scores(pred[perm], target[perm])),
-                               theta[perm], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(losses.dpp_scores(pred[perm], target[perm])), theta[perm], rtol=1e-5, atol=1e-5
+    )
     assign = (np.arange(N) % 5).astype(np.int32)
     beta = np.asarray(losses.dgdp_weights(theta, np.ones(N, np.float32)))
     assert np.all(beta >= 0.5) and np.all(beta < 1.0)
     base = float(p2p_jit(pred, target, assign, beta, 1.0))
-    np.testing.assert_allclose(float(p2p_jit(pred[perm], target[perm], assign[perm], beta[perm],
-                                             1.0)), base, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(
+        float(p2p_jit(pred[perm], target[perm], assign[perm], beta[perm], 1.0)),
+        base,
+        rtol=1e-4,
+        atol=1e-6,
+    )
 
 
 @settings(max_examples=15, deadline=None)
@@ -457,25 +496,33 @@ def test_property_mutual_neighbors(x, perm):
     graph = np.asarray(mutual_jit(sim, k=4, m=2))
     assert np.array_equal(graph, graph.T) and not graph.diagonal().any()
     if len(np.unique(np.round(sim[~np.eye(N, dtype=bool)], 6))) == N * (N - 1) // 2:
-        np.testing.assert_array_equal(np.asarray(mutual_jit(sim[perm][:, perm], k=4, m=2)),
-                                      graph[perm][:, perm])
+        np.testing.assert_array_equal(
+            np.asarray(mutual_jit(sim[perm][:, perm], k=4, m=2)), graph[perm][:, perm]
+        )
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.lists(st.floats(-1, 1, width=32), min_size=N, max_size=N),
-       st.lists(st.floats(-1, 1, width=32), min_size=N, max_size=N),
-       st.floats(0.05, 4.0), st.floats(0.01, 1.0))
+@given(
+    st.lists(st.floats(-1, 1, width=32), min_size=N, max_size=N),
+    st.lists(st.floats(-1, 1, width=32), min_size=N, max_size=N),
+    st.floats(0.05, 4.0),
+    st.floats(0.01, 1.0),
+)
 def test_property_sdg_range(r_t, r_tT, tau, delta):
-    omega = np.asarray(losses.sdg_factor(np.array(r_t, np.float32), np.array(r_tT, np.float32),
-                                         tau, delta))
+    omega = np.asarray(
+        losses.sdg_factor(np.array(r_t, np.float32), np.array(r_tT, np.float32), tau, delta)
+    )
     assert np.all(np.isfinite(omega))
-    assert np.all(omega >= np.exp(-1 / tau) * (1 - 1e-5)) and np.all(omega <= np.exp(1 / tau) * (1 + 1e-5))
+    assert np.all(omega >= np.exp(-1 / tau) * (1 - 1e-5)) and np.all(
+        omega <= np.exp(1 / tau) * (1 + 1e-5)
+    )
     theta = np.linspace(0, 2, N).astype(np.float32)
     beta = np.asarray(losses.dgdp_weights(theta, omega.astype(np.float32)))
     assert np.all(beta >= 0.5) and np.all(beta <= 1.0)
 
 
 # ----------------------------------------------------------------------------- bad input
+
 
 def test_bad_input_names_the_argument():
     x = rand(35, N, D)
@@ -524,8 +571,12 @@ def np_batch_reference(inputs, structure, cfg):
     for b in range(B):
         theta = 1 - np_cosine(v_t[b], v_tT[b])
         if cfg.use_sdg:
-            omega = np_sdg(np_relevance(x_t[b], lang[b], lang_mask[b]),
-                           np_relevance(x_tT[b], lang[b], lang_mask[b]), cfg.tau, cfg.delta)
+            omega = np_sdg(
+                np_relevance(x_t[b], lang[b], lang_mask[b]),
+                np_relevance(x_tT[b], lang[b], lang_mask[b]),
+                cfg.tau,
+                cfg.delta,
+            )
         else:
             omega = np.ones(N)
         beta = 1 / (1 + np.exp(-omega * theta)) if cfg.use_dpp else np.zeros(N)
@@ -536,16 +587,28 @@ def np_batch_reference(inputs, structure, cfg):
     return np.mean(p2p), np.mean(mc), np.stack(betas)
 
 
-@pytest.mark.parametrize("switches", [
-    {}, {"use_sdg": False}, {"use_sdg": False, "use_dpp": False}, {"use_alpha": False},
-    {"use_p2p": False, "use_mc": False, "reorder": False}])
+@pytest.mark.parametrize(
+    "switches",
+    [
+        {},
+        {"use_sdg": False},
+        {"use_sdg": False, "use_dpp": False},
+        {"use_alpha": False},
+        {"use_p2p": False, "use_mc": False, "reorder": False},
+    ],
+)
 def test_auxiliary_losses_match_reference_and_switches(batch_inputs, switches):
     cfg = losses.AuxLossConfig(num_clusters=4, k=4, m=2, **switches)
-    structure = {k: np.asarray(v) for k, v in
-                 losses.p2p_structure(batch_inputs[2], jax.random.PRNGKey(0), cfg).items()}
+    structure = {
+        k: np.asarray(v)
+        for k, v in losses.p2p_structure(batch_inputs[2], jax.random.PRNGKey(0), cfg).items()
+    }
     for b in range(B):
-        expected = (np_p2p_order(batch_inputs[2][b], structure["assign"][b],
-                                 structure["centroids"][b]) if cfg.reorder else np.arange(N))
+        expected = (
+            np_p2p_order(batch_inputs[2][b], structure["assign"][b], structure["centroids"][b])
+            if cfg.reorder
+            else np.arange(N)
+        )
         np.testing.assert_array_equal(structure["perm"][b], expected)
     out = losses.auxiliary_losses(*batch_inputs, cfg, structure=structure)
     p2p, mc, beta = np_batch_reference(batch_inputs, structure, cfg)
@@ -563,6 +626,10 @@ def test_sffg_dgdp_one_call_equals_two_step(batch_inputs):
     for name in ("p2p", "mc", "beta"):
         np.testing.assert_allclose(np.asarray(one[name]), np.asarray(two[name]), rtol=1e-6)
     np.testing.assert_array_equal(np.asarray(one["perm"]), np.asarray(structure["perm"]))
-    grad = jax.grad(lambda p: losses.sffg_dgdp(p, *batch_inputs[1:], key, cfg)["p2p"]
-                    + losses.sffg_dgdp(p, *batch_inputs[1:], key, cfg)["mc"])(batch_inputs[0])
+    grad = jax.grad(
+        lambda p: (
+            losses.sffg_dgdp(p, *batch_inputs[1:], key, cfg)["p2p"]
+            + losses.sffg_dgdp(p, *batch_inputs[1:], key, cfg)["mc"]
+        )
+    )(batch_inputs[0])
     assert np.all(np.isfinite(np.asarray(grad))) and np.any(np.asarray(grad) != 0)

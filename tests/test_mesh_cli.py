@@ -47,19 +47,32 @@ _SCRIPT = textwrap.dedent("""
 def result(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mesh")
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
-                        " --xla_force_host_platform_device_count=4").strip()
-    out = subprocess.run([sys.executable, "-c", _SCRIPT.format(repo=REPO,
-                                                               tests=os.path.join(REPO, "tests")),
-                          str(tmp / "data"), str(tmp)],
-                         env=env, cwd=REPO, capture_output=True, text=True, timeout=900)
+    env["XLA_FLAGS"] = (
+        env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+    ).strip()
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _SCRIPT.format(repo=REPO, tests=os.path.join(REPO, "tests")),
+            str(tmp / "data"),
+            str(tmp),
+        ],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.skipif(not os.environ.get("LEEVLA_SLOW_TESTS"),
-                    reason="two train.py runs in a 4-device subprocess (~40 s on 2 cores); the "
-                           "sharded step is tests/test_fsdp.py's; set LEEVLA_SLOW_TESTS=1")
+@pytest.mark.skipif(
+    not os.environ.get("LEEVLA_SLOW_TESTS"),
+    reason="two train.py runs in a 4-device subprocess (~40 s on 2 cores); the "
+    "sharded step is tests/test_fsdp.py's; set LEEVLA_SLOW_TESTS=1",
+)
 def test_fsdp_run_equals_single_device(result):
     assert len(result["fsdp_loss"]) == len(result["single_loss"]) == 2
     for a, b in zip(result["fsdp_loss"], result["single_loss"]):
@@ -69,6 +82,7 @@ def test_fsdp_run_equals_single_device(result):
 
 def test_make_run_mesh_choices():
     import jax
+
     devices = jax.devices()[:1]
     assert shd.make_run_mesh("auto", devices=devices) is None
     assert shd.make_run_mesh("single", devices=devices) is None

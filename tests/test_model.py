@@ -8,8 +8,17 @@ import numpy as np
 import pytest
 
 from leevla_jax.config import (
-    DINOV2_L14, PUBLISHED_PARAMS, SCALES, SIGLIP_SO400M14, TRAIN_DEFAULTS, get_scale,
-    model_config_from_dict, config_to_dict, train_config_from_dict, with_ablations)
+    DINOV2_L14,
+    PUBLISHED_PARAMS,
+    SCALES,
+    SIGLIP_SO400M14,
+    TRAIN_DEFAULTS,
+    get_scale,
+    model_config_from_dict,
+    config_to_dict,
+    train_config_from_dict,
+    with_ablations,
+)
 from leevla_jax.data import tokenizer
 from leevla_jax.model import LEEVLA, Policy, init_params, inference_params, param_counts
 from leevla_jax.model import image_ops, layers
@@ -42,15 +51,17 @@ def inputs():
 def forward():
     """Backbone + head from features: (params, f, proprio, tokens, mask) -> dict."""
     model = LEEVLA(CFG)
-    return jax.jit(lambda p, *a: model.apply({"params": p}, *a, method=LEEVLA.forward),
-                   compiler_options=FAST)
+    return jax.jit(
+        lambda p, *a: model.apply({"params": p}, *a, method=LEEVLA.forward), compiler_options=FAST
+    )
 
 
 @pytest.fixture(scope="module")
 def encode():
     model = LEEVLA(CFG)
-    return jax.jit(lambda p, *a: model.apply({"params": p}, *a, method=LEEVLA.encode),
-                   compiler_options=FAST)
+    return jax.jit(
+        lambda p, *a: model.apply({"params": p}, *a, method=LEEVLA.encode), compiler_options=FAST
+    )
 
 
 # ---- shapes and structure ----------------------------------------------------------------------
@@ -64,15 +75,24 @@ def test_shapes(params, inputs, encode, forward):
     # Both views through the same (shared) encoder, third-person first.
     f_av = encode(params, av, av)
     np.testing.assert_allclose(f[:, : n // 2], f_av[:, : n // 2], atol=1e-6)
-    np.testing.assert_allclose(f_av[:, : n // 2], f_av[:, n // 2:], atol=1e-6)
+    np.testing.assert_allclose(f_av[:, : n // 2], f_av[:, n // 2 :], atol=1e-6)
     out = forward(params, f, pr, tok, msk)
     assert out["actions"].shape == (B, CFG.chunk, CFG.action_dim)
     assert out["action_hidden"].shape == (B, CFG.num_action_tokens, CFG.backbone.hidden)
     assert out["vision_hidden"].shape == (B, n, CFG.backbone.hidden)
-    assert set(params) == {"vision", "projector", "embed", "proprio", "backbone", "action_head",
-                           "decoder"}
-    assert params["embed"]["table"]["embedding"].shape == (tokenizer.VOCAB_SIZE,
-                                                           CFG.backbone.hidden)
+    assert set(params) == {
+        "vision",
+        "projector",
+        "embed",
+        "proprio",
+        "backbone",
+        "action_head",
+        "decoder",
+    }
+    assert params["embed"]["table"]["embedding"].shape == (
+        tokenizer.VOCAB_SIZE,
+        CFG.backbone.hidden,
+    )
 
 
 def _feats(params, inputs, encode):
@@ -106,8 +126,10 @@ def test_language_padding_mask(params, inputs, encode, forward):
     # 8 extra padded slots: same actions.
     tok3 = np.concatenate([tok, np.full((B, 8), 5, np.int32)], 1)
     msk3 = np.concatenate([msk, np.zeros((B, 8), bool)], 1)
-    out3 = jax.jit(lambda p, *a: LEEVLA(CFG).apply({"params": p}, *a, method=LEEVLA.forward),
-                   compiler_options=FAST)(params, f, pr, tok3, msk3)
+    out3 = jax.jit(
+        lambda p, *a: LEEVLA(CFG).apply({"params": p}, *a, method=LEEVLA.forward),
+        compiler_options=FAST,
+    )(params, f, pr, tok3, msk3)
     np.testing.assert_allclose(out3["actions"], out["actions"], atol=1e-5)
 
 
@@ -147,8 +169,9 @@ def test_rope_vs_numpy():
     x = rng.normal(size=(2, 5, 2, 8)).astype(np.float32)
     pos = np.array([[0, 1, 2, 3, 4], [0, 1, 1, 2, 7]])
     cos, sin = layers.rope_cos_sin(jnp.asarray(pos), 8, 10000.0)
-    np.testing.assert_allclose(layers.apply_rope(jnp.asarray(x), cos, sin),
-                               _np_rope(x, pos, 10000.0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(
+        layers.apply_rope(jnp.asarray(x), cos, sin), _np_rope(x, pos, 10000.0), rtol=1e-4, atol=1e-5
+    )
 
 
 def _np_gqa(x, p, heads, kv_heads, key_mask, rope_pos, theta):
@@ -196,8 +219,9 @@ def test_swiglu_vs_numpy():
     x = rng.normal(size=(3, 8)).astype(np.float32)
     m = layers.SwiGLU(12)
     p = m.init(jax.random.key(0), x)["params"]
-    g, u, dn = (np.asarray(p[k]["kernel"], np.float64) for k in ("gate_proj", "up_proj",
-                                                                   "down_proj"))
+    g, u, dn = (
+        np.asarray(p[k]["kernel"], np.float64) for k in ("gate_proj", "up_proj", "down_proj")
+    )
     a = x @ g
     ref = ((a / (1 + np.exp(-a))) * (x @ u)) @ dn
     np.testing.assert_allclose(m.apply({"params": p}, x), ref, rtol=1e-4, atol=1e-6)
@@ -218,10 +242,13 @@ def test_action_head_structure():
     assert shapes == {
         "norm_in": {"scale": (f * d,), "bias": (f * d,)},
         "fc_in": {"kernel": (f * d, d), "bias": (d,)},
-        "block_0_norm": {"scale": (d,), "bias": (d,)}, "block_0_fc": {"kernel": (d, d), "bias": (d,)},
-        "block_1_norm": {"scale": (d,), "bias": (d,)}, "block_1_fc": {"kernel": (d, d), "bias": (d,)},
+        "block_0_norm": {"scale": (d,), "bias": (d,)},
+        "block_0_fc": {"kernel": (d, d), "bias": (d,)},
+        "block_1_norm": {"scale": (d,), "bias": (d,)},
+        "block_1_fc": {"kernel": (d, d), "bias": (d,)},
         "norm_out": {"scale": (d,), "bias": (d,)},
-        "fc_out": {"kernel": (d, f), "bias": (f,)}}
+        "fc_out": {"kernel": (d, f), "bias": (f,)},
+    }
     rng = np.random.default_rng(7)
     p = jax.tree_util.tree_map(lambda a: a + 0.3 * rng.normal(size=a.shape).astype(np.float32), p)
     n = {k: {kk: np.asarray(v, np.float64) for kk, v in sub.items()} for k, sub in p.items()}
@@ -249,9 +276,13 @@ def test_action_head_one_token_per_step_vs_numpy():
     p = head.init(jax.random.key(0), h)["params"]
     assert p["fc_in"]["kernel"].shape == (d, d) and p["fc_out"]["kernel"].shape == (d, f)
     n = {k: {kk: np.asarray(v, np.float64) for kk, v in sub.items()} for k, sub in p.items()}
-    ln = lambda x, q: ((x - x.mean(-1, keepdims=True)) / np.sqrt(x.var(-1, keepdims=True) + 1e-5)
-                       * q["scale"] + q["bias"])
-    x = np.maximum(ln(h.astype(np.float64), n["norm_in"]) @ n["fc_in"]["kernel"] + n["fc_in"]["bias"], 0)
+    ln = lambda x, q: (
+        (x - x.mean(-1, keepdims=True)) / np.sqrt(x.var(-1, keepdims=True) + 1e-5) * q["scale"]
+        + q["bias"]
+    )
+    x = np.maximum(
+        ln(h.astype(np.float64), n["norm_in"]) @ n["fc_in"]["kernel"] + n["fc_in"]["bias"], 0
+    )
     ref = ln(x, n["norm_out"]) @ n["fc_out"]["kernel"] + n["fc_out"]["bias"]
     np.testing.assert_allclose(head.apply({"params": p}, h), ref, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="expected 3 action tokens"):
@@ -274,9 +305,10 @@ def test_language_grouper_vs_loop():
     mp = np.concatenate([mask, np.zeros((b, 2), bool)], 1)
     for i in range(b):
         for j in range(3):
-            np.testing.assert_allclose(y[i, j], xp[i, g * j:g * j + g].reshape(-1) @ kern + bias,
-                                       rtol=1e-5, atol=1e-6)
-            assert bool(ym[i, j]) == bool(mp[i, g * j:g * j + g].any())
+            np.testing.assert_allclose(
+                y[i, j], xp[i, g * j : g * j + g].reshape(-1) @ kern + bias, rtol=1e-5, atol=1e-6
+            )
+            assert bool(ym[i, j]) == bool(mp[i, g * j : g * j + g].any())
     assert ym.tolist() == [[True, True, False], [True, False, False]]
 
 
@@ -285,9 +317,11 @@ def test_compact_config_tokens_and_json():
     length, the JSON round trip and the validation of the new fields."""
     import dataclasses
     from leevla_jax.config import ConvTowerConfig, VisionConfig
+
     conv = ConvTowerConfig(width=16, channels=(8, 16), image_size=16, stem=8, groups=4)
-    cfg = dataclasses.replace(SCALES["tiny"], vision=VisionConfig((conv,)),
-                              action_tokens_per_step=1, lang_group=4)
+    cfg = dataclasses.replace(
+        SCALES["tiny"], vision=VisionConfig((conv,)), action_tokens_per_step=1, lang_group=4
+    )
     assert conv.grid == 4 and cfg.num_vision_tokens == 32 and cfg.num_action_tokens == 2
     assert cfg.seq_len(16) == 32 + 1 + 4 + 2
     assert model_config_from_dict(config_to_dict(cfg)) == cfg
@@ -322,13 +356,13 @@ def test_decoder_causality_and_scatter_back(decoder_setup):
     fn, p, ah, vh, perm = decoder_setup
     n = vh.shape[1]
     pred = np.asarray(fn(p, ah, vh, perm))  # raster order
-    ranked = pred[0, perm[0]]               # prediction at rank r
+    ranked = pred[0, perm[0]]  # prediction at rank r
     r = 4
     vh2 = vh.copy()
-    vh2[0, perm[0, r + 1:]] += 3.0          # change the tokens of ranks > r
+    vh2[0, perm[0, r + 1 :]] += 3.0  # change the tokens of ranks > r
     ranked2 = np.asarray(fn(p, ah, vh2, perm))[0, perm[0]]
     np.testing.assert_array_equal(ranked2[: r + 1], ranked[: r + 1])
-    assert np.abs(ranked2[r + 1:] - ranked[r + 1:]).max() > 1e-4
+    assert np.abs(ranked2[r + 1 :] - ranked[r + 1 :]).max() > 1e-4
     # Every prediction sees every action token.
     ah2 = ah.copy()
     ah2[0, -1] += 3.0
@@ -367,11 +401,13 @@ def test_inference_ignores_decoder(params, inputs):
     eq_lite = jax.make_jaxpr(full_apply)(lite).jaxpr.eqns
     assert [e.primitive.name for e in eq_full] == [e.primitive.name for e in eq_lite]
     assert cost(params) == cost(lite) > 0
-    np.testing.assert_allclose(jax.jit(full_apply, compiler_options=FAST)(params), a_full,
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        jax.jit(full_apply, compiler_options=FAST)(params), a_full, atol=1e-6
+    )
     # Training path costs more: the decoder really is extra work that inference does not do.
-    train_fwd = lambda p: LEEVLA(CFG).apply({"params": p}, av, wr, pr, tok, msk,
-                                           method=LEEVLA.init_all)
+    train_fwd = lambda p: LEEVLA(CFG).apply(
+        {"params": p}, av, wr, pr, tok, msk, method=LEEVLA.init_all
+    )
     assert len(jax.make_jaxpr(train_fwd)(params).jaxpr.eqns) > len(eq_full)
 
 
@@ -381,17 +417,22 @@ def test_policy_apply_string(params, inputs):
     obs = {"agentview_rgb": av[0], "eye_in_hand_rgb": wr[0], "proprio": pr[0]}
     a = pol.apply(params, obs, "open the drawer")
     assert a.shape == (CFG.chunk, CFG.action_dim)
-    ref = jax.jit(pol.apply_tokens, compiler_options=FAST)(params, av[:1], wr[:1], pr[:1],
-                                                             tok[:1], msk[:1])
+    ref = jax.jit(pol.apply_tokens, compiler_options=FAST)(
+        params, av[:1], wr[:1], pr[:1], tok[:1], msk[:1]
+    )
     np.testing.assert_allclose(a, ref[0], atol=1e-5)
     # OFT evaluation crop: the policy sees the centre 0.9-area crop, resized back.
     crop = Policy(CFG, crop_area=0.9, compiler_options=FAST)
-    cropped = lambda im: np.asarray(jax.vmap(lambda x: image_ops.center_crop_resize(x, 0.9))(
-        jnp.asarray(im, jnp.float32) / 255.0))
+    cropped = lambda im: np.asarray(
+        jax.vmap(lambda x: image_ops.center_crop_resize(x, 0.9))(
+            jnp.asarray(im, jnp.float32) / 255.0
+        )
+    )
     np.testing.assert_allclose(
         crop.apply(params, obs, "open the drawer"),
         pol.apply_tokens(params, cropped(av[:1]), cropped(wr[:1]), pr[:1], tok[:1], msk[:1])[0],
-        atol=1e-5)
+        atol=1e-5,
+    )
     with pytest.raises(KeyError, match="proprio"):
         pol.apply(params, {"agentview_rgb": av[0], "eye_in_hand_rgb": wr[0]}, "x")
 
@@ -408,13 +449,15 @@ def test_paper_scale_param_counts():
     llama = large["backbone"] + large["embed"]  # LM head not instantiated (no LM loss)
     assert abs(llama / PUBLISHED_PARAMS["llama-2-7b"] - 1) < 0.05
     assert abs(published_tower_count(DINOV2_L14) / PUBLISHED_PARAMS["dinov2-vit-l14"] - 1) < 0.05
-    assert abs(published_tower_count(SIGLIP_SO400M14) / PUBLISHED_PARAMS["siglip-so400m14"]
-               - 1) < 0.05
+    assert (
+        abs(published_tower_count(SIGLIP_SO400M14) / PUBLISHED_PARAMS["siglip-so400m14"] - 1) < 0.05
+    )
     # The fused encoder (second-to-last layers, no heads) is what the model holds.
     assert SCALES["mini-paper"].vision.d0 == 2176
     assert SCALES["mini-paper"].vision.num_patches == 256
-    assert mini_paper["vision"] < published_tower_count(DINOV2_L14) + \
-        published_tower_count(SIGLIP_SO400M14)
+    assert mini_paper["vision"] < published_tower_count(DINOV2_L14) + published_tower_count(
+        SIGLIP_SO400M14
+    )
 
 
 def test_mini_size_and_config_json():
@@ -439,15 +482,24 @@ def test_mini_size_and_config_json():
 
 def test_crop_resize_vs_opencv():
     import cv2
+
     img = np.random.default_rng(9).uniform(0, 1, (16, 16, 3)).astype(np.float32)
     side = np.sqrt(0.9)
     off = np.array([0.02, 0.03], np.float32)
     got = np.asarray(image_ops.crop_resize(jnp.asarray(img), 0.9, jnp.asarray(off)))
     # cv2 maps destination pixel centre to source: src = dst * side + off * n + side/2 - 1/2.
-    m = np.array([[side, 0, off[1] * 16 + 0.5 * side - 0.5],
-                  [0, side, off[0] * 16 + 0.5 * side - 0.5]], np.float32)
-    ref = cv2.warpAffine(img, m, (16, 16), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                         borderMode=cv2.BORDER_REPLICATE)
+    m = np.array(
+        [[side, 0, off[1] * 16 + 0.5 * side - 0.5], [0, side, off[0] * 16 + 0.5 * side - 0.5]],
+        np.float32,
+    )
+    ref = cv2.warpAffine(
+        img,
+        m,
+        (16, 16),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
     np.testing.assert_allclose(got, ref, atol=1e-5)
-    np.testing.assert_allclose(image_ops.crop_resize(jnp.asarray(img), 1.0, jnp.zeros(2)), img,
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        image_ops.crop_resize(jnp.asarray(img), 1.0, jnp.zeros(2)), img, atol=1e-6
+    )

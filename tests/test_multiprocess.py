@@ -22,9 +22,15 @@ def _free_port() -> int:
 def _start(coordinator, n, outs):
     # One CPU device per process (no forced host device count): the mesh spans the processes.
     env = dict(os.environ, XLA_FLAGS="--xla_cpu_use_fusion_emitters=false")
-    return [subprocess.Popen([sys.executable, WORKER, coordinator, str(n), str(i), str(outs[i])],
-                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-            for i in range(n)]
+    return [
+        subprocess.Popen(
+            [sys.executable, WORKER, coordinator, str(n), str(i), str(outs[i])],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
+        for i in range(n)
+    ]
 
 
 def _finish(procs, outs):

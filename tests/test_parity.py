@@ -80,8 +80,11 @@ def test_mirror_cosine_is_torch_cosine_similarity(mirror):
 
 def _cos_eps(eps):
     def cosine(a, b):
-        return (a * b).sum(-1) / (torch.linalg.vector_norm(a, dim=-1).clamp_min(eps)
-                                  * torch.linalg.vector_norm(b, dim=-1).clamp_min(eps))
+        return (a * b).sum(-1) / (
+            torch.linalg.vector_norm(a, dim=-1).clamp_min(eps)
+            * torch.linalg.vector_norm(b, dim=-1).clamp_min(eps)
+        )
+
     return cosine
 
 
@@ -92,6 +95,7 @@ def _cos_old_torch(a, b):  # torch < 1.12: max(‖a‖·‖b‖, eps)
 
 def _perturbations(m):
     """name -> (replacement functions, items that must fail)."""
+
     def mutual_ties_high(sim, k=10, m_=5):
         # ties to the HIGHER index: rank a reversed copy, map indices back
         n = sim.shape[0]
@@ -151,28 +155,43 @@ def _perturbations(m):
     return {
         "cosine_wrong_eps": ({"cosine": _cos_eps(1e-6)}, {"losses:cosine/tiny_norms:out"}),
         "cosine_old_torch_form": ({"cosine": _cos_old_torch}, {"losses:cosine/tiny_norms:out"}),
-        "relevance_wrong_eps": ({"instruction_relevance": relevance_eps},
-                                {"losses:instruction_relevance/tiny_norms:out"}),
-        "sdg_wrong_threshold": ({"sdg_factor": sdg_threshold},
-                                {"losses:sdg_factor/tiny_spread:out"}),
-        "transposed_similarity": ({"mutual_neighbors": lambda s, k=10, m_=5:
-                                   m.mutual_neighbors(s.T, k, m_)},
-                                  {"losses:mutual_neighbors/asymmetric:neighbors"}),
-        "shifted_token_index": ({"dpp_scores": lambda v_t, v_tT:
-                                 m.dpp_scores(v_t, torch.roll(v_tT, 1, 0))},
-                                {"losses:dpp_scores/basic:out", "grads:dpp_scores/basic:out"}),
-        "shifted_first_seed": ({"kmeans": kmeans_shifted_first_seed},
-                               {"losses:kmeans/basic:centroids"}),
-        "ties_to_higher_index_graph": ({"mutual_neighbors": mutual_ties_high},
-                                       {"losses:mutual_neighbors/all_ties:neighbors"}),
-        "ties_to_higher_index_order": ({"p2p_order": p2p_order_ties_high},
-                                       {"losses:p2p_order/duplicate_ties:out"}),
+        "relevance_wrong_eps": (
+            {"instruction_relevance": relevance_eps},
+            {"losses:instruction_relevance/tiny_norms:out"},
+        ),
+        "sdg_wrong_threshold": (
+            {"sdg_factor": sdg_threshold},
+            {"losses:sdg_factor/tiny_spread:out"},
+        ),
+        "transposed_similarity": (
+            {"mutual_neighbors": lambda s, k=10, m_=5: m.mutual_neighbors(s.T, k, m_)},
+            {"losses:mutual_neighbors/asymmetric:neighbors"},
+        ),
+        "shifted_token_index": (
+            {"dpp_scores": lambda v_t, v_tT: m.dpp_scores(v_t, torch.roll(v_tT, 1, 0))},
+            {"losses:dpp_scores/basic:out", "grads:dpp_scores/basic:out"},
+        ),
+        "shifted_first_seed": (
+            {"kmeans": kmeans_shifted_first_seed},
+            {"losses:kmeans/basic:centroids"},
+        ),
+        "ties_to_higher_index_graph": (
+            {"mutual_neighbors": mutual_ties_high},
+            {"losses:mutual_neighbors/all_ties:neighbors"},
+        ),
+        "ties_to_higher_index_order": (
+            {"p2p_order": p2p_order_ties_high},
+            {"losses:p2p_order/duplicate_ties:out"},
+        ),
         "logsumexp_includes_self": ({"mc_loss": lse_with_self}, {"losses:mc_loss/basic:loss"}),
-        "p2p_missing_stop_gradient": ({"p2p_loss": p2p_no_stop_grad},
-                                      {"grads:p2p_loss/basic:grad.target",
-                                       "grads:p2p_loss/basic:grad.beta"}),
-        "mc_missing_stop_gradient": ({"mc_loss": mc_no_stop_grad},
-                                     {"grads:mc_loss/pred_target_logits:grad.target"}),
+        "p2p_missing_stop_gradient": (
+            {"p2p_loss": p2p_no_stop_grad},
+            {"grads:p2p_loss/basic:grad.target", "grads:p2p_loss/basic:grad.beta"},
+        ),
+        "mc_missing_stop_gradient": (
+            {"mc_loss": mc_no_stop_grad},
+            {"grads:mc_loss/pred_target_logits:grad.target"},
+        ),
     }
 
 
@@ -184,8 +203,9 @@ def test_perturbed_mirror_fails(mirror, name):
     overrides, must_fail = _perturbations(mirror)[name]
     rows = check.check_directory(GOLDEN, _variant(mirror, **overrides), LOSS_SUITES)
     failing = {f"{r.suite}:{r.item}" for r in rows if not r.ok}
-    assert all(r.status == "FAIL" for r in rows if not r.ok), \
-        check.format_table([r for r in rows if not r.ok])  # a wrong value is FAIL, not ERROR
+    assert all(r.status == "FAIL" for r in rows if not r.ok), check.format_table(
+        [r for r in rows if not r.ok]
+    )  # a wrong value is FAIL, not ERROR
     assert must_fail <= failing, (name, sorted(failing))
     # only the perturbed functions fail: the others still pass
     perturbed = set(overrides)
@@ -227,15 +247,27 @@ def test_main_exit_status_and_cli(tmp_path, mirror):
     assert text.strip().splitlines()[-1].endswith("passed")
     # the real command line, with a mirror whose cosine forgot the norms: exit status 1
     bad = tmp_path / "bad_mirror.py"
-    bad.write_text("import sys\n"
-                   "if 'jax' in sys.modules: raise RuntimeError('check imported jax')\n"
-                   f"sys.path.insert(0, {HERE!r})\n"
-                   "from torch_mirror.losses import *\n"
-                   "def cosine(a, b):\n    return (a * b).sum(-1)\n")
-    cmd = [sys.executable, "-m", "leevla_jax.reference", "check", GOLDEN, "--suites",
-           "losses,grads", "--impl", str(bad)]
-    fail = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT,
-                          env=dict(os.environ, PYTHONPATH=ROOT))
+    bad.write_text(
+        "import sys\n"
+        "if 'jax' in sys.modules: raise RuntimeError('check imported jax')\n"
+        f"sys.path.insert(0, {HERE!r})\n"
+        "from torch_mirror.losses import *\n"
+        "def cosine(a, b):\n    return (a * b).sum(-1)\n"
+    )
+    cmd = [
+        sys.executable,
+        "-m",
+        "leevla_jax.reference",
+        "check",
+        GOLDEN,
+        "--suites",
+        "losses,grads",
+        "--impl",
+        str(bad),
+    ]
+    fail = subprocess.run(
+        cmd, capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT)
+    )
     assert fail.returncode == 1, fail.stdout + fail.stderr
     assert "cosine/basic:out" in fail.stdout and "FAIL" in fail.stdout
     assert "kmeans/blobs:assign" in fail.stdout  # the other functions were still checked
@@ -294,17 +326,20 @@ def test_impl_missing_a_function_or_raising(mirror):
     km = [r for r in rows if r.item.startswith("kmeans/")]
     assert km and all(r.status == "ERROR" and "has no function 'kmeans'" in r.message for r in km)
     mc = [r for r in rows if r.item.startswith("mc_loss/")]
-    assert mc and all(r.status == "ERROR" and "ValueError: shape mismatch in my port" in r.message
-                      for r in mc)
+    assert mc and all(
+        r.status == "ERROR" and "ValueError: shape mismatch in my port" in r.message for r in mc
+    )
     assert all(r.ok for r in rows if not r.item.startswith(("kmeans/", "mc_loss/")))
     table = check.format_table(rows)
     assert "failed or errored" in table and "Traceback" not in table
 
 
 def test_wrong_output_shape_and_dtype(mirror):
-    module = _variant(mirror, p2p_order=lambda x, assign, centroids:
-                      mirror.p2p_order(x, assign, centroids).float(),
-                      dpp_scores=lambda v_t, v_tT: mirror.dpp_scores(v_t, v_tT)[:-1])
+    module = _variant(
+        mirror,
+        p2p_order=lambda x, assign, centroids: mirror.p2p_order(x, assign, centroids).float(),
+        dpp_scores=lambda v_t, v_tT: mirror.dpp_scores(v_t, v_tT)[:-1],
+    )
     rows = {r.item: r for r in check.check_directory(GOLDEN, module, ("losses",))}
     assert "expected an integer output" in rows["p2p_order/basic:out"].message
     assert "shape [31], expected [32]" in rows["dpp_scores/basic:out"].message
@@ -319,16 +354,35 @@ def test_mirror_passes_model(mirror):
     rows = check.check_directory(GOLDEN, mirror, ("model",))
     assert rows and not _failing(rows), check.format_table([r for r in rows if not r.ok])
     items = {r.item.split(":")[0] for r in rows}
-    assert items == {"vision_encoder", "projector", "proprio_embed", "token_embed",
-                     "backbone_block", "backbone", "action_head", "future_decoder", "policy",
-                     "training_losses", "vision_encoder_fused", "vision_encoder_compact",
-                     "language_tokens_compact", "backbone_compact", "action_head_compact",
-                     "policy_compact"}
+    assert items == {
+        "vision_encoder",
+        "projector",
+        "proprio_embed",
+        "token_embed",
+        "backbone_block",
+        "backbone",
+        "action_head",
+        "future_decoder",
+        "policy",
+        "training_losses",
+        "vision_encoder_fused",
+        "vision_encoder_compact",
+        "language_tokens_compact",
+        "backbone_compact",
+        "action_head_compact",
+        "policy_compact",
+    }
     assert {r.item for r in rows if r.item.startswith("language_tokens_compact")} == {
-        "language_tokens_compact:out", "language_tokens_compact:mask"}
+        "language_tokens_compact:out",
+        "language_tokens_compact:mask",
+    }
     losses_ = {r.item for r in rows if r.item.startswith("training_losses:")}
-    assert {"training_losses:action", "training_losses:p2p", "training_losses:mc",
-            "training_losses:loss"} <= losses_
+    assert {
+        "training_losses:action",
+        "training_losses:p2p",
+        "training_losses:mc",
+        "training_losses:loss",
+    } <= losses_
     assert all(r.max_rel <= 1e-4 for r in rows)
 
 
@@ -394,6 +448,7 @@ def _model_perturbations(mm):
         class Variant(base):
             def _tower(self, prefix, t, images):
                 return super()._tower(prefix, dict(t, **change), images)
+
         return Variant
 
     class TorchConvPadding(base):  # torch's symmetric padding=1 instead of XLA's SAME
@@ -423,16 +478,21 @@ def _model_perturbations(mm):
             return out
 
     return {
-        "conv_torch_padding": (TorchConvPadding, {"vision_encoder_compact:out",
-                                                  "policy_compact:out"}),
+        "conv_torch_padding": (
+            TorchConvPadding,
+            {"vision_encoder_compact:out", "policy_compact:out"},
+        ),
         "conv_one_group": (ConvOneGroup, {"vision_encoder_compact:out"}),
-        "lang_group_keeps_padding": (GroupsPaddedSlots, {"language_tokens_compact:out",
-                                                         "policy_compact:out"}),
-        "lang_group_mask_all": (GroupMaskAll, {"language_tokens_compact:mask",
-                                               "policy_compact:out"}),
+        "lang_group_keeps_padding": (
+            GroupsPaddedSlots,
+            {"language_tokens_compact:out", "policy_compact:out"},
+        ),
+        "lang_group_mask_all": (
+            GroupMaskAll,
+            {"language_tokens_compact:mask", "policy_compact:out"},
+        ),
         "ignores_layer_scale": (tower_variant(layer_scale=False), {"vision_encoder_fused:out"}),
-        "ignores_prefix_tokens": (tower_variant(num_prefix_tokens=0),
-                                  {"vision_encoder_fused:out"}),
+        "ignores_prefix_tokens": (tower_variant(num_prefix_tokens=0), {"vision_encoder_fused:out"}),
         "transposed_kernel": (TransposedKernel, {"projector:out", "policy:out"}),
         "rope_counts_padding": (RopeCountsPadding, {"backbone_block:out", "backbone:out"}),
         "no_padding_mask": (NoPaddingMask, {"backbone_block:out", "policy:out"}),
@@ -454,8 +514,9 @@ def test_perturbed_model_mirror_fails(mirror, name):
     impl = _variant(mirror, build_model=lambda params, config: cls(params, config))
     rows = check.check_directory(GOLDEN, impl, ("model",))
     failing = {r.item for r in rows if not r.ok}
-    assert all(r.status == "FAIL" for r in rows if not r.ok), \
-        check.format_table([r for r in rows if not r.ok])
+    assert all(r.status == "FAIL" for r in rows if not r.ok), check.format_table(
+        [r for r in rows if not r.ok]
+    )
     assert must_fail <= failing, (name, sorted(failing))
 
 
@@ -488,8 +549,10 @@ def test_model_bad_input(model_copy, mirror):
     assert len(rows) == 1 and rows[0].status == "ERROR"
     assert "params.safetensors: unreadable" in rows[0].message
 
-    shutil.copy(os.path.join(GOLDEN, "model", "params.safetensors"),
-                model_copy / "model" / "params.safetensors")
+    shutil.copy(
+        os.path.join(GOLDEN, "model", "params.safetensors"),
+        model_copy / "model" / "params.safetensors",
+    )
     os.remove(model_copy / "model" / "backbone.safetensors")
     impl = _variant(mirror)
 
@@ -498,8 +561,10 @@ def test_model_bad_input(model_copy, mirror):
 
     impl.build_model = lambda p, c: NoDecoder(p, c)
     rows = {r.item: r for r in check.check_directory(str(model_copy), impl, ("model",))}
-    assert rows["backbone"].status == "ERROR" and "backbone.safetensors: missing" in \
-        rows["backbone"].message
+    assert (
+        rows["backbone"].status == "ERROR"
+        and "backbone.safetensors: missing" in rows["backbone"].message
+    )
     assert "has no method 'future_decoder'" in rows["future_decoder"].message
     assert "the impl raised TypeError" in rows["training_losses"].message  # calls the decoder
     assert rows["policy:out"].ok and rows["action_head:out"].ok  # the rest is still checked
@@ -548,16 +613,19 @@ def test_jax_reproduces_model_golden(jax_model_items, model_manifest):
             if v.dtype.kind in "biu":  # rounding (XLA flags change the last bits)
                 np.testing.assert_array_equal(stored[f"in.{k}"], v, err_msg=f"{name} input {k}")
             else:
-                np.testing.assert_allclose(stored[f"in.{k}"], v, rtol=1e-5, atol=1e-5,
-                                           err_msg=f"{name} input {k}")
+                np.testing.assert_allclose(
+                    stored[f"in.{k}"], v, rtol=1e-5, atol=1e-5, err_msg=f"{name} input {k}"
+                )
         for k, v in outputs.items():
             tol = entries[name]["outputs"][k]
-            np.testing.assert_allclose(v, stored[f"out.{k}"], rtol=tol["rtol"], atol=tol["atol"],
-                                       err_msg=f"{name}:{k}")
+            np.testing.assert_allclose(
+                v, stored[f"out.{k}"], rtol=tol["rtol"], atol=tol["atol"], err_msg=f"{name}:{k}"
+            )
 
 
-def test_model_export_writes_what_check_reads(jax_model_items, model_manifest, mirror, tmp_path,
-                                              monkeypatch):
+def test_model_export_writes_what_check_reads(
+    jax_model_items, model_manifest, mirror, tmp_path, monkeypatch
+):
     from leevla_jax.reference import golden_model
 
     monkeypatch.setattr(golden_model, "compute_items", lambda *a, **k: jax_model_items)
@@ -603,10 +671,18 @@ def test_jax_reproduces_grads_golden():
             got = golden_grads.run_case(case)
             assert {f"out.{k}" for k in got} == {k for k in z.files if k.startswith("out.")}
             for k, v in got.items():
-                np.testing.assert_allclose(v, z[f"out.{k}"], rtol=entry["rtol"],
-                                           atol=entry["atol"], err_msg=f"{case.name}:{k}")
+                np.testing.assert_allclose(
+                    v,
+                    z[f"out.{k}"],
+                    rtol=entry["rtol"],
+                    atol=entry["atol"],
+                    err_msg=f"{case.name}:{k}",
+                )
         # the stop-gradient inputs have exactly zero stored gradient
-        zero = {"p2p_loss": ("target", "beta"), "mc_loss": ("target",),
-                "dgdp_weights": ("theta", "omega")}.get(case.function, ())
+        zero = {
+            "p2p_loss": ("target", "beta"),
+            "mc_loss": ("target",),
+            "dgdp_weights": ("theta", "omega"),
+        }.get(case.function, ())
         for k in zero:
             assert not np.any(got[f"grad.{k}"]), (case.name, k)

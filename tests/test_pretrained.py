@@ -29,16 +29,45 @@ from leevla_jax.model import LEEVLA  # noqa: E402
 from leevla_jax.model.backbone import Backbone, TokenEmbed  # noqa: E402
 from leevla_jax.model.lora import lora_trainable_mask, merge_lora  # noqa: E402
 from leevla_jax.model.pretrained import (  # noqa: E402
-    HFCheckpoint, HFDirError, HFTokenizer, PretrainedLoadError, PretrainedRun, convert,
-    hf_backbone, hf_vision, load_pretrained, pretrained_config)
+    HFCheckpoint,
+    HFDirError,
+    HFTokenizer,
+    PretrainedLoadError,
+    PretrainedRun,
+    convert,
+    hf_backbone,
+    hf_vision,
+    load_pretrained,
+    pretrained_config,
+)
 from leevla_jax.model.pretrained.interpolate import resample_grid  # noqa: E402
 from leevla_jax.model.vision import ViTTower, VisionEncoder  # noqa: E402
 
 REL = 1e-4
 FAST = {"xla_backend_optimization_level": 0}
 IMG = SCALES["tiny"].image_size  # 16 px; the towers below use patch 4 -> 4x4 patches
-WORDS = ["open", "close", "the", "drawer", "press", "button", "place", "bowl", "on", "plate",
-         "push", "block", "left", "right", "put", "in", "top", "of", "red", "cup"]
+WORDS = [
+    "open",
+    "close",
+    "the",
+    "drawer",
+    "press",
+    "button",
+    "place",
+    "bowl",
+    "on",
+    "plate",
+    "push",
+    "block",
+    "left",
+    "right",
+    "put",
+    "in",
+    "top",
+    "of",
+    "red",
+    "cup",
+]
 
 
 def rel_err(a, b):
@@ -59,6 +88,7 @@ def perturb(model, seed):
 
 def write_tokenizer(path):
     from tokenizers import Tokenizer, models, pre_tokenizers
+
     vocab = {"[UNK]": 0, **{w: i + 1 for i, w in enumerate(WORDS)}}
     tok = Tokenizer(models.WordLevel(vocab, unk_token="[UNK]"))
     tok.pre_tokenizer = pre_tokenizers.Whitespace()
@@ -79,61 +109,130 @@ def dirs(tmp_path_factory):
     root = tmp_path_factory.mktemp("hf")
     out = {}
     torch.manual_seed(0)
-    qwen = perturb(T.Qwen2ForCausalLM(T.Qwen2Config(
-        hidden_size=32, intermediate_size=48, num_hidden_layers=2, num_attention_heads=4,
-        num_key_value_heads=2, vocab_size=64, tie_word_embeddings=True, rms_norm_eps=1e-6,
-        rope_parameters={"rope_theta": 1e6, "rope_type": "default"},
-        attn_implementation="eager")), 1)
+    qwen = perturb(
+        T.Qwen2ForCausalLM(
+            T.Qwen2Config(
+                hidden_size=32,
+                intermediate_size=48,
+                num_hidden_layers=2,
+                num_attention_heads=4,
+                num_key_value_heads=2,
+                vocab_size=64,
+                tie_word_embeddings=True,
+                rms_norm_eps=1e-6,
+                rope_parameters={"rope_theta": 1e6, "rope_type": "default"},
+                attn_implementation="eager",
+            )
+        ),
+        1,
+    )
     out["qwen"] = str(root / "qwen")
     qwen.save_pretrained(out["qwen"], max_shard_size="20KB")  # sharded: exercises the index
     write_tokenizer(out["qwen"])
-    llama = perturb(T.LlamaForCausalLM(T.LlamaConfig(
-        hidden_size=32, intermediate_size=40, num_hidden_layers=2, num_attention_heads=4,
-        num_key_value_heads=4, vocab_size=48, rms_norm_eps=1e-5,
-        rope_parameters={"rope_theta": 1e4, "rope_type": "default"},
-        attn_implementation="eager")), 2)
+    llama = perturb(
+        T.LlamaForCausalLM(
+            T.LlamaConfig(
+                hidden_size=32,
+                intermediate_size=40,
+                num_hidden_layers=2,
+                num_attention_heads=4,
+                num_key_value_heads=4,
+                vocab_size=48,
+                rms_norm_eps=1e-5,
+                rope_parameters={"rope_theta": 1e4, "rope_type": "default"},
+                attn_implementation="eager",
+            )
+        ),
+        2,
+    )
     out["llama"] = str(root / "llama")
     llama.to(torch.bfloat16).save_pretrained(out["llama"])  # bf16 on disk, as released
-    llama = T.LlamaForCausalLM.from_pretrained(out["llama"], dtype=torch.float32,
-                                               attn_implementation="eager").eval()
-    dino = perturb(T.Dinov2WithRegistersModel(T.Dinov2WithRegistersConfig(
-        hidden_size=32, num_hidden_layers=3, num_attention_heads=2, mlp_ratio=2, patch_size=4,
-        image_size=20, num_register_tokens=2, attn_implementation="eager")), 3)  # 5x5 -> 4x4
+    llama = T.LlamaForCausalLM.from_pretrained(
+        out["llama"], dtype=torch.float32, attn_implementation="eager"
+    ).eval()
+    dino = perturb(
+        T.Dinov2WithRegistersModel(
+            T.Dinov2WithRegistersConfig(
+                hidden_size=32,
+                num_hidden_layers=3,
+                num_attention_heads=2,
+                mlp_ratio=2,
+                patch_size=4,
+                image_size=20,
+                num_register_tokens=2,
+                attn_implementation="eager",
+            )
+        ),
+        3,
+    )  # 5x5 -> 4x4
     out["dino"] = str(root / "dino")
     dino.save_pretrained(out["dino"])
-    dino_plain = perturb(T.Dinov2Model(T.Dinov2Config(
-        hidden_size=16, num_hidden_layers=2, num_attention_heads=2, mlp_ratio=3, patch_size=4,
-        image_size=12, attn_implementation="eager")), 4)  # 3x3 -> 4x4 (upsampled)
+    dino_plain = perturb(
+        T.Dinov2Model(
+            T.Dinov2Config(
+                hidden_size=16,
+                num_hidden_layers=2,
+                num_attention_heads=2,
+                mlp_ratio=3,
+                patch_size=4,
+                image_size=12,
+                attn_implementation="eager",
+            )
+        ),
+        4,
+    )  # 3x3 -> 4x4 (upsampled)
     out["dino_plain"] = str(root / "dino_plain")
     dino_plain.save_pretrained(out["dino_plain"])
-    siglip = perturb(T.SiglipVisionModel(T.SiglipVisionConfig(
-        hidden_size=24, intermediate_size=40, num_hidden_layers=3, num_attention_heads=2,
-        patch_size=4, image_size=IMG, attn_implementation="eager")), 5)
+    siglip = perturb(
+        T.SiglipVisionModel(
+            T.SiglipVisionConfig(
+                hidden_size=24,
+                intermediate_size=40,
+                num_hidden_layers=3,
+                num_attention_heads=2,
+                patch_size=4,
+                image_size=IMG,
+                attn_implementation="eager",
+            )
+        ),
+        5,
+    )
     out["siglip"] = str(root / "siglip")
     siglip.save_pretrained(out["siglip"])
-    out["models"] = {"qwen": qwen, "llama": llama, "dino": dino, "dino_plain": dino_plain,
-                     "siglip": siglip}
+    out["models"] = {
+        "qwen": qwen,
+        "llama": llama,
+        "dino": dino,
+        "dino_plain": dino_plain,
+        "siglip": siglip,
+    }
     out["root"] = root
     return out
 
 
 # ---- backbones ---------------------------------------------------------------------------------
 
+
 def _load_backbone(d):
     ck = HFCheckpoint(d)
     cfg = hf_backbone.backbone_config(ck)
     emb, bb = TokenEmbed(cfg.vocab, cfg.hidden), Backbone(cfg)
-    abstract = {"embed": jax.eval_shape(lambda k: emb.init(k, jnp.zeros((1, 2), jnp.int32)),
-                                        jax.random.key(0))["params"],
-                "backbone": jax.eval_shape(lambda k: bb.init(
-                    k, jnp.zeros((1, 2, cfg.hidden)), jnp.ones((1, 2), bool)),
-                    jax.random.key(0))["params"]}
+    abstract = {
+        "embed": jax.eval_shape(
+            lambda k: emb.init(k, jnp.zeros((1, 2), jnp.int32)), jax.random.key(0)
+        )["params"],
+        "backbone": jax.eval_shape(
+            lambda k: bb.init(k, jnp.zeros((1, 2, cfg.hidden)), jnp.ones((1, 2), bool)),
+            jax.random.key(0),
+        )["params"],
+    }
     loaded, report = convert([(hf_backbone.backbone_mapping(ck, cfg), ck)], abstract)
     params = traverse_util.unflatten_dict({k: jnp.asarray(v) for k, v in loaded.items()})
 
     def run(ids, mask):
         x = emb.apply({"params": params["embed"]}, jnp.asarray(ids))
         return np.asarray(bb.apply({"params": params["backbone"]}, x, jnp.asarray(mask)))
+
     return cfg, params, report, run
 
 
@@ -147,14 +246,16 @@ def test_backbone_matches_transformers(dirs, name):
     mask[1, 6:] = False  # padded instruction: keys masked, no positions taken
     m4, pos = hf_mask(mask)
     with torch.no_grad():
-        ref = hf.model(input_ids=torch.tensor(ids), attention_mask=m4,
-                   position_ids=pos).last_hidden_state.numpy()
+        ref = hf.model(
+            input_ids=torch.tensor(ids), attention_mask=m4, position_ids=pos
+        ).last_hidden_state.numpy()
     h = run(ids, mask)
     assert rel_err(h, ref) < REL
     if name == "qwen":  # tied embeddings: logits = h @ table^T reproduce the LM head's
         with torch.no_grad():
-            logits = hf(input_ids=torch.tensor(ids), attention_mask=m4,
-                        position_ids=pos).logits.numpy()
+            logits = hf(
+                input_ids=torch.tensor(ids), attention_mask=m4, position_ids=pos
+            ).logits.numpy()
         assert rel_err(h @ np.asarray(params["embed"]["table"]["embedding"]).T, logits) < REL
         assert cfg.tied_embeddings and cfg.qkv_bias and cfg.rope_theta == 1e6
     else:
@@ -165,23 +266,60 @@ def test_backbone_matches_transformers(dirs, name):
     assert len(report.loaded) == 1 + 1 + cfg.layers * (2 + 7 + (3 if cfg.qkv_bias else 0))
 
 
-QWEN25_05B = {"model_type": "qwen2", "hidden_size": 896, "intermediate_size": 4864,
-              "num_hidden_layers": 24, "num_attention_heads": 14, "num_key_value_heads": 2,
-              "vocab_size": 151936, "rms_norm_eps": 1e-6, "rope_theta": 1000000.0,
-              "tie_word_embeddings": True, "hidden_act": "silu", "use_sliding_window": False}
-LLAMA2_7B = {"model_type": "llama", "hidden_size": 4096, "intermediate_size": 11008,
-             "num_hidden_layers": 32, "num_attention_heads": 32, "num_key_value_heads": 32,
-             "vocab_size": 32000, "rms_norm_eps": 1e-5, "tie_word_embeddings": False,
-             "hidden_act": "silu", "attention_bias": False}
-DINOV2_L14_REG4 = {"model_type": "dinov2_with_registers", "hidden_size": 1024,
-                   "num_hidden_layers": 24, "num_attention_heads": 16, "mlp_ratio": 4,
-                   "patch_size": 14, "image_size": 518, "num_register_tokens": 4,
-                   "hidden_act": "gelu", "layer_norm_eps": 1e-6, "qkv_bias": True,
-                   "use_swiglu_ffn": False}
-SIGLIP_SO400M = {"model_type": "siglip", "vision_config": {
-    "hidden_size": 1152, "intermediate_size": 4304, "num_hidden_layers": 27,
-    "num_attention_heads": 16, "patch_size": 14, "image_size": 384,
-    "hidden_act": "gelu_pytorch_tanh", "layer_norm_eps": 1e-6}}
+QWEN25_05B = {
+    "model_type": "qwen2",
+    "hidden_size": 896,
+    "intermediate_size": 4864,
+    "num_hidden_layers": 24,
+    "num_attention_heads": 14,
+    "num_key_value_heads": 2,
+    "vocab_size": 151936,
+    "rms_norm_eps": 1e-6,
+    "rope_theta": 1000000.0,
+    "tie_word_embeddings": True,
+    "hidden_act": "silu",
+    "use_sliding_window": False,
+}
+LLAMA2_7B = {
+    "model_type": "llama",
+    "hidden_size": 4096,
+    "intermediate_size": 11008,
+    "num_hidden_layers": 32,
+    "num_attention_heads": 32,
+    "num_key_value_heads": 32,
+    "vocab_size": 32000,
+    "rms_norm_eps": 1e-5,
+    "tie_word_embeddings": False,
+    "hidden_act": "silu",
+    "attention_bias": False,
+}
+DINOV2_L14_REG4 = {
+    "model_type": "dinov2_with_registers",
+    "hidden_size": 1024,
+    "num_hidden_layers": 24,
+    "num_attention_heads": 16,
+    "mlp_ratio": 4,
+    "patch_size": 14,
+    "image_size": 518,
+    "num_register_tokens": 4,
+    "hidden_act": "gelu",
+    "layer_norm_eps": 1e-6,
+    "qkv_bias": True,
+    "use_swiglu_ffn": False,
+}
+SIGLIP_SO400M = {
+    "model_type": "siglip",
+    "vision_config": {
+        "hidden_size": 1152,
+        "intermediate_size": 4304,
+        "num_hidden_layers": 27,
+        "num_attention_heads": 16,
+        "patch_size": 14,
+        "image_size": 384,
+        "hidden_act": "gelu_pytorch_tanh",
+        "layer_norm_eps": 1e-6,
+    },
+}
 
 
 def _config_only_dir(path, config):
@@ -198,8 +336,9 @@ def test_published_configs_give_the_paper_scales(tmp_path):
     """The hub's config.json of Qwen2.5-0.5B / Llama-2-7B / DINOv2-L/14-reg4 / SigLIP-SO400M/14
     describe exactly our mini-paper and large-paper scales (SPEC §3) at 224 px."""
     q, l_ = (_config_only_dir(tmp_path / n, c) for n, c in (("q", QWEN25_05B), ("l", LLAMA2_7B)))
-    d, s = (_config_only_dir(tmp_path / n, c) for n, c in (("d", DINOV2_L14_REG4),
-                                                           ("s", SIGLIP_SO400M)))
+    d, s = (
+        _config_only_dir(tmp_path / n, c) for n, c in (("d", DINOV2_L14_REG4), ("s", SIGLIP_SO400M))
+    )
     for scale, bb in (("mini-paper", q), ("large-paper", l_)):
         cfg, ckpts = pretrained_config(SCALES[scale], bb, [d, s])
         assert cfg == SCALES[scale] and ckpts.notes == (), ckpts.notes
@@ -209,12 +348,17 @@ def test_published_configs_give_the_paper_scales(tmp_path):
 
 # ---- vision towers -----------------------------------------------------------------------------
 
+
 def _load_tower(d, feature_layer):
     ck = HFCheckpoint(d)
     tc = hf_vision.tower_config(ck, IMG, feature_layer)
-    abstract = {"vision": {"tower_0": jax.eval_shape(
-        lambda k: ViTTower(tc).init(k, jnp.zeros((1, IMG, IMG, 3))), jax.random.key(0))
-        ["params"]}}
+    abstract = {
+        "vision": {
+            "tower_0": jax.eval_shape(
+                lambda k: ViTTower(tc).init(k, jnp.zeros((1, IMG, IMG, 3))), jax.random.key(0)
+            )["params"]
+        }
+    }
     loaded, report = convert([(hf_vision.tower_mapping(ck, tc, 0), ck)], abstract)
     p = traverse_util.unflatten_dict({k[2:]: jnp.asarray(v) for k, v in loaded.items()})
     return ck, tc, p, report
@@ -240,8 +384,8 @@ def test_tower_matches_transformers(dirs, pixels, name, feature_layer):
     anti-aliased, dino_plain: 3x3 -> 4x4), prefix tokens and the feature layer."""
     ck, tc, p, report = _load_tower(dirs[name], feature_layer)
     out = _hf_vision(ck, dirs["models"][name], pixels)
-    ref = (out.last_hidden_state if feature_layer == -1 else out.hidden_states[feature_layer])
-    ref = ref.numpy()[:, tc.num_prefix_tokens:]
+    ref = out.last_hidden_state if feature_layer == -1 else out.hidden_states[feature_layer]
+    ref = ref.numpy()[:, tc.num_prefix_tokens :]
     ours = ViTTower(tc).apply({"params": p}, jnp.asarray(2 * pixels - 1))
     assert rel_err(ours, ref) < REL
     assert tc.num_prefix_tokens == {"dino": 3, "dino_plain": 1, "siglip": 0}[name]
@@ -257,9 +401,13 @@ def test_siglip_at_another_resolution(dirs, tmp_path):
     """A SigLIP tower saved for 16 px run at 12 px (3x3): HF's interpolate_pos_encoding."""
     ck = HFCheckpoint(dirs["siglip"])
     tc = hf_vision.tower_config(ck, 12, -2)
-    abstract = {"vision": {"tower_0": jax.eval_shape(
-        lambda k: ViTTower(tc).init(k, jnp.zeros((1, 12, 12, 3))), jax.random.key(0))
-        ["params"]}}
+    abstract = {
+        "vision": {
+            "tower_0": jax.eval_shape(
+                lambda k: ViTTower(tc).init(k, jnp.zeros((1, 12, 12, 3))), jax.random.key(0)
+            )["params"]
+        }
+    }
     loaded, _ = convert([(hf_vision.tower_mapping(ck, tc, 0), ck)], abstract)
     p = traverse_util.unflatten_dict({k[2:]: jnp.asarray(v) for k, v in loaded.items()})
     u = np.random.default_rng(2).uniform(0, 1, (1, 12, 12, 3)).astype(np.float32)
@@ -273,18 +421,24 @@ def test_siglip_at_another_resolution(dirs, tmp_path):
 def test_resample_matches_torch(g_in, g_out, antialias):
     x = np.random.default_rng(g_in).normal(size=(g_in * g_in, 6))
     t = torch.nn.functional.interpolate(
-        torch.tensor(x).reshape(1, g_in, g_in, 6).permute(0, 3, 1, 2), size=(g_out, g_out),
-        mode="bicubic", align_corners=False, antialias=antialias)
+        torch.tensor(x).reshape(1, g_in, g_in, 6).permute(0, 3, 1, 2),
+        size=(g_out, g_out),
+        mode="bicubic",
+        align_corners=False,
+        antialias=antialias,
+    )
     ref = t.permute(0, 2, 3, 1).reshape(g_out * g_out, 6).numpy()
     np.testing.assert_allclose(resample_grid(x, g_out, antialias), ref, atol=1e-12)
 
 
 # ---- the whole model ---------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def loaded(dirs):
-    cfg, params, report = load_pretrained(SCALES["tiny"], jax.random.key(0), dirs["qwen"],
-                                          [dirs["dino"], dirs["siglip"]])
+    cfg, params, report = load_pretrained(
+        SCALES["tiny"], jax.random.key(0), dirs["qwen"], [dirs["dino"], dirs["siglip"]]
+    )
     return cfg, params, report
 
 
@@ -296,7 +450,8 @@ def test_fused_encoder_and_report(dirs, loaded, pixels):
     img = np.round(pixels * 255).astype(np.uint8)
     u = img.astype(np.float32) / 255
     feats = jax.jit(VisionEncoder(cfg.vision).apply, compiler_options=FAST)(
-        {"params": params["vision"]}, jnp.asarray(img))
+        {"params": params["vision"]}, jnp.asarray(img)
+    )
     refs = []
     for name in ("dino", "siglip"):
         ck = HFCheckpoint(dirs[name])
@@ -309,8 +464,10 @@ def test_fused_encoder_and_report(dirs, loaded, pixels):
     tops = lambda paths: {p.split("/")[0] for p in paths}
     assert tops(report.loaded) == {"embed", "backbone", "vision"}
     assert tops(report.new) == {"projector", "proprio", "action_head", "decoder"}
-    leaves = {"/".join(getattr(k, "key", str(k)) for k in p)
-              for p, _ in jax.tree_util.tree_leaves_with_path(params)}
+    leaves = {
+        "/".join(getattr(k, "key", str(k)) for k in p)
+        for p, _ in jax.tree_util.tree_leaves_with_path(params)
+    }
     assert set(report.loaded) | set(report.new) == leaves
     assert not set(report.loaded) & set(report.new)
     assert any("mask token" in r for r in report.skipped.values())
@@ -319,12 +476,18 @@ def test_fused_encoder_and_report(dirs, loaded, pixels):
     ids, mask = HFTokenizer(dirs["qwen"]).encode("open the drawer", 6)
     b = 2
     acts = jax.jit(LEEVLA(cfg).apply, compiler_options=FAST)(
-        {"params": params}, jnp.asarray(img), jnp.asarray(img), jnp.zeros((b, 8)),
-        jnp.tile(ids, (b, 1)), jnp.tile(mask, (b, 1)))
+        {"params": params},
+        jnp.asarray(img),
+        jnp.asarray(img),
+        jnp.zeros((b, 8)),
+        jnp.tile(ids, (b, 1)),
+        jnp.tile(mask, (b, 1)),
+    )
     assert acts.shape == (b, cfg.chunk, cfg.action_dim) and bool(jnp.all(jnp.isfinite(acts)))
 
 
 # ---- errors ------------------------------------------------------------------------------------
+
 
 def _copy(src, dst):
     shutil.copytree(src, dst)
@@ -333,6 +496,7 @@ def _copy(src, dst):
 
 def _rewrite(d, fn):
     from safetensors.numpy import load_file, save_file
+
     path = os.path.join(d, "model.safetensors")
     tensors = fn(dict(load_file(path)))
     save_file(tensors, path, metadata={"format": "pt"})
@@ -340,18 +504,27 @@ def _rewrite(d, fn):
 
 def test_errors_list_every_problem(dirs, tmp_path):
     sig = _copy(dirs["siglip"], tmp_path / "siglip")
-    _rewrite(sig, lambda t: {**{k: v for k, v in t.items()
-                                if k not in ("encoder.layers.0.mlp.fc1.bias",
-                                             "encoder.layers.1.layer_norm1.weight")},
-                             "encoder.layers.0.extra_adapter.weight": np.zeros(3, np.float32)})
+    _rewrite(
+        sig,
+        lambda t: {
+            **{
+                k: v
+                for k, v in t.items()
+                if k not in ("encoder.layers.0.mlp.fc1.bias", "encoder.layers.1.layer_norm1.weight")
+            },
+            "encoder.layers.0.extra_adapter.weight": np.zeros(3, np.float32),
+        },
+    )
     dino = _copy(dirs["dino"], tmp_path / "dino")
-    _rewrite(dino, lambda t: {**t, "encoder.layer.0.mlp.fc1.weight":
-                              np.zeros((7, 32), np.float32)})
+    _rewrite(dino, lambda t: {**t, "encoder.layer.0.mlp.fc1.weight": np.zeros((7, 32), np.float32)})
     with pytest.raises(PretrainedLoadError) as e:
         load_pretrained(SCALES["tiny"], jax.random.key(0), dirs["qwen"], [dino, sig])
     msg = str(e.value)
-    assert "2 missing tensors" in msg and "encoder.layers.0.mlp.fc1.bias" in msg \
+    assert (
+        "2 missing tensors" in msg
+        and "encoder.layers.0.mlp.fc1.bias" in msg
         and "encoder.layers.1.layer_norm1.weight" in msg
+    )
     assert "1 unexpected tensors" in msg and "encoder.layers.0.extra_adapter.weight" in msg
     assert "shape mismatches" in msg and "encoder.layer.0.mlp.fc1.weight [7, 32]" in msg
     assert len(e.value.problems) == 3  # both directories in one error
@@ -364,16 +537,28 @@ def test_config_weight_disagreement_and_unsupported(dirs, tmp_path):
     with pytest.raises(PretrainedLoadError, match=r"6 shape mismatches.*mlp/gate_proj/kernel"):
         load_pretrained(SCALES["tiny"], jax.random.key(0), q)
     json.dump(dict(cfg, model_type="gpt2"), open(os.path.join(q, "config.json"), "w"))
-    with pytest.raises(PretrainedLoadError, match=r"model_type 'gpt2' is not a supported "
-                                                  r"language model.*qwen2.*llama"):
+    with pytest.raises(
+        PretrainedLoadError,
+        match=r"model_type 'gpt2' is not a supported "
+        r"language model.*qwen2.*llama",
+    ):
         pretrained_config(SCALES["tiny"], q)
-    json.dump(dict(cfg, model_type="llama", hidden_act="gelu",
-                   rope_parameters={"rope_type": "llama3", "rope_theta": 5e5}),
-              open(os.path.join(q, "config.json"), "w"))
+    json.dump(
+        dict(
+            cfg,
+            model_type="llama",
+            hidden_act="gelu",
+            rope_parameters={"rope_type": "llama3", "rope_theta": 5e5},
+        ),
+        open(os.path.join(q, "config.json"), "w"),
+    )
     with pytest.raises(PretrainedLoadError) as e:
         pretrained_config(SCALES["tiny"], q)
-    assert len(e.value.problems) == 2 and "hidden_act 'gelu'" in str(e.value) \
+    assert (
+        len(e.value.problems) == 2
+        and "hidden_act 'gelu'" in str(e.value)
         and "llama3" in str(e.value)
+    )
     with pytest.raises(PretrainedLoadError, match="not a supported vision tower"):
         pretrained_config(SCALES["tiny"], None, [dirs["qwen"]])
 
@@ -395,8 +580,11 @@ def test_bad_directories(dirs, tmp_path):
     os.remove(os.path.join(q, shard))
     with pytest.raises(PretrainedLoadError, match=f"shard files that are missing.*{shard}") as e:
         pretrained_config(SCALES["tiny"], q, [str(tmp_path / "nope"), dirs["qwen"]])
-    assert len(e.value.problems) == 3 and "not a directory" in str(e.value) \
-        and "not a supported vision tower" in str(e.value)  # every folder's problem at once
+    assert (
+        len(e.value.problems) == 3
+        and "not a directory" in str(e.value)
+        and "not a supported vision tower" in str(e.value)
+    )  # every folder's problem at once
     no_tok = _copy(dirs["siglip"], tmp_path / "sig")  # a model folder without tokenizer.json
     with pytest.raises(FileNotFoundError, match="no tokenizer.json"):
         HFTokenizer(no_tok)
@@ -405,12 +593,13 @@ def test_bad_directories(dirs, tmp_path):
 def test_tokenizer_matches_transformers(dirs):
     tok = HFTokenizer(dirs["qwen"], vocab_limit=64)
     fast = transformers.PreTrainedTokenizerFast(
-        tokenizer_file=os.path.join(dirs["qwen"], "tokenizer.json"))
+        tokenizer_file=os.path.join(dirs["qwen"], "tokenizer.json")
+    )
     text = "put the red cup on top of the plate"
     ids, mask = tok.encode(text, 12)
     ref = fast(text)["input_ids"]
-    assert ids[:len(ref)].tolist() == ref and mask.sum() == len(ref) == 9
-    assert not ids[len(ref):].any() and not mask[len(ref):].any()
+    assert ids[: len(ref)].tolist() == ref and mask.sum() == len(ref) == 9
+    assert not ids[len(ref) :].any() and not mask[len(ref) :].any()
     with pytest.raises(ValueError, match="9 tokens, longer than max_len=8"):
         tok.encode(text, 8)
     with pytest.raises(ValueError, match="21 token ids but the backbone's embedding table has 16"):
@@ -422,6 +611,7 @@ def test_policy_and_evaluator_use_the_backbone_tokenizer(dirs, loaded):
     from leevla_jax.evaluation.evaluator import token_table
     from leevla_jax.evaluation.rollout import policy_controller
     from leevla_jax.model.policy import Policy
+
     cfg = loaded[0]
     file = os.path.join(dirs["qwen"], "tokenizer.json")
     fast = transformers.PreTrainedTokenizerFast(tokenizer_file=file)
@@ -431,12 +621,13 @@ def test_policy_and_evaluator_use_the_backbone_tokenizer(dirs, loaded):
     assert ids.shape == (2, 16)  # padded to a multiple of 16
     for row, m, text in zip(ids, mask, texts):
         ref = fast(text)["input_ids"]
-        assert row[:len(ref)].tolist() == ref and m.sum() == len(ref)
+        assert row[: len(ref)].tolist() == ref and m.sum() == len(ref)
     with pytest.raises(ValueError, match="pass the pretrained backbone's tokenizer_file"):
         Policy(cfg)  # a non-byte vocabulary without its tokenizer
 
 
 # ---- LoRA and fine-tuning ----------------------------------------------------------------------
+
 
 def test_lora_starts_at_the_pretrained_function_and_merges(dirs, loaded):
     cfg, params, _ = loaded
@@ -453,19 +644,23 @@ def test_lora_starts_at_the_pretrained_function_and_merges(dirs, loaded):
     fns = {c: jax.jit(Backbone(c.backbone).apply, compiler_options=FAST) for c in (cfg, cfg_l)}
     run = lambda c, p: fns[c]({"params": p}, x, m)
     # B = 0 at the start: the LoRA backbone computes exactly the pretrained one.
-    np.testing.assert_allclose(run(cfg_l, bb_l), run(cfg, params["backbone"]), rtol=1e-6,
-                               atol=1e-6)
+    np.testing.assert_allclose(run(cfg_l, bb_l), run(cfg, params["backbone"]), rtol=1e-6, atol=1e-6)
     # With nonzero B: LoRA model == plain model with W + (alpha/r) A B.
     bb = jax.tree_util.tree_map_with_path(
-        lambda p, v: (jax.random.normal(jax.random.key(len(str(p))), v.shape) * 0.1
-                      if p[-1].key == "lora_b" else v), bb_l)
+        lambda p, v: (
+            jax.random.normal(jax.random.key(len(str(p))), v.shape) * 0.1
+            if p[-1].key == "lora_b"
+            else v
+        ),
+        bb_l,
+    )
     merged = merge_lora(bb, 4.0 / 4)
-    assert jax.tree_util.tree_structure(merged) == jax.tree_util.tree_structure(
-        params["backbone"])
+    assert jax.tree_util.tree_structure(merged) == jax.tree_util.tree_structure(params["backbone"])
     np.testing.assert_allclose(run(cfg_l, bb), run(cfg, merged), rtol=1e-5, atol=1e-5)
     assert float(jnp.abs(run(cfg_l, bb) - run(cfg_l, bb_l)).max()) > 1e-3  # adapters act
-    mask = lora_trainable_mask({"backbone": bb, "embed": params["embed"],
-                                "vision": params["vision"]})
+    mask = lora_trainable_mask(
+        {"backbone": bb, "embed": params["embed"], "vision": params["vision"]}
+    )
     assert not mask["backbone"]["layer_0"]["attn"]["q_proj"]["kernel"]
     assert mask["backbone"]["layer_0"]["attn"]["q_proj"]["lora_a"]
     assert not mask["embed"]["table"]["embedding"] and mask["vision"]["tower_0"]["pos_embed"]
@@ -473,8 +668,10 @@ def test_lora_starts_at_the_pretrained_function_and_merges(dirs, loaded):
 
 def test_train_flags_parse():
     import train
-    a = train.parse_args(["--scale", "mini-paper", "--backbone", "/q", "--vision", "/d,/s",
-                          "--lora-rank", "32"]).run.pretrained
+
+    a = train.parse_args(
+        ["--scale", "mini-paper", "--backbone", "/q", "--vision", "/d,/s", "--lora-rank", "32"]
+    ).run.pretrained
     assert (a.backbone, a.vision, a.lora_rank) == ("/q", ("/d", "/s"), 32)
     b = train.parse_args([]).run.pretrained
     assert b.lora_rank == 0 and b.backbone is None and not b.used
@@ -487,9 +684,15 @@ def test_lora_finetune_steps(dirs, tmp_path):
     stays the loaded towers (frozen, SPEC §3)."""
     from leevla_jax.data import tokenizer as byte_tok
     from leevla_jax.training import Checkpointer, abstract_train_state, train
+
     tc = dataclasses.replace(TRAIN_DEFAULTS["tiny"], ema_decay=0.5, save_every=100)
-    run = PretrainedRun(SCALES["tiny"], tc, backbone=dirs["qwen"],
-                        vision=[dirs["dino"], dirs["siglip"]], lora_rank=4)
+    run = PretrainedRun(
+        SCALES["tiny"],
+        tc,
+        backbone=dirs["qwen"],
+        vision=[dirs["dino"], dirs["siglip"]],
+        lora_rank=4,
+    )
     assert run.train_cfg.ema_decay == 1.0  # pretrained towers -> frozen target
     cfg = run.model_cfg
 
@@ -498,24 +701,34 @@ def test_lora_finetune_steps(dirs, tmp_path):
         task_tokens = np.stack([byte_tok.encode(s, 20)[0] for s in instructions])
         task_token_mask = task_tokens > 0
         max_tokens = 20
+
     ds = FakeDataset()
     run.tokenize_dataset(ds)
     assert ds.max_tokens == 4 and ds.task_tokens[1].tolist() == [5, 3, 19, 6]
     ck = str(tmp_path / "ckpt")
-    kw = run.prepare(ck, resume=False, num_tokens=ds.max_tokens, compiler_options=FAST,
-                     report_path=str(tmp_path / "load.json"))
+    kw = run.prepare(
+        ck,
+        resume=False,
+        num_tokens=ds.max_tokens,
+        compiler_options=FAST,
+        report_path=str(tmp_path / "load.json"),
+    )
     assert kw["resume"] is True and "train_step" in kw
     new = json.load(open(tmp_path / "load.json"))["new"]
-    assert {p for p in new if p.startswith(("backbone", "embed", "vision"))} == {
-        p for p in new if p.endswith(("lora_a", "lora_b"))} != set()  # only adapters are new
+    assert (
+        {p for p in new if p.startswith(("backbone", "embed", "vision"))}
+        == {p for p in new if p.endswith(("lora_a", "lora_b"))}
+        != set()
+    )  # only adapters are new
     c = Checkpointer(ck)
     start, _ = c.restore(abstract_train_state(cfg, run.train_cfg, ds.max_tokens))
     c.close()
     # The step-0 checkpoint holds the HF weights.
     hf_q = HFCheckpoint(dirs["qwen"])
     qk = [n for n in hf_q.names() if n.endswith("layers.1.self_attn.q_proj.weight")][0]
-    np.testing.assert_array_equal(start.params["backbone"]["layer_1"]["attn"]["q_proj"]["kernel"],
-                                  hf_q.get(qk).T)
+    np.testing.assert_array_equal(
+        start.params["backbone"]["layer_1"]["attn"]["q_proj"]["kernel"], hf_q.get(qk).T
+    )
 
     rng = np.random.default_rng(0)
     b = 4
@@ -523,28 +736,40 @@ def test_lora_finetune_steps(dirs, tmp_path):
     def batch(step):
         img = lambda: rng.integers(0, 256, (b, IMG, IMG, 3), dtype=np.uint8)
         fi = np.arange(b) % 2
-        return {"agentview_rgb": img(), "eye_in_hand_rgb": img(), "future_agentview_rgb": img(),
-                "future_eye_in_hand_rgb": img(),
-                "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32),
-                "actions": rng.uniform(-1, 1, (b, cfg.chunk, 7)).astype(np.float32),
-                "action_mask": np.ones((b, cfg.chunk), bool),
-                "tokens": ds.task_tokens[fi], "token_mask": ds.task_token_mask[fi]}
+        return {
+            "agentview_rgb": img(),
+            "eye_in_hand_rgb": img(),
+            "future_agentview_rgb": img(),
+            "future_eye_in_hand_rgb": img(),
+            "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32),
+            "actions": rng.uniform(-1, 1, (b, cfg.chunk, 7)).astype(np.float32),
+            "action_mask": np.ones((b, cfg.chunk), bool),
+            "tokens": ds.task_tokens[fi],
+            "token_mask": ds.task_token_mask[fi],
+        }
 
-    state, metrics = train(cfg, run.train_cfg, batch, checkpoint_dir=ck, num_steps=2,
-                           num_tokens=ds.max_tokens, **kw)
+    state, metrics = train(
+        cfg, run.train_cfg, batch, checkpoint_dir=ck, num_steps=2, num_tokens=ds.max_tokens, **kw
+    )
     assert int(state.step) == 2 and all(np.isfinite(v) for v in metrics.values())
     assert {"action", "p2p", "mc"} <= set(metrics)
     mask = lora_trainable_mask(start.params)
-    moved = jax.tree_util.tree_map(lambda a, b_: bool(np.any(np.asarray(a) != np.asarray(b_))),
-                                   start.params, state.params)
-    frozen = [m for m, t in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(mask))
-              if not t]
+    moved = jax.tree_util.tree_map(
+        lambda a, b_: bool(np.any(np.asarray(a) != np.asarray(b_))), start.params, state.params
+    )
+    frozen = [
+        m
+        for m, t in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(mask))
+        if not t
+    ]
     assert frozen and not any(frozen)
     assert moved["backbone"]["layer_0"]["mlp"]["up_proj"]["lora_b"]
     assert all(jax.tree_util.tree_leaves(moved["projector"]))
     assert any(jax.tree_util.tree_leaves(moved["vision"]))  # online encoder fine-tuned
-    for a, b_ in zip(jax.tree_util.tree_leaves(state.target_params),
-                     jax.tree_util.tree_leaves(start.params["vision"])):
+    for a, b_ in zip(
+        jax.tree_util.tree_leaves(state.target_params),
+        jax.tree_util.tree_leaves(start.params["vision"]),
+    ):
         np.testing.assert_array_equal(a, b_)
 
 
@@ -552,12 +777,28 @@ def test_full_siglip_model_vision_tower(dirs, pixels, tmp_path):
     """A whole SiglipModel folder (text tower + `vision_model.` prefix), as released on the hub:
     its vision tower loads, the text tower and logit scale/bias are skipped with a reason."""
     T = transformers
-    vis = dict(hidden_size=24, intermediate_size=40, num_hidden_layers=2, num_attention_heads=2,
-               patch_size=4, image_size=IMG)
-    txt = dict(hidden_size=16, intermediate_size=24, num_hidden_layers=1, num_attention_heads=2,
-               vocab_size=30, max_position_embeddings=8)
-    model = perturb(T.SiglipModel(T.SiglipConfig(text_config=txt, vision_config=vis,
-                                                 attn_implementation="eager")), 6)
+    vis = dict(
+        hidden_size=24,
+        intermediate_size=40,
+        num_hidden_layers=2,
+        num_attention_heads=2,
+        patch_size=4,
+        image_size=IMG,
+    )
+    txt = dict(
+        hidden_size=16,
+        intermediate_size=24,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        vocab_size=30,
+        max_position_embeddings=8,
+    )
+    model = perturb(
+        T.SiglipModel(
+            T.SiglipConfig(text_config=txt, vision_config=vis, attn_implementation="eager")
+        ),
+        6,
+    )
     model.save_pretrained(str(tmp_path / "siglip_full"))
     ck, tc, p, report = _load_tower(str(tmp_path / "siglip_full"), -2)
     assert ck.model_type == "siglip" and tc.width == 24 and tc.used_layers == 1

@@ -71,10 +71,12 @@ def jit_cast():
     def get(mm, cam, h, w, geomgroup=None, config=R.DEFAULT_CAST):
         key = (cam, h, w, geomgroup, config)
         if key not in cache:
+
             def f(dd):
                 o, dirs = R.camera_rays(mm, dd, cam, h, w)
                 dep, gid = R.cast_camera(mm, dd, cam, h, w, geomgroup=geomgroup, config=config)
                 return o, dirs, dep, gid
+
             cache[key] = jax.jit(f)
         return cache[key]
 
@@ -116,14 +118,21 @@ def test_camera_rays_match_numpy(scene):
         np.testing.assert_allclose(np.asarray(o), o_np, atol=1e-6)
         np.testing.assert_allclose(np.asarray(dirs), dirs_np, atol=2e-6)
         # camera looks along its -z: the centre ray is close to -z of cam_xmat (even H and W)
-        centre = np.asarray(dirs)[H // 2 - 1:H // 2 + 1, W // 2 - 1:W // 2 + 1].mean((0, 1))
+        centre = np.asarray(dirs)[H // 2 - 1 : H // 2 + 1, W // 2 - 1 : W // 2 + 1].mean((0, 1))
         assert centre @ -d.cam_xmat[cam].reshape(3, 3)[:, 2] > 0.99
 
 
-@pytest.mark.parametrize("cam,config", [
-    (0, R.CastConfig()), (0, R.CastConfig(tile=None)), (0, R.CastConfig(tile=4, pairs_per_tile=0.3)),
-    (1, R.CastConfig()), (1, R.CastConfig(tile=None))],
-    ids=["fixed-tiled", "fixed-dense", "fixed-tile4-small-passes", "moving-tiled", "moving-dense"])
+@pytest.mark.parametrize(
+    "cam,config",
+    [
+        (0, R.CastConfig()),
+        (0, R.CastConfig(tile=None)),
+        (0, R.CastConfig(tile=4, pairs_per_tile=0.3)),
+        (1, R.CastConfig()),
+        (1, R.CastConfig(tile=None)),
+    ],
+    ids=["fixed-tiled", "fixed-dense", "fixed-tile4-small-passes", "moving-tiled", "moving-dense"],
+)
 def test_cast_matches_native(scene, jit_cast, cam, config):
     m, d, mm, md = scene
     group = HIDE_HAND if cam == 1 else None  # the wrist camera sits inside the hand
@@ -162,8 +171,9 @@ def test_soa_routines_equal_mjx_routines():
     vec = (vec / np.linalg.norm(vec, axis=1, keepdims=True)).astype(np.float32)
     lvec = np.broadcast_to(vec, (n_geom, n_ray, 3))
     for gtype in R._HIT_FUNC:
-        ref = R._type_dist_mjx(R._RAY_FUNC[gtype], jnp.asarray(size), jnp.asarray(pnt),
-                               jnp.asarray(lvec))
+        ref = R._type_dist_mjx(
+            R._RAY_FUNC[gtype], jnp.asarray(size), jnp.asarray(pnt), jnp.asarray(lvec)
+        )
         sz = [jnp.asarray(size[:, i, None]) for i in range(3)]
         p = [jnp.asarray(pnt[:, i, None]) for i in range(3)]
         got = R._HIT_FUNC[gtype](sz, p, [jnp.asarray(lvec[..., i]) for i in range(3)])
@@ -216,9 +226,13 @@ def test_shading_matches_lambert_on_flat_floor(scene, front64):
     rgb, dep, gid, dirs = front64
     floor = m.geom("floor").id
     inner = np.zeros_like(gid, bool)
-    inner[1:-1, 1:-1] = ((gid[1:-1, 1:-1] == floor) & (gid[:-2, 1:-1] == floor)
-                         & (gid[2:, 1:-1] == floor) & (gid[1:-1, :-2] == floor)
-                         & (gid[1:-1, 2:] == floor))
+    inner[1:-1, 1:-1] = (
+        (gid[1:-1, 1:-1] == floor)
+        & (gid[:-2, 1:-1] == floor)
+        & (gid[2:, 1:-1] == floor)
+        & (gid[1:-1, :-2] == floor)
+        & (gid[1:-1, 2:] == floor)
+    )
     assert inner.sum() > 20
     s = R.DEFAULT_SHADING
     sun = np.array(s.sun_dir) / np.linalg.norm(s.sun_dir)
@@ -267,8 +281,9 @@ def test_vmap_batch_equals_one_by_one(scene, jit_cast):
         datas.append(mjx.put_data(m, dd))
     batch = jax.tree.map(lambda *x: jnp.stack(x), *datas)
     groups = (None, HIDE_HAND)
-    rgb_b, dep_b, gid_b = jax.jit(jax.vmap(lambda dd: R.render_cameras(mm, dd, (0, 1), H, W,
-                                                                       groups)))(batch)
+    rgb_b, dep_b, gid_b = jax.jit(
+        jax.vmap(lambda dd: R.render_cameras(mm, dd, (0, 1), H, W, groups))
+    )(batch)
     assert rgb_b.shape == (3, 2, H, W, 3) and dep_b.shape == (3, 2, H, W)
     shade = jax.jit(lambda o, dirs, dep, gid: R.shade(mm, o, dirs, dep, gid))
     for i, dd in enumerate(datas):
@@ -292,7 +307,8 @@ def test_model_without_material_renders():
     mujoco.mj_forward(m, d)
     mm = mjx.put_model(m)
     rgb, dep, gid = jax.jit(lambda dd: R.render(mm, dd, 0, 9, 9, config=R.CastConfig(tile=4)))(
-        mjx.put_data(m, d))
+        mjx.put_data(m, d)
+    )
     assert np.asarray(gid)[4, 4] == 1 and np.asarray(gid)[0, 0] == 0
     np.testing.assert_allclose(float(dep[4, 4]), 0.7, rtol=1e-5)  # centre ray: 1 - 0.2 - 0.1
 
@@ -316,7 +332,8 @@ def test_bad_input(scene):
     cyl = mujoco.MjModel.from_xml_string(
         '<mujoco><worldbody><geom type="cylinder" size=".1 .1" contype="0" conaffinity="0"/>'
         '<geom type="cylinder" size=".1 .1" group="3" contype="0" conaffinity="0"/>'
-        '<camera pos="0 0 1"/></worldbody></mujoco>')
+        '<camera pos="0 0 1"/></worldbody></mujoco>'
+    )
     cm = mjx.put_model(cyl)
     with pytest.raises(ValueError, match="cannot intersect"):
         R.visible_geoms(cm)  # both cylinders visible

@@ -19,9 +19,26 @@ LONG_STEPS = 12
 
 
 def run_train(out, data, steps, *extra):
-    return train.main(["--scale", "tiny", "--tasks", TASK, "--demos", "1", "--steps", str(steps),
-                       "--eval-episodes", "0", "--out", str(out), "--data", str(data),
-                       "--no-progress", *extra])
+    return train.main(
+        [
+            "--scale",
+            "tiny",
+            "--tasks",
+            TASK,
+            "--demos",
+            "1",
+            "--steps",
+            str(steps),
+            "--eval-episodes",
+            "0",
+            "--out",
+            str(out),
+            "--data",
+            str(data),
+            "--no-progress",
+            *extra,
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -49,14 +66,17 @@ def test_run_folder_contents(tiny_run):
 
 def test_reload_gives_same_actions(tiny_run):
     from leevla_jax.evaluation.checkpoint import load_run
+
     out, _ = tiny_run
     a, b = load_run(str(out)), load_run(str(out))
     assert a.step == 4
     policy = a.policy()
     s = a.model_cfg.image_size
-    obs = {"agentview_rgb": np.full((s, s, 3), 90, np.uint8),
-           "eye_in_hand_rgb": np.full((s, s, 3), 30, np.uint8),
-           "proprio": np.linspace(-1, 1, 8).astype(np.float32)}
+    obs = {
+        "agentview_rgb": np.full((s, s, 3), 90, np.uint8),
+        "eye_in_hand_rgb": np.full((s, s, 3), 30, np.uint8),
+        "proprio": np.linspace(-1, 1, 8).astype(np.float32),
+    }
     act_a = np.asarray(policy.apply(a.params, obs, "open the drawer of the cabinet"))
     act_b = np.asarray(policy.apply(b.params, obs, "open the drawer of the cabinet"))
     assert act_a.shape == (a.model_cfg.chunk, 7) and np.all(np.isfinite(act_a))
@@ -66,6 +86,7 @@ def test_reload_gives_same_actions(tiny_run):
 def test_load_run_by_step(tiny_run):
     from leevla_jax.evaluation.checkpoint import load_run
     from leevla_jax.training.run_dir import RunDirError
+
     out, _ = tiny_run
     assert load_run(str(out), 4).step == 4
     with pytest.raises(RunDirError, match=r"no checkpoint of step 3; have \[.*4\]"):
@@ -84,6 +105,7 @@ def test_existing_out_refused_then_resumed(tiny_run, capsys):
 
 def _final_params(out):
     from leevla_jax.evaluation.checkpoint import load_run
+
     run = load_run(str(out))
     return run.step, run.params
 
@@ -101,19 +123,44 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
     import signal
     import subprocess
     import time
+
     _, data = tiny_run
     out = tmp_path / "killed"
     steps, kill_at = LONG_STEPS, 6  # killed past its step-4 checkpoint: rows after it to drop
-    flags = ["--scale", "tiny", "--tasks", TASK, "--demos", "1", "--steps", str(steps),
-             "--save-every", "4", "--eval-episodes", "0", "--data", str(data), "--no-progress"]
+    flags = [
+        "--scale",
+        "tiny",
+        "--tasks",
+        TASK,
+        "--demos",
+        "1",
+        "--steps",
+        str(steps),
+        "--save-every",
+        "4",
+        "--eval-episodes",
+        "0",
+        "--data",
+        str(data),
+        "--no-progress",
+    ]
     # train.py with each logged step slowed to 0.5 s (patched here, in the child), so that the
     # kill lands mid-run however fast the machine is (>= 3 s left when kill_at rows exist).
-    slow = ("import sys, time; sys.path.insert(0, sys.argv[1]); import train; "
-            "from leevla_jax.training import run_dir; log = run_dir.MetricsLog.log; "
-            "run_dir.MetricsLog.log = lambda self, *a: (log(self, *a), time.sleep(0.5)); "
-            "sys.exit(train.main(sys.argv[2:]))")
-    cmd = [sys.executable, "-c", slow, os.path.dirname(os.path.abspath(train.__file__)), *flags,
-           "--out", str(out)]
+    slow = (
+        "import sys, time; sys.path.insert(0, sys.argv[1]); import train; "
+        "from leevla_jax.training import run_dir; log = run_dir.MetricsLog.log; "
+        "run_dir.MetricsLog.log = lambda self, *a: (log(self, *a), time.sleep(0.5)); "
+        "sys.exit(train.main(sys.argv[2:]))"
+    )
+    cmd = [
+        sys.executable,
+        "-c",
+        slow,
+        os.path.dirname(os.path.abspath(train.__file__)),
+        *flags,
+        "--out",
+        str(out),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     metrics = out / "metrics.jsonl"
     deadline = time.time() + 600
@@ -139,6 +186,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
     (step_a, params_a), (step_b, params_b) = _final_params(out), _final_params(ref)
     assert step_a == step_b == steps
     import jax
+
     for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     rows, ref_rows = _metric_rows(out), _metric_rows(ref)
@@ -151,11 +199,13 @@ def test_resume_refuses_contradicting_flags(tiny_run, capsys):
     collected or compiled and without touching the run folder; --steps is accepted."""
     out, data = tiny_run
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    for flags, culprit in ((["--seed", "3"], "--train.seed 3 contradicts train.seed = 0"),
-                           (["--batch-size", "8"], "train.batch_size = 4"),
-                           (["--scale", "mini"], "--scale 'mini' contradicts scale = 'tiny'"),
-                           (["--no-mc"], "train.aux.use_mc = True"),
-                           (["--demos", "3"], "data.demos_per_task = 1")):
+    for flags, culprit in (
+        (["--seed", "3"], "--train.seed 3 contradicts train.seed = 0"),
+        (["--batch-size", "8"], "train.batch_size = 4"),
+        (["--scale", "mini"], "--scale 'mini' contradicts scale = 'tiny'"),
+        (["--no-mc"], "train.aux.use_mc = True"),
+        (["--demos", "3"], "data.demos_per_task = 1"),
+    ):
         assert train.main(["--resume", str(out), *flags]) == 2
         err = capsys.readouterr().err
         assert culprit in err and len(err.strip().splitlines()) == 1, err
@@ -164,6 +214,7 @@ def test_resume_refuses_contradicting_flags(tiny_run, capsys):
 
 def test_truncate_metrics_keeps_steps_before_the_checkpoint(tmp_path):
     from leevla_jax.training import run_dir
+
     rows = [json.dumps({"step": s, "loss": 0.5 + s}) for s in range(8)]
     (tmp_path / "metrics.jsonl").write_text("\n".join(rows) + "\n" + '{"step": 8, "lo')
     assert run_dir.truncate_metrics(str(tmp_path), 5) == 5
@@ -179,6 +230,7 @@ def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):
     from leevla_jax.data import LiberoDataset, LoaderConfig
     from leevla_jax.evaluation import heldout
     from leevla_jax.evaluation.checkpoint import load_run
+
     out, data = tiny_run
     (task_file,) = glob.glob(str(data / "**" / "*.hdf5"), recursive=True)
     path = tmp_path / "heldout.json"
@@ -188,8 +240,11 @@ def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):
     run = load_run(str(out))
     policy = run.policy()
     chunk = run.model_cfg.chunk
-    ds = LiberoDataset(task_file, LoaderConfig(chunk=chunk, image_size=run.model_cfg.image_size,
-                                               prefetch=0), stats=run.stats)
+    ds = LiberoDataset(
+        task_file,
+        LoaderConfig(chunk=chunk, image_size=run.model_cfg.image_size, prefetch=0),
+        stats=run.stats,
+    )
     instruction = ds.instructions[0]
     errors = []
     for i in range(ds.num_frames):
@@ -198,8 +253,9 @@ def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):
         frame = ds.get_batch(np.array([i]))
         obs = {k: frame[k][0] for k in ("agentview_rgb", "eye_in_hand_rgb", "proprio")}
         pred = np.asarray(policy.apply(run.params, obs, instruction))
-        per_step = [np.abs(pred[j] - ds.actions[start + min(t + j, length - 1)]).sum()
-                    for j in range(chunk)]
+        per_step = [
+            np.abs(pred[j] - ds.actions[start + min(t + j, length - 1)]).sum() for j in range(chunk)
+        ]
         valid = [t + j < length for j in range(chunk)]
         errors.append(sum(e for e, v in zip(per_step, valid) if v) / sum(valid))
     assert result["frames"] == ds.num_frames and result["step"] == run.step

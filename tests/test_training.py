@@ -19,8 +19,14 @@ from leevla_jax.config import SCALES, TRAIN_DEFAULTS, with_ablations
 from leevla_jax.data import tokenizer
 from leevla_jax.model import Policy
 from leevla_jax.training import (
-    Checkpointer, NonFiniteLossError, abstract_train_state, create_train_state, make_loss_fn,
-    make_train_step, train)
+    Checkpointer,
+    NonFiniteLossError,
+    abstract_train_state,
+    create_train_state,
+    make_loss_fn,
+    make_train_step,
+    train,
+)
 
 MC = SCALES["tiny"]
 TC = TRAIN_DEFAULTS["tiny"]
@@ -39,10 +45,17 @@ def make_batch(seed=0, b=B):
     action_mask[0, -1] = False
     actions = rng.uniform(-1, 1, (b, MC.chunk, MC.action_dim)).astype(np.float32)
     actions[..., -1] = rng.integers(0, 2, (b, MC.chunk))
-    return {"agentview_rgb": img(), "eye_in_hand_rgb": img(), "future_agentview_rgb": img(),
-            "future_eye_in_hand_rgb": img(),
-            "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32), "actions": actions,
-            "action_mask": action_mask, "tokens": np.stack(ids), "token_mask": np.stack(mask)}
+    return {
+        "agentview_rgb": img(),
+        "eye_in_hand_rgb": img(),
+        "future_agentview_rgb": img(),
+        "future_eye_in_hand_rgb": img(),
+        "proprio": rng.uniform(-1, 1, (b, 8)).astype(np.float32),
+        "actions": actions,
+        "action_mask": action_mask,
+        "tokens": np.stack(ids),
+        "token_mask": np.stack(mask),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +77,10 @@ def step_fn():
 def full_grad():
     """Gradient of the full config's total wrt (params, target_params), λ's as traced input."""
     loss_fn = make_loss_fn(MC, TC)
-    return jax.jit(jax.grad(lambda p, t, b, k, w: loss_fn(p, t, b, k, w)[0], argnums=(0, 1)),
-                   compiler_options=FAST)
+    return jax.jit(
+        jax.grad(lambda p, t, b, k, w: loss_fn(p, t, b, k, w)[0], argnums=(0, 1)),
+        compiler_options=FAST,
+    )
 
 
 def _leaves_close(a, b, **kw):
@@ -79,22 +94,27 @@ def _leaves_close(a, b, **kw):
 def test_step_metrics_total_and_ema(state0, step_fn, batch):
     s1, m = step_fn(state0, batch, jax.random.key(1))
     m = {k: float(v) for k, v in m.items()}
-    assert set(m) == {"action", "p2p", "mc", "loss", "grad_norm", "lr", "beta_mean",
-                      "theta_mean"}
+    assert set(m) == {"action", "p2p", "mc", "loss", "grad_norm", "lr", "beta_mean", "theta_mean"}
     assert all(np.isfinite(v) for v in m.values())
-    assert m["loss"] == pytest.approx(TC.lambda_action * m["action"] + TC.lambda_p2p * m["p2p"]
-                                      + TC.lambda_mc * m["mc"], rel=1e-5)
+    assert m["loss"] == pytest.approx(
+        TC.lambda_action * m["action"] + TC.lambda_p2p * m["p2p"] + TC.lambda_mc * m["mc"], rel=1e-5
+    )
     assert 0.5 <= m["beta_mean"] <= 1.0  # β = sigmoid(ω θ) with θ >= 0
     assert m["lr"] == 0.0 and int(s1.step) == 1  # warmup starts at 0
     # EMA: target' = decay * target + (1 - decay) * online'
     d = TC.ema_decay
-    ref = jax.tree_util.tree_map(lambda t, o: d * np.asarray(t) + (1 - d) * np.asarray(o),
-                                 state0.target_params, s1.params["vision"])
+    ref = jax.tree_util.tree_map(
+        lambda t, o: d * np.asarray(t) + (1 - d) * np.asarray(o),
+        state0.target_params,
+        s1.params["vision"],
+    )
     _leaves_close(s1.target_params, ref, rtol=1e-6, atol=1e-7)
     s2, m2 = step_fn(s1, batch, jax.random.key(2))
     assert float(m2["lr"]) > 0
-    moved = [np.abs(np.asarray(a) - np.asarray(b)).max() for a, b in zip(
-        jax.tree_util.tree_leaves(s2.params), jax.tree_util.tree_leaves(s1.params))]
+    moved = [
+        np.abs(np.asarray(a) - np.asarray(b)).max()
+        for a, b in zip(jax.tree_util.tree_leaves(s2.params), jax.tree_util.tree_leaves(s1.params))
+    ]
     assert max(moved) > 0
 
 
@@ -111,24 +131,26 @@ def test_deterministic(state0, step_fn, batch):
 
 
 def test_ema_target_receives_no_gradient(state0, full_grad, batch):
-    g_params, g_target = full_grad(state0.params, state0.target_params, batch,
-                                   jax.random.key(3), {})
+    g_params, g_target = full_grad(
+        state0.params, state0.target_params, batch, jax.random.key(3), {}
+    )
     assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree_util.tree_leaves(g_target))
     # ... while the online encoder and the decoder do get gradients.
-    assert max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(
-        g_params["vision"])) > 0
-    assert max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(
-        g_params["decoder"])) > 0
+    assert max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g_params["vision"])) > 0
+    assert max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g_params["decoder"])) > 0
 
 
 # ---- ablation switches ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("disabled,zeroed", [
-    (("mc",), {"mc": 0.0}),
-    (("p2p",), {"p2p": 0.0}),
-    (("p2p", "mc"), {"p2p": 0.0, "mc": 0.0}),
-])
+@pytest.mark.parametrize(
+    "disabled,zeroed",
+    [
+        (("mc",), {"mc": 0.0}),
+        (("p2p",), {"p2p": 0.0}),
+        (("p2p", "mc"), {"p2p": 0.0, "mc": 0.0}),
+    ],
+)
 def test_switch_removes_term(state0, full_grad, batch, disabled, zeroed):
     """Switched-off term: absent from the metrics, and the gradient equals the full model's
     gradient with that term's weight set to zero (its contribution is exactly removed)."""
@@ -136,18 +158,17 @@ def test_switch_removes_term(state0, full_grad, batch, disabled, zeroed):
     loss_fn = make_loss_fn(MC, cfg)
     key = jax.random.key(4)
     g = jax.jit(jax.grad(lambda p, t, b, k: loss_fn(p, t, b, k)[0]), compiler_options=FAST)(
-        state0.params, state0.target_params, batch, key)
+        state0.params, state0.target_params, batch, key
+    )
     g_ref, _ = full_grad(state0.params, state0.target_params, batch, key, zeroed)
     _leaves_close(g, g_ref, rtol=2e-4, atol=1e-6)
-    _, m = jax.jit(loss_fn, compiler_options=FAST)(state0.params, state0.target_params, batch,
-                                                    key)
+    _, m = jax.jit(loss_fn, compiler_options=FAST)(state0.params, state0.target_params, batch, key)
     for name in disabled:
         assert name not in m
     if set(disabled) == {"p2p", "mc"}:
         # Decoder (and target encoder, k-means) skipped entirely: no gradient, no β metric.
         assert "beta_mean" not in m
-        assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree_util.tree_leaves(
-            g["decoder"]))
+        assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree_util.tree_leaves(g["decoder"]))
         assert float(m["loss"]) == pytest.approx(TC.lambda_action * float(m["action"]))
 
 
@@ -156,8 +177,13 @@ def _np_p2p(pred, target, assign, beta, alpha):
     terms = []
     for c in np.unique(assign):
         idx = np.where(assign == c)[0]
-        cos = [pred[j] @ target[j] / max(np.linalg.norm(pred[j]), 1e-8)
-               / max(np.linalg.norm(target[j]), 1e-8) for j in idx]
+        cos = [
+            pred[j]
+            @ target[j]
+            / max(np.linalg.norm(pred[j]), 1e-8)
+            / max(np.linalg.norm(target[j]), 1e-8)
+            for j in idx
+        ]
         terms.append(np.mean([(alpha + beta[j]) * (1 - cos[i]) for i, j in enumerate(idx)]))
     return np.mean(terms)
 
@@ -175,19 +201,24 @@ def test_switches_dpp_sdg_alpha_reorder(state0, batch):
     np.testing.assert_array_equal(x["perm"], np.broadcast_to(np.arange(n), (B, n)))
     np.testing.assert_allclose(x["beta"], 1 / (1 + np.exp(-x["theta"])), rtol=1e-5)
     np.testing.assert_allclose(x["omega"], 1.0)
-    ref = np.mean([_np_p2p(x["pred"][i], x["v_tT"][i], x["assign"][i], x["beta"][i], 0.0)
-                   for i in range(B)])
+    ref = np.mean(
+        [_np_p2p(x["pred"][i], x["v_tT"][i], x["assign"][i], x["beta"][i], 0.0) for i in range(B)]
+    )
     assert m["p2p"] == pytest.approx(ref, rel=1e-4)
     # θ = 1 - cos(v_t, v_tT) of the target encoder's features.
-    cos = np.sum(x["v_t"] * x["v_tT"], -1) / np.linalg.norm(x["v_t"], axis=-1) / \
-        np.linalg.norm(x["v_tT"], axis=-1)
+    cos = (
+        np.sum(x["v_t"] * x["v_tT"], -1)
+        / np.linalg.norm(x["v_t"], axis=-1)
+        / np.linalg.norm(x["v_tT"], axis=-1)
+    )
     np.testing.assert_allclose(x["theta"], 1 - cos, atol=1e-5)
     # w/o DPP (and hence SDG): weights are α alone.
     m, x = _internals(with_ablations(TC, ["dpp"]), state0, batch)
     np.testing.assert_array_equal(x["beta"], 0.0)
     assert m["beta_mean"] == 0.0
-    ref = np.mean([_np_p2p(x["pred"][i], x["v_tT"][i], x["assign"][i], x["beta"][i], 1.0)
-                   for i in range(B)])
+    ref = np.mean(
+        [_np_p2p(x["pred"][i], x["v_tT"][i], x["assign"][i], x["beta"][i], 1.0) for i in range(B)]
+    )
     assert m["p2p"] == pytest.approx(ref, rel=1e-4)
     # Reorder on (as by default): perm is a permutation of each sample's tokens, not raster.
     assert all(sorted(p) == list(range(n)) for p in x["perm"])
@@ -198,8 +229,14 @@ def test_switches_dpp_sdg_alpha_reorder(state0, batch):
 
 
 def test_overfit_single_batch(batch):
-    cfg = dataclasses.replace(with_ablations(TC, ["p2p", "mc"]), augment=False, lr=3e-3,
-                              warmup_steps=10, steps=300, weight_decay=0.0)
+    cfg = dataclasses.replace(
+        with_ablations(TC, ["p2p", "mc"]),
+        augment=False,
+        lr=3e-3,
+        warmup_steps=10,
+        steps=300,
+        weight_decay=0.0,
+    )
     step = make_train_step(MC, cfg, compiler_options=FAST)
     s = create_train_state(MC, cfg, jax.random.key(1))
     first = None
@@ -215,8 +252,15 @@ def test_checkpoint_roundtrip_and_resume(tmp_path, step_fn, batch):
     get = lambda i: make_batch(100 + i)
     ck = str(tmp_path / "ck")
     seen = []
-    s2, m2 = train(MC, TC, get, checkpoint_dir=ck, num_steps=2, train_step=step_fn,
-                   on_metrics=lambda i, m: seen.append((i, m["loss"])))
+    s2, m2 = train(
+        MC,
+        TC,
+        get,
+        checkpoint_dir=ck,
+        num_steps=2,
+        train_step=step_fn,
+        on_metrics=lambda i, m: seen.append((i, m["loss"])),
+    )
     assert [i for i, _ in seen] == [0, 1]
     c = Checkpointer(ck, keep=TC.keep_checkpoints)
     assert c.latest_step() == 2
@@ -226,20 +270,39 @@ def test_checkpoint_roundtrip_and_resume(tmp_path, step_fn, batch):
     _leaves_close(restored.params, s2.params, rtol=0, atol=0)
     _leaves_close(restored.opt_state, s2.opt_state, rtol=0, atol=0)
     pol = Policy(MC, compiler_options=FAST)
-    obs = {"agentview_rgb": batch["agentview_rgb"][0], "eye_in_hand_rgb":
-           batch["eye_in_hand_rgb"][0], "proprio": batch["proprio"][0]}
-    np.testing.assert_array_equal(pol.apply(restored.params, obs, "open the drawer"),
-                                  pol.apply(s2.params, obs, "open the drawer"))
+    obs = {
+        "agentview_rgb": batch["agentview_rgb"][0],
+        "eye_in_hand_rgb": batch["eye_in_hand_rgb"][0],
+        "proprio": batch["proprio"][0],
+    }
+    np.testing.assert_array_equal(
+        pol.apply(restored.params, obs, "open the drawer"),
+        pol.apply(s2.params, obs, "open the drawer"),
+    )
     # An existing run is refused without resume ...
     with pytest.raises(FileExistsError, match="resume"):
         train(MC, TC, get, checkpoint_dir=ck, num_steps=3, train_step=step_fn)
     # ... and resume continues exactly as an uninterrupted run.
     resumed = []
-    s4, m4 = train(MC, TC, get, checkpoint_dir=ck, num_steps=4, resume=True, train_step=step_fn,
-                   on_metrics=lambda i, m: resumed.append((i, m["loss"])))
+    s4, m4 = train(
+        MC,
+        TC,
+        get,
+        checkpoint_dir=ck,
+        num_steps=4,
+        resume=True,
+        train_step=step_fn,
+        on_metrics=lambda i, m: resumed.append((i, m["loss"])),
+    )
     straight = []
-    s4b, _ = train(MC, TC, get, num_steps=4, train_step=step_fn,
-                   on_metrics=lambda i, m: straight.append((i, m["loss"])))
+    s4b, _ = train(
+        MC,
+        TC,
+        get,
+        num_steps=4,
+        train_step=step_fn,
+        on_metrics=lambda i, m: straight.append((i, m["loss"])),
+    )
     assert [i for i, _ in resumed] == [2, 3]
     assert seen + resumed == straight
     _leaves_close(s4.params, s4b.params, rtol=0, atol=0)
@@ -257,8 +320,7 @@ def test_nan_loss_stops_with_step_and_term(tmp_path, step_fn):
 
     ck = str(tmp_path / "nan")
     cfg = dataclasses.replace(TC, save_every=2)
-    with pytest.raises(NonFiniteLossError, match=r"non-finite action = nan at step 3.*step 2") \
-            as e:
+    with pytest.raises(NonFiniteLossError, match=r"non-finite action = nan at step 3.*step 2") as e:
         train(MC, cfg, get, checkpoint_dir=ck, num_steps=10, train_step=step_fn)
     assert e.value.step == 3 and e.value.term == "action"
     c = Checkpointer(ck)
@@ -293,12 +355,19 @@ def test_sharded_step_equals_single_device(tmp_path, state0, step_fn):
     single-device step of this process on the same state, batch and key."""
     s1, m1 = step_fn(state0, make_batch(7), jax.random.key(9))
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
-                        " --xla_force_host_platform_device_count=4").strip()
+    env["XLA_FLAGS"] = (
+        env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+    ).strip()
     npz = str(tmp_path / "sharded_params.npz")
     script = _SHARD_SCRIPT.format(tests=os.path.join(REPO, "tests"), out=npz)
-    out = subprocess.run([sys.executable, "-c", script], env=env, cwd=REPO, capture_output=True,
-                         text=True, timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     m2 = json.loads(out.stdout.strip().splitlines()[-1])
     # The clustering-dependent terms get 1e-3: the devices' partial matmuls round differently,

@@ -13,17 +13,53 @@ envs returns episodes, this package writes them.
 """
 
 from leevla_jax.data.chunking import chunk_indices
-from leevla_jax.data.libero_hdf5 import (DatasetError, DemoInfo, TaskFileInfo, inspect_task_file,
-                                         iter_demos, list_task_files, process_images, read_demo,
-                                         read_image_rows, read_images, read_lowdim, validate_demo, write_task_file)
+from leevla_jax.data.libero_hdf5 import (
+    DatasetError,
+    DemoInfo,
+    TaskFileInfo,
+    inspect_task_file,
+    iter_demos,
+    list_task_files,
+    process_images,
+    read_demo,
+    read_image_rows,
+    read_images,
+    read_lowdim,
+    validate_demo,
+    write_task_file,
+)
 from leevla_jax.data.loader import BATCH_KEYS, LiberoDataset, LoaderConfig
-from leevla_jax.data.normalize import (NormStats, compute_stats, normalize_actions,
-                                       normalize_proprio, unnormalize_actions, unnormalize_proprio)
+from leevla_jax.data.normalize import (
+    NormStats,
+    compute_stats,
+    normalize_actions,
+    normalize_proprio,
+    unnormalize_actions,
+    unnormalize_proprio,
+)
 
 __all__ = [
-    "BATCH_KEYS", "DatasetError", "DemoInfo", "LiberoDataset", "LoaderConfig", "NormStats",
-    "TaskFileInfo", "chunk_indices", "compute_stats", "inspect_task_file", "iter_demos",
-    "list_task_files", "normalize_actions", "normalize_proprio", "process_images", "read_demo",
-    "read_image_rows", "read_images", "read_lowdim", "unnormalize_actions", "unnormalize_proprio", "validate_demo",
+    "BATCH_KEYS",
+    "DatasetError",
+    "DemoInfo",
+    "LiberoDataset",
+    "LoaderConfig",
+    "NormStats",
+    "TaskFileInfo",
+    "chunk_indices",
+    "compute_stats",
+    "inspect_task_file",
+    "iter_demos",
+    "list_task_files",
+    "normalize_actions",
+    "normalize_proprio",
+    "process_images",
+    "read_demo",
+    "read_image_rows",
+    "read_images",
+    "read_lowdim",
+    "unnormalize_actions",
+    "unnormalize_proprio",
+    "validate_demo",
     "write_task_file",
 ]

@@ -12,7 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def chunk_indices(t: np.ndarray, length: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def chunk_indices(
+    t: np.ndarray, length: np.ndarray, chunk: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """t: i[N] frame within its episode, length: i[N] (or scalar) episode lengths, chunk: T.
 
     Returns (action_idx i64[N,T], action_mask bool[N,T], future_idx i64[N]), indices within the
@@ -24,7 +26,9 @@ def chunk_indices(t: np.ndarray, length: np.ndarray, chunk: int) -> tuple[np.nda
     length = np.broadcast_to(np.asarray(length, np.int64), t.shape)
     if np.any(t < 0) or np.any(t >= length):
         bad = int(np.flatnonzero((t < 0) | (t >= length))[0])
-        raise ValueError(f"frame index t={int(t[bad])} outside its episode of length {int(length[bad])}")
+        raise ValueError(
+            f"frame index t={int(t[bad])} outside its episode of length {int(length[bad])}"
+        )
     raw = t[:, None] + np.arange(chunk, dtype=np.int64)[None, :]
     last = (length - 1)[:, None]
     return np.minimum(raw, last), raw <= last, np.minimum(t + chunk, length - 1)

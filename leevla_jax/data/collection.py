@@ -34,9 +34,9 @@ class TaskResult:
     path: str
     skipped: bool = False
     demos: int = 0
-    attempts: int = 0    # attempts launched (including those stopped as unneeded)
-    successes: int = 0   # episodes that succeeded (kept or not)
-    failures: int = 0    # episodes that reached max_steps without success
+    attempts: int = 0  # attempts launched (including those stopped as unneeded)
+    successes: int = 0  # episodes that succeeded (kept or not)
+    failures: int = 0  # episodes that reached max_steps without success
     frames: int = 0
     seconds: float = 0.0  # this task's share of the rollout + render + write time
     complete: bool = True
@@ -54,8 +54,10 @@ class CollectSummary:
     out_dir: str
     tasks: list[TaskResult]
     seconds: float
-    compile_seconds: float = 0.0   # first rounds (they include compilation)
-    timings: list = dataclasses.field(default_factory=list)  # per group of tasks (RolloutFns.timings)
+    compile_seconds: float = 0.0  # first rounds (they include compilation)
+    timings: list = dataclasses.field(
+        default_factory=list
+    )  # per group of tasks (RolloutFns.timings)
 
     @property
     def files(self) -> list[str]:
@@ -65,7 +67,9 @@ class CollectSummary:
         settled = sum(t.successes + t.failures for t in self.tasks)
         suc = sum(t.successes for t in self.tasks)
         return {
-            "suite": self.suite, "out_dir": self.out_dir, "seconds": round(self.seconds, 2),
+            "suite": self.suite,
+            "out_dir": self.out_dir,
+            "seconds": round(self.seconds, 2),
             "compile_seconds": round(self.compile_seconds, 2),
             "episodes": sum(t.demos for t in self.tasks if not t.skipped),
             "attempts": sum(t.attempts for t in self.tasks),
@@ -87,17 +91,21 @@ def demo_from_record(rec: dict) -> dict:
     """An episode record of `envs.collect` (proprio = ee_pos 3, ee_ori 3, gripper 2) in the
     file layout's keys (docs/DATA.md §1)."""
     return {
-        "obs/agentview_rgb": rec["agentview_rgb"], "obs/eye_in_hand_rgb": rec["eye_in_hand_rgb"],
-        "obs/ee_pos": rec["proprio"][:, :3], "obs/ee_ori": rec["proprio"][:, 3:6],
-        "obs/gripper_states": rec["proprio"][:, 6:8], "obs/joint_states": rec["joint_states"],
-        "actions": rec["actions"], "states": rec["states"],
+        "obs/agentview_rgb": rec["agentview_rgb"],
+        "obs/eye_in_hand_rgb": rec["eye_in_hand_rgb"],
+        "obs/ee_pos": rec["proprio"][:, :3],
+        "obs/ee_ori": rec["proprio"][:, 3:6],
+        "obs/gripper_states": rec["proprio"][:, 6:8],
+        "obs/joint_states": rec["joint_states"],
+        "actions": rec["actions"],
+        "states": rec["states"],
     }
 
 
 # Bumped when what the demos contain changes, so that a cached file of an older collection is
 # recollected instead of reused. 2: noise on the position dims only, canonical proprio
-# orientation (envs/robot.py). (3 was the withdrawn tilt-deadband expert of session 3: its
-# files do not match 2 and are recollected.)
+# orientation (envs/robot.py). (Files stamped 3 came from a withdrawn expert: they do not match
+# 2 and are recollected.)
 COLLECTION_VERSION = 2
 
 
@@ -127,7 +135,9 @@ def incomplete_reason(path: str, episodes: int, image_size: int, instruction: st
     if not all(d.image_hw == (image_size, image_size) for d in info.demos):
         return f"images are not {image_size}x{image_size}"
     if _collection_version(info) != COLLECTION_VERSION:
-        return f"collection version {_collection_version(info)}, this code's is {COLLECTION_VERSION}"
+        return (
+            f"collection version {_collection_version(info)}, this code's is {COLLECTION_VERSION}"
+        )
     return None
 
 
@@ -139,30 +149,54 @@ class _TaskJob:
     result: TaskResult
 
 
-def collect_tasks(jobs: list[_TaskJob], cfg: rollouts.CollectConfig, *, image_size: int,
-                  compression: str | None = "gzip", progress=None, phys_env=None, render_env=None,
-                  shared: bool = False) -> dict:
+def collect_tasks(
+    jobs: list[_TaskJob],
+    cfg: rollouts.CollectConfig,
+    *,
+    image_size: int,
+    compression: str | None = "gzip",
+    progress=None,
+    phys_env=None,
+    render_env=None,
+    shared: bool = False,
+) -> dict:
     """Collects demos for `jobs` (tasks of ONE scene if shared, else a single task) and writes
     their files, task by task as their episodes come back. Fills each job's TaskResult; returns
     host timings (`envs.collect.rollout_group`'s)."""
-    episodes, timings = rollouts.rollout_group([j.env for j in jobs], [j.name for j in jobs], cfg,
-                                               progress=progress, phys_env=phys_env,
-                                               render_env=render_env, shared=shared)
+    episodes, timings = rollouts.rollout_group(
+        [j.env for j in jobs],
+        [j.name for j in jobs],
+        cfg,
+        progress=progress,
+        phys_env=phys_env,
+        render_env=render_env,
+        shared=shared,
+    )
     t1 = time.perf_counter()
     for j, ep in zip(jobs, episodes, strict=True):
         r = j.result
         r.attempts, r.successes, r.failures = ep.attempts, ep.successes, ep.failures
         r.complete = len(ep.records) >= cfg.episodes
         if ep.records:
-            write_task_file(j.path, [demo_from_record(x) for x in ep.records],
-                            language_instruction=j.env.instruction, env_name=j.name,
-                            problem_name=j.name,
-                            env_args={"image_size": image_size, "max_steps": int(j.env.max_steps),
-                                      "action_noise": cfg.action_noise, "seed": cfg.seed,
-                                      "collection_version": COLLECTION_VERSION},
-                            demo_attrs=[{"seed": cfg.seed, "attempt": a, "action_noise": cfg.action_noise}
-                                        for a in ep.kept],
-                            compression=compression)
+            write_task_file(
+                j.path,
+                [demo_from_record(x) for x in ep.records],
+                language_instruction=j.env.instruction,
+                env_name=j.name,
+                problem_name=j.name,
+                env_args={
+                    "image_size": image_size,
+                    "max_steps": int(j.env.max_steps),
+                    "action_noise": cfg.action_noise,
+                    "seed": cfg.seed,
+                    "collection_version": COLLECTION_VERSION,
+                },
+                demo_attrs=[
+                    {"seed": cfg.seed, "attempt": a, "action_noise": cfg.action_noise}
+                    for a in ep.kept
+                ],
+                compression=compression,
+            )
         r.demos = len(ep.records)
         r.frames = int(sum(len(x["actions"]) for x in ep.records))
         # The rollout time split by attempts, plus this task's own render + write time.
@@ -181,12 +215,24 @@ def _make(make_env, task, image_size, **kw):
         return make_env(task, image_size=image_size)
 
 
-def collect_suite(suite: str, episodes: int, out_dir: str, *, seed: int = 0, image_size: int = 64,
-                  batch: int | None = None, action_noise: float = 0.01,
-                  tasks: Sequence[str] | None = None, overwrite: bool = False,
-                  progress: bool = True, shared: bool | None = None,
-                  compression: str | None = "gzip", make_env: Callable | None = None,
-                  suites: dict[str, list[str]] | None = None, **cfg_kw) -> CollectSummary:
+def collect_suite(
+    suite: str,
+    episodes: int,
+    out_dir: str,
+    *,
+    seed: int = 0,
+    image_size: int = 64,
+    batch: int | None = None,
+    action_noise: float = 0.01,
+    tasks: Sequence[str] | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    shared: bool | None = None,
+    compression: str | None = "gzip",
+    make_env: Callable | None = None,
+    suites: dict[str, list[str]] | None = None,
+    **cfg_kw,
+) -> CollectSummary:
     """Collects every task of `suite` ("all" = every suite) into `out_dir/<suite>/`.
 
     Returns a CollectSummary (its `.files` are the task files, ready for `LiberoDataset`).
@@ -197,6 +243,7 @@ def collect_suite(suite: str, episodes: int, out_dir: str, *, seed: int = 0, ima
     """
     if make_env is None or suites is None:
         import envs
+
         make_env = make_env or envs.make
         suites = suites or envs.SUITES
     names = list(suites) if suite == "all" else [suite]
@@ -207,16 +254,22 @@ def collect_suite(suite: str, episodes: int, out_dir: str, *, seed: int = 0, ima
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     unknown = [t for t in tasks or () if not any(t in suites[s] for s in names)]
     if unknown:
-        raise ValueError(f"--tasks: {', '.join(unknown)} not in suite {suite!r}; valid: "
-                         f"{', '.join(t for s in names for t in suites[s])}")
-    cfg = rollouts.CollectConfig(episodes=episodes, seed=seed, batch=batch,
-                                 action_noise=action_noise, **cfg_kw)
+        raise ValueError(
+            f"--tasks: {', '.join(unknown)} not in suite {suite!r}; valid: "
+            f"{', '.join(t for s in names for t in suites[s])}"
+        )
+    cfg = rollouts.CollectConfig(
+        episodes=episodes, seed=seed, batch=batch, action_noise=action_noise, **cfg_kw
+    )
     t_start = time.perf_counter()
     bar = None
     todo = [(s, t) for s in names for t in suites[s] if tasks is None or t in tasks]
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(todo) * episodes, desc=f"collect {suite}", unit="demo", file=sys.stderr)
+
+        bar = tqdm(
+            total=len(todo) * episodes, desc=f"collect {suite}", unit="demo", file=sys.stderr
+        )
     results: list[TaskResult] = []
     compile_s = 0.0
     timings: list[dict] = []
@@ -238,24 +291,38 @@ def collect_suite(suite: str, episodes: int, out_dir: str, *, seed: int = 0, ima
                 continue
             pending.append(_TaskJob(task, env, path, res))
         # Group the pending tasks: one group per scene on the shared path, else one per task.
-        use_shared = all(rollouts.supports_shared(j.env) for j in pending) if shared is None else shared
+        use_shared = (
+            all(rollouts.supports_shared(j.env) for j in pending) if shared is None else shared
+        )
         groups: dict[str, list[_TaskJob]] = {}
         for j in pending:
             key = rollouts.scene_fingerprint(j.env) if use_shared else j.name
             groups.setdefault(key, []).append(j)
         for group in groups.values():
             phys = _make(make_env, group[0].name, image_size, render=False) if use_shared else None
-            tm = collect_tasks(group, cfg, image_size=image_size, compression=compression,
-                               progress=bar, phys_env=phys,
-                               render_env=group[0].env if use_shared else None, shared=use_shared)
+            tm = collect_tasks(
+                group,
+                cfg,
+                image_size=image_size,
+                compression=compression,
+                progress=bar,
+                phys_env=phys,
+                render_env=group[0].env if use_shared else None,
+                shared=use_shared,
+            )
             compile_s += tm["first_round_s"]
             timings.append({"tasks": [j.name for j in group], "shared": use_shared, **tm})
     finally:
         if bar is not None:
             bar.close()
-    return CollectSummary(suite=suite, out_dir=out_dir, tasks=results,
-                          seconds=time.perf_counter() - t_start, compile_seconds=compile_s,
-                          timings=timings)
+    return CollectSummary(
+        suite=suite,
+        out_dir=out_dir,
+        tasks=results,
+        seconds=time.perf_counter() - t_start,
+        compile_seconds=compile_s,
+        timings=timings,
+    )
 
 
 def format_summary(summary: CollectSummary) -> str:
@@ -263,13 +330,17 @@ def format_summary(summary: CollectSummary) -> str:
     lines = [f"{'task':44s} {'demos':>5s} {'expert':>9s} {'frames':>7s} {'sec':>7s}"]
     for t in summary.tasks:
         rate = "skipped" if t.skipped else f"{t.successes}/{t.successes + t.failures}"
-        lines.append(f"{t.task:44s} {t.demos:5d} {rate:>9s} {t.frames:7d} {t.seconds:7.1f}"
-                     + ("" if t.complete else "  INCOMPLETE"))
+        lines.append(
+            f"{t.task:44s} {t.demos:5d} {rate:>9s} {t.frames:7d} {t.seconds:7.1f}"
+            + ("" if t.complete else "  INCOMPLETE")
+        )
     rate = j["expert_success_rate"]
-    lines.append(f"suite {summary.suite}: {j['episodes']} new episodes, expert success rate "
-                 f"{'n/a' if rate is None else f'{100 * rate:.1f}%'} (settled episodes), "
-                 f"{j['frames']} frames, {summary.seconds:.1f} s (first round incl. compile: "
-                 f"{summary.compile_seconds:.1f} s); skipped (complete): {len(j['skipped'])}")
+    lines.append(
+        f"suite {summary.suite}: {j['episodes']} new episodes, expert success rate "
+        f"{'n/a' if rate is None else f'{100 * rate:.1f}%'} (settled episodes), "
+        f"{j['frames']} frames, {summary.seconds:.1f} s (first round incl. compile: "
+        f"{summary.compile_seconds:.1f} s); skipped (complete): {len(j['skipped'])}"
+    )
     return "\n".join(lines)
 
 
@@ -277,12 +348,19 @@ def summary_from_json(j: dict) -> CollectSummary:
     """Inverse of `CollectSummary.to_json` (the derived fields are recomputed from the tasks)."""
     fields = {f.name for f in dataclasses.fields(TaskResult)}
     tasks = [TaskResult(**{k: v for k, v in t.items() if k in fields}) for t in j["tasks"]]
-    return CollectSummary(suite=j["suite"], out_dir=j["out_dir"], tasks=tasks, seconds=j["seconds"],
-                          compile_seconds=j["compile_seconds"], timings=list(j["timings"]))
+    return CollectSummary(
+        suite=j["suite"],
+        out_dir=j["out_dir"],
+        tasks=tasks,
+        seconds=j["seconds"],
+        compile_seconds=j["compile_seconds"],
+        timings=list(j["timings"]),
+    )
 
 
-def merge_summaries(parts: Sequence[dict], *, suite: str, out_dir: str, order: Sequence[str],
-                    seconds: float) -> CollectSummary:
+def merge_summaries(
+    parts: Sequence[dict], *, suite: str, out_dir: str, order: Sequence[str], seconds: float
+) -> CollectSummary:
     """One summary from the workers' `to_json()` dicts: tasks in `order` (their file paths, the
     single-process order; paths no worker reported are left out), `seconds` = the parent's wall
     time, compile_seconds = the largest worker's (they compile at the same time), timings =
@@ -296,10 +374,14 @@ def merge_summaries(parts: Sequence[dict], *, suite: str, out_dir: str, order: S
                 raise ValueError(f"merge_summaries: task file {t.path} reported by two workers")
             by_path[t.path] = t
         timings += [{"worker": w, **tm} for tm in s.timings]
-    return CollectSummary(suite=suite, out_dir=out_dir, tasks=[by_path[p] for p in order if p in by_path],
-                          seconds=seconds,
-                          compile_seconds=max((j["compile_seconds"] for j in parts), default=0.0),
-                          timings=timings)
+    return CollectSummary(
+        suite=suite,
+        out_dir=out_dir,
+        tasks=[by_path[p] for p in order if p in by_path],
+        seconds=seconds,
+        compile_seconds=max((j["compile_seconds"] for j in parts), default=0.0),
+        timings=timings,
+    )
 
 
 def write_summary(summary: CollectSummary, path: str) -> None:

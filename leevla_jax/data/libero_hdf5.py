@@ -78,6 +78,7 @@ def _where(path: str | os.PathLike, demo: str | None = None, key: str | None = N
 # Validation of one demo's shapes and dtypes (shared by the writer and the reader).
 # --------------------------------------------------------------------------------------------
 
+
 def _check_array(path, demo, key, shape, dtype, trailing, *, kind: str) -> int:
     """Checks one array's dtype kind and trailing shape; returns its length T."""
     where = _where(path, demo, key)
@@ -97,23 +98,29 @@ def _check_array(path, demo, key, shape, dtype, trailing, *, kind: str) -> int:
         if len(shape) != 1 + len(trailing):
             raise DatasetError(
                 f"{where}: shape must be (T{''.join(', ' + ('D' if d is None else str(d)) for d in trailing)}),"
-                f" got {tuple(shape)}")
+                f" got {tuple(shape)}"
+            )
         for got, want in zip(shape[1:], trailing):
             if (want is None and got < 1) or (want is not None and got != want):
                 raise DatasetError(
                     f"{where}: shape must be (T{''.join(', ' + ('D' if d is None else str(d)) for d in trailing)}),"
-                    f" got {tuple(shape)}")
+                    f" got {tuple(shape)}"
+                )
     return int(shape[0])
 
 
 def _missing(path, demo, key, present: Sequence[str]) -> DatasetError:
     close = difflib.get_close_matches(key, list(present), n=1, cutoff=0.5)
     hint = f"; did you mean {close[0]!r}?" if close else ""
-    return DatasetError(f"{_where(path, demo, key)}: missing key{hint} "
-                        f"(present: {', '.join(sorted(present)) or 'none'})")
+    return DatasetError(
+        f"{_where(path, demo, key)}: missing key{hint} "
+        f"(present: {', '.join(sorted(present)) or 'none'})"
+    )
 
 
-def _check_demo_meta(path, demo: str, get, present: Sequence[str] = ()) -> tuple[int, tuple[int, int]]:
+def _check_demo_meta(
+    path, demo: str, get, present: Sequence[str] = ()
+) -> tuple[int, tuple[int, int]]:
     """Validates one demo given `get(key) -> (shape, dtype) or None`; returns (T, (H, W)).
 
     present: the keys the demo actually has (for the error message of a missing key).
@@ -130,12 +137,15 @@ def _check_demo_meta(path, demo: str, get, present: Sequence[str] = ()) -> tuple
         elif hw != (int(meta[0][1]), int(meta[0][2])):
             raise DatasetError(
                 f"{_where(path, demo, 'obs/' + key)}: image size {tuple(meta[0][1:3])} differs from "
-                f"obs/{IMAGE_KEYS[0]}'s {hw}")
+                f"obs/{IMAGE_KEYS[0]}'s {hw}"
+            )
     for key, trailing in LOWDIM_OBS_KEYS.items():
         meta = get(f"obs/{key}")
         if meta is None:
             raise _missing(path, demo, "obs/" + key, present)
-        lengths[f"obs/{key}"] = _check_array(path, demo, f"obs/{key}", *meta, trailing, kind="float")
+        lengths[f"obs/{key}"] = _check_array(
+            path, demo, f"obs/{key}", *meta, trailing, kind="float"
+        )
     for key, trailing in DEMO_KEYS.items():
         meta = get(key)
         if meta is None:
@@ -152,23 +162,32 @@ def _check_demo_meta(path, demo: str, get, present: Sequence[str] = ()) -> tuple
     for key, length in lengths.items():
         if length != n:
             raise DatasetError(
-                f"{_where(path, demo, key)}: length {length} does not match actions' length {n}")
+                f"{_where(path, demo, key)}: length {length} does not match actions' length {n}"
+            )
     return n, hw
 
 
 def validate_demo(demo: Mapping[str, np.ndarray], *, path="<demo>", name="demo_0") -> int:
     """Validates an in-memory demo dict (keys as in the file, e.g. "obs/ee_pos"); returns T."""
+
     def get(key):
         if key not in demo:
             return None
         a = np.asarray(demo[key])
         return a.shape, a.dtype
-    unknown = set(demo) - {f"obs/{k}" for k in (*IMAGE_KEYS, *LOWDIM_OBS_KEYS, "ee_states")} \
-        - set(DEMO_KEYS) - set(OPTIONAL_DEMO_KEYS)
+
+    unknown = (
+        set(demo)
+        - {f"obs/{k}" for k in (*IMAGE_KEYS, *LOWDIM_OBS_KEYS, "ee_states")}
+        - set(DEMO_KEYS)
+        - set(OPTIONAL_DEMO_KEYS)
+    )
     if unknown:
-        raise DatasetError(f"{_where(path, name, sorted(unknown)[0])}: unknown key "
-                           f"(known: obs/{{{', '.join((*IMAGE_KEYS, *LOWDIM_OBS_KEYS))}}}, "
-                           f"{', '.join((*DEMO_KEYS, *OPTIONAL_DEMO_KEYS))})")
+        raise DatasetError(
+            f"{_where(path, name, sorted(unknown)[0])}: unknown key "
+            f"(known: obs/{{{', '.join((*IMAGE_KEYS, *LOWDIM_OBS_KEYS))}}}, "
+            f"{', '.join((*DEMO_KEYS, *OPTIONAL_DEMO_KEYS))})"
+        )
     n, _ = _check_demo_meta(path, name, get, list(demo))
     return n
 
@@ -176,6 +195,7 @@ def validate_demo(demo: Mapping[str, np.ndarray], *, path="<demo>", name="demo_0
 # --------------------------------------------------------------------------------------------
 # Writer.
 # --------------------------------------------------------------------------------------------
+
 
 def write_task_file(
     path: str | os.PathLike,
@@ -226,9 +246,15 @@ def write_task_file(
         grp = f.create_group("data")
         grp.attrs["env_name"] = env_name
         grp.attrs["problem_info"] = json.dumps(problem_info)
-        grp.attrs["env_args"] = json.dumps({
-            "type": 1, "env_name": env_name, "problem_name": problem_info["problem_name"],
-            "bddl_file": "", "env_kwargs": dict(env_args or {})})
+        grp.attrs["env_args"] = json.dumps(
+            {
+                "type": 1,
+                "env_name": env_name,
+                "problem_name": problem_info["problem_name"],
+                "bddl_file": "",
+                "env_kwargs": dict(env_args or {}),
+            }
+        )
         grp.attrs["macros_image_convention"] = image_convention
         grp.attrs["bddl_file_name"] = ""
         grp.attrs["bddl_file_content"] = ""
@@ -251,18 +277,24 @@ def write_task_file(
             obs = g.create_group("obs")
             for key in IMAGE_KEYS:
                 img = np.ascontiguousarray(demo[f"obs/{key}"])
-                obs.create_dataset(key, data=img, compression=compression,
-                                   compression_opts=compression_opts if compression == "gzip" else None,
-                                   chunks=(min(n, chunk_frames), *img.shape[1:]),
-                                   fletcher32=True)
+                obs.create_dataset(
+                    key,
+                    data=img,
+                    compression=compression,
+                    compression_opts=compression_opts if compression == "gzip" else None,
+                    chunks=(min(n, chunk_frames), *img.shape[1:]),
+                    fletcher32=True,
+                )
             for key in LOWDIM_OBS_KEYS:
-                obs.create_dataset(key, data=demo[f"obs/{key}"].astype(np.float64),
-                                   fletcher32=True)
+                obs.create_dataset(key, data=demo[f"obs/{key}"].astype(np.float64), fletcher32=True)
                 _widen(ranges, f"obs/{key}", demo[f"obs/{key}"])
-            obs.create_dataset("ee_states", data=np.concatenate(
-                [demo["obs/ee_pos"], demo["obs/ee_ori"]], axis=1).astype(np.float64))
-            g.create_dataset("actions", data=demo["actions"].astype(np.float64),
-                             fletcher32=True)
+            obs.create_dataset(
+                "ee_states",
+                data=np.concatenate([demo["obs/ee_pos"], demo["obs/ee_ori"]], axis=1).astype(
+                    np.float64
+                ),
+            )
+            g.create_dataset("actions", data=demo["actions"].astype(np.float64), fletcher32=True)
             _widen(ranges, "actions", demo["actions"])
             g.create_dataset("rewards", data=demo["rewards"])
             g.create_dataset("dones", data=demo["dones"])
@@ -313,8 +345,10 @@ def _read(path, demo: str, key: str, ds, index=()):
     try:
         return ds[index]
     except OSError as e:
-        raise DatasetError(f"{_where(path, demo, key)}: unreadable, the file is corrupted "
-                           f"({str(e).splitlines()[0]}); delete it to have it recollected") from e
+        raise DatasetError(
+            f"{_where(path, demo, key)}: unreadable, the file is corrupted "
+            f"({str(e).splitlines()[0]}); delete it to have it recollected"
+        ) from e
 
 
 def _check_range(path, demo: str, key: str, values: np.ndarray, recorded: dict | None) -> None:
@@ -326,11 +360,14 @@ def _check_range(path, demo: str, key: str, values: np.ndarray, recorded: dict |
             raise DatasetError(
                 f"{_where(path, demo, key)}: value {values[r, c]!r} at row {r}, column {c} is "
                 f"outside the range [{lo[c]!r}, {hi[c]!r}] recorded at collection; the file "
-                "is corrupted, delete it to have it recollected")
+                "is corrupted, delete it to have it recollected"
+            )
     elif key == "actions" and np.abs(values).max(initial=0.0) > ACTION_BOUND:
         r, c = (int(i[0]) for i in np.nonzero(np.abs(values) > ACTION_BOUND))
-        raise DatasetError(f"{_where(path, demo, key)}: value {values[r, c]!r} at row {r}, column "
-                           f"{c} is outside the controller's [-1, 1]")
+        raise DatasetError(
+            f"{_where(path, demo, key)}: value {values[r, c]!r} at row {r}, column "
+            f"{c} is outside the controller's [-1, 1]"
+        )
 
 
 def _recorded_range(path, f) -> dict | None:
@@ -340,19 +377,22 @@ def _recorded_range(path, f) -> dict | None:
     try:
         return json.loads(_attr_str(raw))
     except json.JSONDecodeError as e:
-        raise DatasetError(f"{_where(path, None, f'data.attrs[{VALUE_RANGE_ATTR}]')}: not JSON "
-                           f"({e})") from e
+        raise DatasetError(
+            f"{_where(path, None, f'data.attrs[{VALUE_RANGE_ATTR}]')}: not JSON ({e})"
+        ) from e
 
 
 # --------------------------------------------------------------------------------------------
 # Reader.
 # --------------------------------------------------------------------------------------------
 
+
 @dataclasses.dataclass(frozen=True)
 class DemoInfo:
     """Metadata of one validated demo."""
-    name: str          # "demo_{i}"
-    length: int        # T
+
+    name: str  # "demo_{i}"
+    length: int  # T
     image_hw: tuple[int, int]
     joint_dim: int
 
@@ -360,6 +400,7 @@ class DemoInfo:
 @dataclasses.dataclass(frozen=True)
 class TaskFileInfo:
     """Metadata of one validated task file (no pixel data read)."""
+
     path: str
     language_instruction: str
     env_name: str
@@ -403,15 +444,20 @@ def inspect_task_file(path: str | os.PathLike) -> TaskFileInfo:
         grp = f["data"]
         attrs = {k: grp.attrs[k] for k in grp.attrs}
         if "problem_info" not in attrs:
-            raise DatasetError(f"{_where(path, None, 'data.attrs[problem_info]')}: missing attribute")
+            raise DatasetError(
+                f"{_where(path, None, 'data.attrs[problem_info]')}: missing attribute"
+            )
         try:
             problem_info = json.loads(_attr_str(attrs["problem_info"]))
         except json.JSONDecodeError as e:
-            raise DatasetError(f"{_where(path, None, 'data.attrs[problem_info]')}: not JSON ({e})") from e
+            raise DatasetError(
+                f"{_where(path, None, 'data.attrs[problem_info]')}: not JSON ({e})"
+            ) from e
         instr = problem_info.get("language_instruction") if isinstance(problem_info, dict) else None
         if not isinstance(instr, str) or not instr:
             raise DatasetError(
-                f"{_where(path, None, 'data.attrs[problem_info]')}: no language_instruction")
+                f"{_where(path, None, 'data.attrs[problem_info]')}: no language_instruction"
+            )
         names = sorted(grp.keys(), key=lambda n: _demo_sort_key(path, n))
         if not names:
             raise DatasetError(f"{_where(path, None, 'data')}: no demos")
@@ -426,29 +472,38 @@ def inspect_task_file(path: str | os.PathLike) -> TaskFileInfo:
                 if obj is None or not isinstance(obj, h5py.Dataset):
                     return None
                 return obj.shape, obj.dtype
+
             present = []
             g.visit(lambda k, g=g: present.append(k) if isinstance(g[k], h5py.Dataset) else None)
             n, hw = _check_demo_meta(path, name, get, present)
             if "num_samples" in g.attrs and int(g.attrs["num_samples"]) != n:
                 raise DatasetError(
                     f"{_where(path, name, 'attrs[num_samples]')}: {int(g.attrs['num_samples'])} "
-                    f"does not match actions' length {n}")
+                    f"does not match actions' length {n}"
+                )
             demos.append(DemoInfo(name, n, hw, int(g["obs/joint_states"].shape[1])))
         if "num_demos" in attrs and int(attrs["num_demos"]) != len(demos):
-            raise DatasetError(f"{_where(path, None, 'data.attrs[num_demos]')}: "
-                               f"{int(attrs['num_demos'])} but the file holds {len(demos)} demos")
+            raise DatasetError(
+                f"{_where(path, None, 'data.attrs[num_demos]')}: "
+                f"{int(attrs['num_demos'])} but the file holds {len(demos)} demos"
+            )
         conv = attrs.get("macros_image_convention")
         return TaskFileInfo(
-            path=path, language_instruction=instr,
+            path=path,
+            language_instruction=instr,
             env_name=_attr_str(attrs.get("env_name", problem_info.get("env_name", ""))),
             problem_info=problem_info,
             image_convention=None if conv is None else _attr_str(conv),
             demos=tuple(demos),
-            attrs={k: (_attr_str(v) if isinstance(v, (bytes, str)) else v) for k, v in attrs.items()})
+            attrs={
+                k: (_attr_str(v) if isinstance(v, (bytes, str)) else v) for k, v in attrs.items()
+            },
+        )
 
 
-def process_images(images: np.ndarray, *, flip: bool = False,
-                   image_size: int | tuple[int, int] | None = None) -> np.ndarray:
+def process_images(
+    images: np.ndarray, *, flip: bool = False, image_size: int | tuple[int, int] | None = None
+) -> np.ndarray:
     """images: u8[T,H,W,3] -> u8[T,h,w,3]: optional 180° rotation, then resize (cv2.INTER_AREA).
 
     flip=True undoes real LIBERO's upside-down (OpenGL) storage: a 180° rotation, the same
@@ -459,7 +514,11 @@ def process_images(images: np.ndarray, *, flip: bool = False,
     if image_size is not None:
         h, w = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
         if images.shape[1:3] != (h, w):
-            interp = cv2.INTER_AREA if h <= images.shape[1] and w <= images.shape[2] else cv2.INTER_LINEAR
+            interp = (
+                cv2.INTER_AREA
+                if h <= images.shape[1] and w <= images.shape[2]
+                else cv2.INTER_LINEAR
+            )
             out = np.empty((images.shape[0], h, w, 3), np.uint8)
             for i in range(images.shape[0]):
                 out[i] = cv2.resize(np.ascontiguousarray(images[i]), (w, h), interpolation=interp)
@@ -483,22 +542,39 @@ def read_lowdim(path: str | os.PathLike, demo: str) -> dict[str, np.ndarray]:
         if not np.all(np.isfinite(v)):
             raise DatasetError(f"{_where(path, demo, key)}: non-finite values")
         _check_range(path, demo, key, v, recorded)
-    return {"proprio": np.concatenate([raw["obs/ee_pos"], raw["obs/ee_ori"],
-                                       raw["obs/gripper_states"]], axis=1),
-            "actions": raw["actions"], "joint_states": raw["obs/joint_states"]}
+    return {
+        "proprio": np.concatenate(
+            [raw["obs/ee_pos"], raw["obs/ee_ori"], raw["obs/gripper_states"]], axis=1
+        ),
+        "actions": raw["actions"],
+        "joint_states": raw["obs/joint_states"],
+    }
 
 
-def read_images(path: str | os.PathLike, demo: str, *, flip: bool = False,
-                image_size: int | tuple[int, int] | None = None) -> dict[str, np.ndarray]:
+def read_images(
+    path: str | os.PathLike,
+    demo: str,
+    *,
+    flip: bool = False,
+    image_size: int | tuple[int, int] | None = None,
+) -> dict[str, np.ndarray]:
     """Reads one demo's two image streams -> {"agentview_rgb": u8[T,h,w,3], "eye_in_hand_rgb": ...}."""
     with h5py.File(os.fspath(path), "r") as f:
         g = f["data"][demo]["obs"]
-        return {k: process_images(_read(path, demo, f"obs/{k}", g[k]), flip=flip,
-                                  image_size=image_size) for k in IMAGE_KEYS}
+        return {
+            k: process_images(_read(path, demo, f"obs/{k}", g[k]), flip=flip, image_size=image_size)
+            for k in IMAGE_KEYS
+        }
 
 
-def read_image_rows(path: str | os.PathLike, demo: str, rows: np.ndarray, *, flip: bool = False,
-                    image_size: int | tuple[int, int] | None = None) -> dict[str, np.ndarray]:
+def read_image_rows(
+    path: str | os.PathLike,
+    demo: str,
+    rows: np.ndarray,
+    *,
+    flip: bool = False,
+    image_size: int | tuple[int, int] | None = None,
+) -> dict[str, np.ndarray]:
     """Frames `rows` (sorted, unique) of one demo's two image streams -> {key: u8[len(rows),h,w,3]}.
 
     Reads only the HDF5 chunks that hold those frames (random access for `LiberoDataset.get_batch`
@@ -520,15 +596,22 @@ def read_image_rows(path: str | os.PathLike, demo: str, rows: np.ndarray, *, fli
     return out
 
 
-def read_demo(path: str | os.PathLike, demo: str | int, *, flip: bool = False,
-              image_size: int | tuple[int, int] | None = None) -> dict[str, np.ndarray]:
+def read_demo(
+    path: str | os.PathLike,
+    demo: str | int,
+    *,
+    flip: bool = False,
+    image_size: int | tuple[int, int] | None = None,
+) -> dict[str, np.ndarray]:
     """Reads one demo fully (after validating the file): file keys -> arrays (images processed)."""
     info = inspect_task_file(path)
     name = demo if isinstance(demo, str) else f"demo_{demo}"
     if name not in {d.name for d in info.demos}:
-        raise DatasetError(f"{_where(path, name)}: no such demo "
-                           f"(file has {', '.join(d.name for d in info.demos[:5])}"
-                           f"{', ...' if len(info.demos) > 5 else ''})")
+        raise DatasetError(
+            f"{_where(path, name)}: no such demo "
+            f"(file has {', '.join(d.name for d in info.demos[:5])}"
+            f"{', ...' if len(info.demos) > 5 else ''})"
+        )
     with h5py.File(os.fspath(path), "r") as f:
         g = f["data"][name]
         out = {}
@@ -536,8 +619,9 @@ def read_demo(path: str | os.PathLike, demo: str | int, *, flip: bool = False,
             if key in g:
                 out[key] = _read(path, name, key, g[key])
         for key in IMAGE_KEYS:
-            out[f"obs/{key}"] = process_images(_read(path, name, f"obs/{key}", g[f"obs/{key}"]),
-                                               flip=flip, image_size=image_size)
+            out[f"obs/{key}"] = process_images(
+                _read(path, name, f"obs/{key}", g[f"obs/{key}"]), flip=flip, image_size=image_size
+            )
     return out
 
 
@@ -554,8 +638,11 @@ def list_task_files(root: str | os.PathLike) -> list[str]:
         return [root]
     if not os.path.isdir(root):
         raise FileNotFoundError(f"{root}: dataset directory not found")
-    files = sorted(os.path.join(root, n) for n in os.listdir(root)
-                   if n.endswith(".hdf5") and not n.startswith("."))
+    files = sorted(
+        os.path.join(root, n)
+        for n in os.listdir(root)
+        if n.endswith(".hdf5") and not n.startswith(".")
+    )
     if not files:
         raise FileNotFoundError(f"{root}: no .hdf5 task files")
     return files

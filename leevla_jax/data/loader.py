@@ -33,12 +33,28 @@ import numpy as np
 
 from leevla_jax.data import tokenizer
 from leevla_jax.data.chunking import chunk_indices
-from leevla_jax.data.libero_hdf5 import (IMAGE_KEYS, TaskFileInfo, inspect_task_file,
-                                         list_task_files, read_image_rows, read_images, read_lowdim)
+from leevla_jax.data.libero_hdf5 import (
+    IMAGE_KEYS,
+    TaskFileInfo,
+    inspect_task_file,
+    list_task_files,
+    read_image_rows,
+    read_images,
+    read_lowdim,
+)
 from leevla_jax.data.normalize import NormStats, compute_stats, normalize_actions, normalize_proprio
 
-BATCH_KEYS = ("agentview_rgb", "eye_in_hand_rgb", "future_agentview_rgb", "future_eye_in_hand_rgb",
-              "proprio", "actions", "action_mask", "tokens", "token_mask")
+BATCH_KEYS = (
+    "agentview_rgb",
+    "eye_in_hand_rgb",
+    "future_agentview_rgb",
+    "future_eye_in_hand_rgb",
+    "proprio",
+    "actions",
+    "action_mask",
+    "tokens",
+    "token_mask",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +64,7 @@ class LoaderConfig:
     no such attribute and 7-D (Panda) joint states; our files always say "opencv"),
     max_tokens M (None = the longest instruction's byte length), cache_bytes (image budget, see
     module docstring), prefetch (batches assembled ahead; 0 = synchronous)."""
+
     batch_size: int = 32
     chunk: int = 8
     image_size: int | tuple[int, int] | None = 64
@@ -77,14 +94,24 @@ class LiberoDataset:
     with `self.stats.save(path)` next to the checkpoint).
     """
 
-    def __init__(self, paths: str | os.PathLike | Sequence[str | os.PathLike],
-                 config: LoaderConfig = LoaderConfig(), stats: NormStats | None = None):
+    def __init__(
+        self,
+        paths: str | os.PathLike | Sequence[str | os.PathLike],
+        config: LoaderConfig = LoaderConfig(),
+        stats: NormStats | None = None,
+    ):
         if config.batch_size < 1 or config.chunk < 1:
             raise ValueError(f"batch_size and chunk must be >= 1, got {config}")
         if config.image_size is not None:
-            hw = (config.image_size,) * 2 if isinstance(config.image_size, int) else tuple(config.image_size)
+            hw = (
+                (config.image_size,) * 2
+                if isinstance(config.image_size, int)
+                else tuple(config.image_size)
+            )
             if len(hw) != 2 or not all(isinstance(v, int) and v > 0 for v in hw):
-                raise ValueError(f"image_size must be a positive int, (h, w) or None, got {config.image_size!r}")
+                raise ValueError(
+                    f"image_size must be a positive int, (h, w) or None, got {config.image_size!r}"
+                )
         if config.cache_bytes < 0 or config.prefetch < 0:
             raise ValueError(f"cache_bytes and prefetch must be >= 0, got {config}")
         if config.flip not in (True, False, "auto"):
@@ -114,23 +141,30 @@ class LiberoDataset:
         self.frame_demo = np.repeat(np.arange(len(lengths)), self.demo_len)
         self.frame_t = np.arange(self.num_frames) - self.demo_start[self.frame_demo]
 
-        low = [read_lowdim(self.files[fi].path, name) for fi, name in zip(self.demo_file, self.demo_name)]
-        self.raw_proprio = np.concatenate([x["proprio"] for x in low])   # f64[F, 8]
-        self.raw_actions = np.concatenate([x["actions"] for x in low])   # f64[F, 7]
-        self.stats = stats if stats is not None else compute_stats(self.raw_actions, self.raw_proprio)
-        self.proprio = normalize_proprio(self.raw_proprio, self.stats)   # f32[F, 8]
-        self.actions = normalize_actions(self.raw_actions, self.stats)   # f32[F, 7]
+        low = [
+            read_lowdim(self.files[fi].path, name)
+            for fi, name in zip(self.demo_file, self.demo_name)
+        ]
+        self.raw_proprio = np.concatenate([x["proprio"] for x in low])  # f64[F, 8]
+        self.raw_actions = np.concatenate([x["actions"] for x in low])  # f64[F, 7]
+        self.stats = (
+            stats if stats is not None else compute_stats(self.raw_actions, self.raw_proprio)
+        )
+        self.proprio = normalize_proprio(self.raw_proprio, self.stats)  # f32[F, 8]
+        self.actions = normalize_actions(self.raw_actions, self.stats)  # f32[F, 7]
 
         instr = [f.language_instruction for f in self.files]
         self.max_tokens = config.max_tokens or max(len(s.encode("utf-8")) for s in instr)
         enc = [tokenizer.encode(s, self.max_tokens) for s in instr]
-        self.task_tokens = np.stack([e[0] for e in enc])                 # i32[num_files, M]
-        self.task_token_mask = np.stack([e[1] for e in enc])             # bool[num_files, M]
+        self.task_tokens = np.stack([e[0] for e in enc])  # i32[num_files, M]
+        self.task_token_mask = np.stack([e[1] for e in enc])  # bool[num_files, M]
         self.instructions = instr
 
         h, w = self.image_hw
         self.frame_bytes = 2 * h * w * 3
-        self.mode = "memory" if self.num_frames * self.frame_bytes <= config.cache_bytes else "stream"
+        self.mode = (
+            "memory" if self.num_frames * self.frame_bytes <= config.cache_bytes else "stream"
+        )
         self._images: dict[str, np.ndarray] | None = None
         if self.mode == "memory":
             self._images = self._load_images(np.arange(len(lengths)))
@@ -139,7 +173,9 @@ class LiberoDataset:
     def _flip(self, fi: int) -> bool:
         if self.config.flip == "auto":
             f = self.files[fi]
-            if f.image_convention is None:  # LIBERO releases without the attribute: Panda = 7 joints
+            if (
+                f.image_convention is None
+            ):  # LIBERO releases without the attribute: Panda = 7 joints
                 return all(d.joint_dim == 7 for d in f.demos)
             return f.image_convention.lower() == "opengl"
         return bool(self.config.flip)
@@ -152,11 +188,15 @@ class LiberoDataset:
         pos = 0
         for d in demos:
             fi = self.demo_file[d]
-            imgs = read_images(self.files[fi].path, self.demo_name[d], flip=self._flip(fi),
-                               image_size=self.image_hw)
+            imgs = read_images(
+                self.files[fi].path,
+                self.demo_name[d],
+                flip=self._flip(fi),
+                image_size=self.image_hw,
+            )
             n = int(self.demo_len[d])
             for k in IMAGE_KEYS:
-                out[k][pos:pos + n] = imgs[k]
+                out[k][pos : pos + n] = imgs[k]
             pos += n
         return out
 
@@ -181,7 +221,9 @@ class LiberoDataset:
         }
         return batch, d, t, fut
 
-    def _assemble(self, frames: np.ndarray, images: dict[str, np.ndarray], local: np.ndarray) -> dict:
+    def _assemble(
+        self, frames: np.ndarray, images: dict[str, np.ndarray], local: np.ndarray
+    ) -> dict:
         """frames: i[N] global frame ids; images + local: the image store and each DEMO's first
         row in it (local[d] = row of frame 0 of demo d, -1 if absent)."""
         low, d, t, fut = self._lowdim(frames)
@@ -214,16 +256,23 @@ class LiberoDataset:
             sel = np.flatnonzero(d == dd)
             rows, inv = np.unique(np.concatenate([t[sel], fut[sel]]), return_inverse=True)
             fi = self.demo_file[dd]
-            imgs = read_image_rows(self.files[fi].path, self.demo_name[dd], rows,
-                                   flip=self._flip(fi), image_size=self.image_hw)
+            imgs = read_image_rows(
+                self.files[fi].path,
+                self.demo_name[dd],
+                rows,
+                flip=self._flip(fi),
+                image_size=self.image_hw,
+            )
             for k in IMAGE_KEYS:
-                batch[k][sel] = imgs[k][inv[:len(sel)]]
-                batch["future_" + k][sel] = imgs[k][inv[len(sel):]]
+                batch[k][sel] = imgs[k][inv[: len(sel)]]
+                batch["future_" + k][sel] = imgs[k][inv[len(sel) :]]
         batch.update(low)
         return {k: batch[k] for k in BATCH_KEYS}
 
     # ---------------------------------------------------------------------------------------
-    def epoch_windows(self, seed: int, epoch: int, *, shuffle: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
+    def epoch_windows(
+        self, seed: int, epoch: int, *, shuffle: bool = True
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
         """The epoch's serving plan: a list of (demos i[K], frames i[N]); pure function of (seed, epoch).
 
         memory mode: one window of all demos, frames a permutation of all frames.
@@ -251,8 +300,9 @@ class LiberoDataset:
             out.append((w, rng.permutation(frames) if shuffle else frames))
         return out
 
-    def _batches_sync(self, seed: int, epochs: int | None, shuffle: bool,
-                      stop: threading.Event) -> Iterator[dict]:
+    def _batches_sync(
+        self, seed: int, epochs: int | None, shuffle: bool, stop: threading.Event
+    ) -> Iterator[dict]:
         B = self.config.batch_size
         epoch = 0
         while epochs is None or epoch < epochs:
@@ -269,7 +319,7 @@ class LiberoDataset:
                     pos = 0
                     while pos < len(frames):
                         take = min(B - npending, len(frames) - pos)
-                        pending.append(self._assemble(frames[pos:pos + take], images, local))
+                        pending.append(self._assemble(frames[pos : pos + take], images, local))
                         npending += take
                         pos += take
                         if npending == B:
@@ -284,7 +334,9 @@ class LiberoDataset:
                     loader.close()
             epoch += 1
 
-    def batches(self, seed: int, *, epochs: int | None = None, shuffle: bool = True) -> Iterator[dict]:
+    def batches(
+        self, seed: int, *, epochs: int | None = None, shuffle: bool = True
+    ) -> Iterator[dict]:
         """Seeded batch iterator (module docstring): `epochs` passes (None = forever).
 
         With config.prefetch > 0 one background thread assembles batches ahead; the sequence of

@@ -37,6 +37,7 @@ FORMAT_VERSION = 1
 @dataclasses.dataclass(frozen=True)
 class NormStats:
     """q01/q99 bounds. action_*: f64[7] (dim 6, the gripper, is binarized not scaled); proprio_*: f64[8]."""
+
     action_q01: np.ndarray
     action_q99: np.ndarray
     proprio_q01: np.ndarray
@@ -47,7 +48,7 @@ class NormStats:
         return {
             "format_version": FORMAT_VERSION,
             "scheme": "q01/q99 bounds to [-1,1] with clipping; constant dims -> 0; "
-                      "gripper action (dim 6) -> 1 if x > 0 (close) else 0 (open)",
+            "gripper action (dim 6) -> 1 if x > 0 (close) else 0 (open)",
             "num_frames": int(self.num_frames),
             "action": {"q01": self.action_q01.tolist(), "q99": self.action_q99.tolist()},
             "proprio": {"q01": self.proprio_q01.tolist(), "q99": self.proprio_q99.tolist()},
@@ -57,11 +58,17 @@ class NormStats:
     def from_json(cls, obj: dict, *, where: str = "<stats>") -> "NormStats":
         try:
             if obj.get("format_version") != FORMAT_VERSION:
-                raise ValueError(f"format_version {obj.get('format_version')!r} != {FORMAT_VERSION}")
+                raise ValueError(
+                    f"format_version {obj.get('format_version')!r} != {FORMAT_VERSION}"
+                )
             a01, a99 = (np.asarray(obj["action"][k], np.float64) for k in ("q01", "q99"))
             p01, p99 = (np.asarray(obj["proprio"][k], np.float64) for k in ("q01", "q99"))
-            for name, v, n in (("action.q01", a01, 7), ("action.q99", a99, 7),
-                               ("proprio.q01", p01, 8), ("proprio.q99", p99, 8)):
+            for name, v, n in (
+                ("action.q01", a01, 7),
+                ("action.q99", a99, 7),
+                ("proprio.q01", p01, 8),
+                ("proprio.q99", p99, 8),
+            ):
                 if v.shape != (n,) or not np.all(np.isfinite(v)):
                     raise ValueError(f"{name} must be {n} finite numbers, got shape {v.shape}")
             if np.any(a99 < a01) or np.any(p99 < p01):
@@ -87,13 +94,20 @@ class NormStats:
         return cls.from_json(obj, where=path)
 
 
-def compute_stats(actions: Sequence[np.ndarray] | np.ndarray,
-                  proprio: Sequence[np.ndarray] | np.ndarray) -> NormStats:
+def compute_stats(
+    actions: Sequence[np.ndarray] | np.ndarray, proprio: Sequence[np.ndarray] | np.ndarray
+) -> NormStats:
     """actions: [N,7] or a list of [T_i,7]; proprio: [N,8] or a list of [T_i,8] -> NormStats."""
-    a = np.concatenate([np.asarray(x, np.float64).reshape(-1, 7) for x in actions]) \
-        if not isinstance(actions, np.ndarray) else np.asarray(actions, np.float64)
-    p = np.concatenate([np.asarray(x, np.float64).reshape(-1, 8) for x in proprio]) \
-        if not isinstance(proprio, np.ndarray) else np.asarray(proprio, np.float64)
+    a = (
+        np.concatenate([np.asarray(x, np.float64).reshape(-1, 7) for x in actions])
+        if not isinstance(actions, np.ndarray)
+        else np.asarray(actions, np.float64)
+    )
+    p = (
+        np.concatenate([np.asarray(x, np.float64).reshape(-1, 8) for x in proprio])
+        if not isinstance(proprio, np.ndarray)
+        else np.asarray(proprio, np.float64)
+    )
     if a.ndim != 2 or a.shape[1] != 7 or a.shape[0] == 0:
         raise ValueError(f"actions must be [N>0, 7], got {a.shape}")
     if p.ndim != 2 or p.shape[1] != 8 or p.shape[0] == 0:
@@ -110,6 +124,7 @@ def _xp(x):
     if isinstance(x, np.ndarray) or np.isscalar(x) or isinstance(x, (list, tuple)):
         return np, np.float64
     import jax.numpy as jnp
+
     return jnp, jnp.float32
 
 
@@ -146,7 +161,7 @@ def normalize_actions(actions, stats: NormStats):
     actions = xp.asarray(actions)
     _check_last(actions, 7, "actions")
     scaled = _scale(actions, stats.action_q01, stats.action_q99)
-    grip = (actions[..., GRIPPER_DIM:GRIPPER_DIM + 1] > 0).astype(scaled.dtype)
+    grip = (actions[..., GRIPPER_DIM : GRIPPER_DIM + 1] > 0).astype(scaled.dtype)
     is_grip = np.arange(7) == GRIPPER_DIM
     return xp.where(is_grip, grip, scaled).astype(np.float32)
 
@@ -157,7 +172,7 @@ def unnormalize_actions(actions, stats: NormStats):
     actions = xp.asarray(actions)
     _check_last(actions, 7, "actions")
     raw = _unscale(actions, stats.action_q01, stats.action_q99)
-    grip = xp.where(actions[..., GRIPPER_DIM:GRIPPER_DIM + 1] > 0.5, 1.0, -1.0).astype(raw.dtype)
+    grip = xp.where(actions[..., GRIPPER_DIM : GRIPPER_DIM + 1] > 0.5, 1.0, -1.0).astype(raw.dtype)
     is_grip = np.arange(7) == GRIPPER_DIM
     return xp.where(is_grip, grip, raw).astype(np.float32)
 

@@ -17,11 +17,13 @@ def pad_ids(ids, max_len: int, text: str, unit: str = "tokens") -> tuple[np.ndar
     """Token ids of `text` -> (ids int32[max_len] zero-padded, mask bool[max_len]); an
     instruction longer than max_len is rejected, never truncated."""
     if len(ids) > max_len:
-        raise ValueError(f"instruction {text!r} is {len(ids)} {unit}, longer than max_len={max_len}")
+        raise ValueError(
+            f"instruction {text!r} is {len(ids)} {unit}, longer than max_len={max_len}"
+        )
     out = np.zeros(max_len, np.int32)
-    out[:len(ids)] = ids
+    out[: len(ids)] = ids
     mask = np.zeros(max_len, bool)
-    mask[:len(ids)] = True
+    mask[: len(ids)] = True
     return out, mask
 
 

@@ -19,7 +19,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 
-WORKER_STDERR_TAIL = 4000   # characters of a failed worker's stderr quoted in the report
+WORKER_STDERR_TAIL = 4000  # characters of a failed worker's stderr quoted in the report
 
 
 def default_workers() -> int:
@@ -27,7 +27,7 @@ def default_workers() -> int:
     (and the physics' memory) on machines of this size. 1 on a single core."""
     try:
         cores = len(os.sched_getaffinity(0))
-    except AttributeError:   # not Linux
+    except AttributeError:  # not Linux
         cores = os.cpu_count() or 1
     return max(1, min(2, cores))
 
@@ -37,6 +37,7 @@ def task_cost(task: str) -> float:
     mean demo lengths follow it (docs/DATA.md §7.1: drawer / button / push 33–46 frames at
     horizons 100–160, pick-and-place 70–87 at 220), and a slot's steps are the cost."""
     from envs.tasks import TASKS
+
     return float(TASKS[task].max_steps)
 
 
@@ -62,6 +63,7 @@ def worker_environ(environ: dict) -> dict:
     """The workers' environment: the MJX flag (envs/xla.py) and this checkout first on the path,
     so the children run this code whatever the working directory."""
     from envs.xla import with_mjx_flag
+
     env = with_mjx_flag(environ)
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in [environ.get("PYTHONPATH", "")] if p])
@@ -85,7 +87,9 @@ def _pump(src, dst, tail: bytearray) -> None:
         if not chunk:
             return
         try:
-            dst.write(chunk if not isinstance(dst, io.TextIOBase) else chunk.decode(errors="replace"))
+            dst.write(
+                chunk if not isinstance(dst, io.TextIOBase) else chunk.decode(errors="replace")
+            )
             dst.flush()
         except (OSError, ValueError):
             pass
@@ -93,8 +97,9 @@ def _pump(src, dst, tail: bytearray) -> None:
         del tail[:-WORKER_STDERR_TAIL]
 
 
-def run_workers(commands: Sequence[list[str]], env: dict, *, poll_s: float = 0.2,
-                stderr=None) -> list[WorkerRun]:
+def run_workers(
+    commands: Sequence[list[str]], env: dict, *, poll_s: float = 0.2, stderr=None
+) -> list[WorkerRun]:
     """Runs the commands as concurrent child processes and waits for all of them (a failing one
     does not stop the others: their files are complete and a rerun skips them). Their stdout is
     discarded (the parent prints the merged summary), their stderr forwarded to `stderr` (default:
@@ -102,13 +107,19 @@ def run_workers(commands: Sequence[list[str]], env: dict, *, poll_s: float = 0.2
     handler raises — the children still running get SIGTERM, then SIGKILL after 10 s."""
     import subprocess
     import threading
+
     dst = stderr if stderr is not None else getattr(sys.stderr, "buffer", sys.stderr)
     runs = [WorkerRun(argv=list(c)) for c in commands]
     procs: dict[int, tuple[int, subprocess.Popen, threading.Thread, bytearray, float]] = {}
     try:
         for w, cmd in enumerate(commands):
-            p = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.PIPE)
+            p = subprocess.Popen(
+                cmd,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+            )
             tail = bytearray()
             th = threading.Thread(target=_pump, args=(p.stderr, dst, tail), daemon=True)
             th.start()
@@ -125,7 +136,7 @@ def run_workers(commands: Sequence[list[str]], env: dict, *, poll_s: float = 0.2
                 p.stderr.close()
                 r = runs[w]
                 r.returncode, r.seconds = p.returncode, time.perf_counter() - t0
-                r.max_rss_mb = usage.ru_maxrss / 1024   # Linux: KiB
+                r.max_rss_mb = usage.ru_maxrss / 1024  # Linux: KiB
                 r.stderr_tail = tail.decode(errors="replace")
             if procs:
                 time.sleep(poll_s)
@@ -149,8 +160,13 @@ def tail_lines(text: str, n: int = 15) -> str:
     return "\n".join("    " + ln for ln in lines[-n:])
 
 
-def plan_workers(suite: str, tasks: Sequence[str] | None, suites: dict[str, list[str]], n: int,
-                 cost_of: Callable[[str], float] = task_cost) -> tuple[list[tuple[str, str]], list[list[str]]]:
+def plan_workers(
+    suite: str,
+    tasks: Sequence[str] | None,
+    suites: dict[str, list[str]],
+    n: int,
+    cost_of: Callable[[str], float] = task_cost,
+) -> tuple[list[tuple[str, str]], list[list[str]]]:
     """-> ((suite, task) pairs in collect_suite's order, the workers' task lists (split_tasks))."""
     names = list(suites) if suite == "all" else [suite]
     todo = [(s, t) for s in names for t in suites[s] if tasks is None or t in tasks]
@@ -162,8 +178,10 @@ def plan_workers(suite: str, tasks: Sequence[str] | None, suites: dict[str, list
 def terminate_on_sigterm():
     """SIGTERM raises SystemExit(143) in the main thread while inside, so that run_workers'
     cleanup terminates the children (Ctrl-C raises KeyboardInterrupt there already)."""
+
     def on_term(signum, frame):
         raise SystemExit(128 + signum)
+
     old = signal.signal(signal.SIGTERM, on_term)
     try:
         yield

@@ -25,11 +25,13 @@ class LoadedRun:
 
     def policy(self):
         from leevla_jax.model.policy import policy_for
+
         crop = self.train_cfg.crop_area if self.train_cfg.augment else None
         return policy_for(self.model_cfg, crop, self.tokenizer_file)
 
     def controller_factory(self):
         from leevla_jax.evaluation.rollout import policy_controller
+
         policy = self.policy()
         return lambda env: policy_controller(env, policy, self.params, self.stats)
 
@@ -54,22 +56,34 @@ def load_run(path: str, step: int | None = None) -> LoadedRun:
         raise run_dir.RunDirError(f"{path}: no complete checkpoint ({ckpt_dir} is missing)")
     from leevla_jax.training.checkpoint import Checkpointer
     from leevla_jax.training.state import abstract_train_state
+
     ckpt = Checkpointer(ckpt_dir)
     try:
         if ckpt.latest_step() is None:
             raise run_dir.RunDirError(f"{path}: no complete checkpoint in {ckpt_dir}")
         if step is not None and step not in ckpt.all_steps():
-            raise run_dir.RunDirError(f"{ckpt_dir}: no checkpoint of step {step}; "
-                                      f"have {sorted(ckpt.all_steps())}")
+            raise run_dir.RunDirError(
+                f"{ckpt_dir}: no checkpoint of step {step}; have {sorted(ckpt.all_steps())}"
+            )
         try:
             state, _ = ckpt.restore(abstract_train_state(model_cfg, train_cfg), step)
         except (ValueError, KeyError, TypeError) as e:
             raise run_dir.RunDirError(
                 f"{ckpt_dir}: the checkpoint does not match the model of config.json "
-                f"(scale {raw.get('scale')!r}): {e}") from e
+                f"(scale {raw.get('scale')!r}): {e}"
+            ) from e
     finally:
         ckpt.close()
     tok = os.path.join(path, run_dir.TOKENIZER)
-    return LoadedRun(path, raw.get("scale", "?"), model_cfg, train_cfg, stats, state.params,
-                     state.target_params, int(state.step), raw.get("data", {}),
-                     tok if os.path.isfile(tok) else None)
+    return LoadedRun(
+        path,
+        raw.get("scale", "?"),
+        model_cfg,
+        train_cfg,
+        stats,
+        state.params,
+        state.target_params,
+        int(state.step),
+        raw.get("data", {}),
+        tok if os.path.isfile(tok) else None,
+    )

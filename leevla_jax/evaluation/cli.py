@@ -10,33 +10,57 @@ from leevla_jax.evaluation.checkpoint import LoadedRun
 from leevla_jax.evaluation.protocol import EvalProtocol
 
 
-def run_evaluation(run: LoadedRun, suites: list[str] | None, *, episodes: int = 50,
-                   seeds=(0, 1, 2), out_dir: str, videos_per_task: int = 2,
-                   progress: bool = True, heatmap_frames: int = 8,
-                   tasks: list[str] | None = None, replan_every: int | None = None,
-                   temporal_ensemble: float | None = None) -> dict:
+def run_evaluation(
+    run: LoadedRun,
+    suites: list[str] | None,
+    *,
+    episodes: int = 50,
+    seeds=(0, 1, 2),
+    out_dir: str,
+    videos_per_task: int = 2,
+    progress: bool = True,
+    heatmap_frames: int = 8,
+    tasks: list[str] | None = None,
+    replan_every: int | None = None,
+    temporal_ensemble: float | None = None,
+) -> dict:
     """replan_every / temporal_ensemble: the chunk execution (protocol.py; None, None = the
     LIBERO default, the whole chunk executed); checked against the run's chunk up front."""
     import envs
+
     suites = list(envs.SUITES) if suites is None else suites
-    protocol = EvalProtocol(episodes=episodes, seeds=tuple(seeds), replan_every=replan_every,
-                            temporal_ensemble=temporal_ensemble)
+    protocol = EvalProtocol(
+        episodes=episodes,
+        seeds=tuple(seeds),
+        replan_every=replan_every,
+        temporal_ensemble=temporal_ensemble,
+    )
     chunk = run.model_cfg.chunk
     protocol.query_interval(chunk)  # ValueError naming the field before any env is built
     make_controller = run.controller_factory()
     outcomes = []
     for suite in suites:
         envs_list = evaluator.make_suite_envs(suite, run.model_cfg.image_size, tasks)
-        outcome = evaluator.evaluate_suite(suite, make_controller, protocol,
-                                           image_size=run.model_cfg.image_size,
-                                           videos_per_task=videos_per_task, progress=progress,
-                                           envs_list=envs_list)
+        outcome = evaluator.evaluate_suite(
+            suite,
+            make_controller,
+            protocol,
+            image_size=run.model_cfg.image_size,
+            videos_per_task=videos_per_task,
+            progress=progress,
+            envs_list=envs_list,
+        )
         outcomes.append(outcome)
         for task, clips in outcome.videos.items():
             for j, frames in enumerate(clips):
-                report.write_video(os.path.join(out_dir, "videos", suite, f"{task}_{j}.mp4"), frames)
-    results = report.results_json(outcomes, protocol.to_json(chunk), {
-        "checkpoint": {"path": os.path.abspath(run.path), "scale": run.scale, "step": run.step}})
+                report.write_video(
+                    os.path.join(out_dir, "videos", suite, f"{task}_{j}.mp4"), frames
+                )
+    results = report.results_json(
+        outcomes,
+        protocol.to_json(chunk),
+        {"checkpoint": {"path": os.path.abspath(run.path), "scale": run.scale, "step": run.step}},
+    )
     report.write_results(out_dir, results, f"LEEVLA-JAX {run.scale} (step {run.step})")
     if heatmap_frames:
         write_run_heatmaps(run, os.path.join(out_dir, "heatmaps"), heatmap_frames)
@@ -48,19 +72,30 @@ def write_run_heatmaps(run: LoadedRun, out_dir: str, frames: int) -> list[str]:
     import numpy as np
     from leevla_jax.data import LiberoDataset, LoaderConfig
     from leevla_jax.evaluation.diagnostics import write_heatmaps
+
     data_dir = run.data.get("dir")
     paths = data_dir if isinstance(data_dir, list) else [data_dir] if data_dir else []
     if not paths or not all(os.path.exists(p) for p in paths):
         print(f"heatmaps skipped: the run's demonstrations ({data_dir!r}) are not on this machine")
         return []
-    dataset = LiberoDataset(data_dir, LoaderConfig(batch_size=frames, chunk=run.model_cfg.chunk,
-                                                   image_size=run.model_cfg.image_size, prefetch=0),
-                            stats=run.stats)
-    pick = np.random.default_rng(0).choice(dataset.num_frames, size=min(frames, dataset.num_frames),
-                                           replace=False)
+    dataset = LiberoDataset(
+        data_dir,
+        LoaderConfig(
+            batch_size=frames,
+            chunk=run.model_cfg.chunk,
+            image_size=run.model_cfg.image_size,
+            prefetch=0,
+        ),
+        stats=run.stats,
+    )
+    pick = np.random.default_rng(0).choice(
+        dataset.num_frames, size=min(frames, dataset.num_frames), replace=False
+    )
     pick = np.sort(pick)
     batch = dataset.get_batch(pick)
     if run.tokenizer_file:  # the dataset holds byte tokens; the run's backbone has its own
         texts = [dataset.instructions[dataset.demo_file[dataset.frame_demo[f]]] for f in pick]
         batch["tokens"], batch["token_mask"] = run.policy().token_table(texts)
-    return write_heatmaps(out_dir, run.model_cfg, run.train_cfg, run.params, run.target_params, batch)
+    return write_heatmaps(
+        out_dir, run.model_cfg, run.train_cfg, run.params, run.target_params, batch
+    )

@@ -27,24 +27,31 @@ def patch_maps(model_cfg, train_cfg, params, target_params, batch, key=None) -> 
     target = {**params, "vision": target_params}
     call = lambda p, method, *a: model.apply({"params": p}, *a, method=method)
     v_t = call(target, LEEVLA.encode, batch["agentview_rgb"], batch["eye_in_hand_rgb"])
-    v_tT = call(target, LEEVLA.encode, batch["future_agentview_rgb"], batch["future_eye_in_hand_rgb"])
+    v_tT = call(
+        target, LEEVLA.encode, batch["future_agentview_rgb"], batch["future_eye_in_hand_rgb"]
+    )
     x_t, x_tT = call(params, LEEVLA.project, v_t), call(params, LEEVLA.project, v_tT)
     lang = call(params, LEEVLA.embed_tokens, batch["tokens"])
     mask = jnp.asarray(batch["token_mask"], bool)
     # The full DGDP regardless of the run's ablation switches: the figures show the mechanism.
     aux = train_cfg.aux
-    cfg = losses.AuxLossConfig(num_clusters=aux.num_clusters, kmeans_iters=aux.kmeans_iters,
-                               tau=aux.tau, delta=aux.delta)
+    cfg = losses.AuxLossConfig(
+        num_clusters=aux.num_clusters, kmeans_iters=aux.kmeans_iters, tau=aux.tau, delta=aux.delta
+    )
     weights = losses.dgdp_batch(v_t, v_tT, x_t, x_tT, lang, mask, cfg)
     relevance = jax.vmap(losses.instruction_relevance)(x_t, lang, mask)
     structure = losses.p2p_structure(v_tT, jax.random.key(0) if key is None else key, cfg)
-    out = {**{k: weights[k] for k in ("theta", "omega", "beta")}, "relevance": relevance,
-           "clusters": structure["assign"]}
+    out = {
+        **{k: weights[k] for k in ("theta", "omega", "beta")},
+        "relevance": relevance,
+        "clusters": structure["assign"],
+    }
     return {k: np.asarray(v) for k, v in out.items()}
 
 
 def _overlay(image, grid_values, kind):
     import cv2
+
     h, w = image.shape[:2]
     g = int(round(np.sqrt(grid_values.size)))
     grid = grid_values.reshape(g, g)
@@ -61,19 +68,24 @@ def _overlay(image, grid_values, kind):
 def panel(images_by_view, maps: dict, index: int, scale: int = 4) -> np.ndarray:
     """One frame: a row per view ([image, θ, ω, β, r, clusters]) -> u8[rows·H·s, 6·W·s, 3]."""
     import cv2
+
     rows = []
     n_v = maps["theta"].shape[1] // len(images_by_view)
     for v, image in enumerate(images_by_view):
-        cells = [image] + [_overlay(image, maps[k][index, v * n_v:(v + 1) * n_v], k) for k in MAPS]
+        cells = [image] + [
+            _overlay(image, maps[k][index, v * n_v : (v + 1) * n_v], k) for k in MAPS
+        ]
         rows.append(np.concatenate(cells, axis=1))
     full = np.concatenate(rows, axis=0)
-    return cv2.resize(full, (full.shape[1] * scale, full.shape[0] * scale),
-                      interpolation=cv2.INTER_NEAREST)
+    return cv2.resize(
+        full, (full.shape[1] * scale, full.shape[0] * scale), interpolation=cv2.INTER_NEAREST
+    )
 
 
 def write_heatmaps(out_dir: str, model_cfg, train_cfg, params, target_params, batch) -> list[str]:
     """Write one PNG per frame of `batch` (interface (C) batch dict); returns the paths."""
     import cv2
+
     maps = patch_maps(model_cfg, train_cfg, params, target_params, batch)
     os.makedirs(out_dir, exist_ok=True)
     paths = []
@@ -86,8 +98,11 @@ def write_heatmaps(out_dir: str, model_cfg, train_cfg, params, target_params, ba
         fileio.write_bytes(path, buf.tobytes())
         paths.append(path)
     legend = os.path.join(out_dir, "README.txt")
-    fileio.write_text(legend, "Each PNG: rows = agentview, eye_in_hand; columns = image, theta (DPP "
-                      "dynamism), omega (SDG factor), beta (DGDP weight), instruction relevance "
-                      "r_t, k-means clusters of the t+T target features. Colour maps are min-max "
-                      "normalized per map.\n")
+    fileio.write_text(
+        legend,
+        "Each PNG: rows = agentview, eye_in_hand; columns = image, theta (DPP "
+        "dynamism), omega (SDG factor), beta (DGDP weight), instruction relevance "
+        "r_t, k-means clusters of the t+T target features. Colour maps are min-max "
+        "normalized per map.\n",
+    )
     return paths

@@ -22,7 +22,12 @@ from tqdm.auto import tqdm
 
 from leevla_jax.data import tokenizer
 from leevla_jax.evaluation.protocol import EvalProtocol, initial_state_keys
-from leevla_jax.evaluation.rollout import Controller, rollout_batch, rollout_python_loop, rollout_queue
+from leevla_jax.evaluation.rollout import (
+    Controller,
+    rollout_batch,
+    rollout_python_loop,
+    rollout_queue,
+)
 
 
 @dataclasses.dataclass
@@ -30,10 +35,10 @@ class SuiteOutcome:
     suite: str
     tasks: list[str]
     instructions: list[str]
-    success: np.ndarray        # bool[tasks, seeds, episodes]
-    success_step: np.ndarray   # i32[tasks, seeds, episodes], -1 = never
-    diverged: np.ndarray       # bool[tasks, seeds, episodes]
-    final_qpos: np.ndarray     # f32[tasks, seeds, episodes, nq]
+    success: np.ndarray  # bool[tasks, seeds, episodes]
+    success_step: np.ndarray  # i32[tasks, seeds, episodes], -1 = never
+    diverged: np.ndarray  # bool[tasks, seeds, episodes]
+    final_qpos: np.ndarray  # f32[tasks, seeds, episodes, nq]
     seconds: float
     # task -> clips u8[T, H, W, 3]: episodes 0.. of the first seed, to their end (T: their steps)
     # when filmed in the evaluation's own rollout, else to the longest horizon of their scene
@@ -44,6 +49,7 @@ def make_suite_envs(suite: str, image_size: int, tasks: list[str] | None = None)
     """The envs of a suite (or of a subset of its tasks), without per-step rendering (the
     evaluator renders at query time)."""
     import envs
+
     if suite not in envs.SUITES:
         raise ValueError(f"unknown suite {suite!r}; valid suites: {', '.join(sorted(envs.SUITES))}")
     unknown = sorted(set(tasks or []) - set(envs.SUITES[suite]))
@@ -66,9 +72,17 @@ def token_table(instructions: list[str], controller: Controller | None = None):
     return tokenizer.padded_table(tokenizer.ByteTokenizer(), instructions)
 
 
-def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
-                   protocol: EvalProtocol, *, image_size: int, videos_per_task: int = 0,
-                   progress: bool = True, envs_list=None, recycle: bool = True) -> SuiteOutcome:
+def evaluate_suite(
+    suite: str,
+    make_controller: Callable[[object], Controller],
+    protocol: EvalProtocol,
+    *,
+    image_size: int,
+    videos_per_task: int = 0,
+    progress: bool = True,
+    envs_list=None,
+    recycle: bool = True,
+) -> SuiteOutcome:
     """Evaluate every task × seed × episode of a suite with the jitted rollout (recycle: slot
     recycling, else fixed batches; module docstring). The progress bar advances per scene group
     with recycling (one jitted call each), per batch without."""
@@ -94,24 +108,43 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
         tokens, token_mask = token_table(instructions, controller)
         horizon = protocol.wait_steps + max(envs_list[i].max_steps for i in task_ids)
         size = min(protocol.batch_size, n_seeds * n_eps * len(task_ids))
-        table, filmed = episode_queue(task_ids, n_seeds, n_eps, videos_per_task,
-                                      size if recycle else 0)
-        keys = {(i, s): initial_state_keys(tasks[i], protocol.seeds[s], n_eps)
-                for i in task_ids for s in range(n_seeds)}
+        table, filmed = episode_queue(
+            task_ids, n_seeds, n_eps, videos_per_task, size if recycle else 0
+        )
+        keys = {
+            (i, s): initial_state_keys(tasks[i], protocol.seeds[s], n_eps)
+            for i in task_ids
+            for s in range(n_seeds)
+        }
         arrays = _episode_arrays(envs_list, keys, tokens, token_mask, protocol)
         if recycle:
-            out = jax.device_get(rollout_queue(
-                env, controller, *arrays(table), jax.random.key(17), batch=size,
-                wait_steps=protocol.wait_steps, replan_every=protocol.replan_every,
-                temporal_ensemble=protocol.temporal_ensemble, record=filmed,
-                record_steps=horizon if filmed else 0))
+            out = jax.device_get(
+                rollout_queue(
+                    env,
+                    controller,
+                    *arrays(table),
+                    jax.random.key(17),
+                    batch=size,
+                    wait_steps=protocol.wait_steps,
+                    replan_every=protocol.replan_every,
+                    temporal_ensemble=protocol.temporal_ensemble,
+                    record=filmed,
+                    record_steps=horizon if filmed else 0,
+                )
+            )
             parts = [(table, out)]
             for j, (i, _, _) in enumerate(table[:filmed]):
-                videos.setdefault(tasks[i], []).append(out["frames"][:out["frame_count"][j], j])
+                videos.setdefault(tasks[i], []).append(out["frames"][: out["frame_count"][j], j])
         else:
-            parts = ((table[lo:lo + size], _run_batch(env, controller, arrays, protocol, horizon,
-                                                      table[lo:lo + size], size))
-                     for lo in range(0, len(table), size))
+            parts = (
+                (
+                    table[lo : lo + size],
+                    _run_batch(
+                        env, controller, arrays, protocol, horizon, table[lo : lo + size], size
+                    ),
+                )
+                for lo in range(0, len(table), size)
+            )
         for rows, out in parts:
             for j, (i, s, e) in enumerate(rows):
                 success[i, s, e] = out["success"][j]
@@ -122,19 +155,30 @@ def evaluate_suite(suite: str, make_controller: Callable[[object], Controller],
         video_rows = [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
         if video_rows and not filmed:  # a separate recording rollout (the horizon's frames)
             for lo in range(0, len(video_rows), protocol.batch_size):
-                part = video_rows[lo:lo + protocol.batch_size]
-                out = _run_batch(env, controller, arrays, protocol, horizon, part, len(part),
-                                 record=len(part))
+                part = video_rows[lo : lo + protocol.batch_size]
+                out = _run_batch(
+                    env, controller, arrays, protocol, horizon, part, len(part), record=len(part)
+                )
                 frames = np.asarray(out["frames"])  # [T, R, H, W, 3]
                 for j, (i, _, e) in enumerate(part):
                     videos.setdefault(tasks[i], []).append(frames[:, j])
     bar.close()
-    return SuiteOutcome(suite, tasks, instructions, success, success_step, diverged, final_qpos,
-                        time.perf_counter() - start, videos)
+    return SuiteOutcome(
+        suite,
+        tasks,
+        instructions,
+        success,
+        success_step,
+        diverged,
+        final_qpos,
+        time.perf_counter() - start,
+        videos,
+    )
 
 
-def episode_queue(task_ids: list[int], n_seeds: int, n_eps: int, videos_per_task: int,
-                  slots: int) -> tuple[list[tuple[int, int, int]], int]:
+def episode_queue(
+    task_ids: list[int], n_seeds: int, n_eps: int, videos_per_task: int, slots: int
+) -> tuple[list[tuple[int, int, int]], int]:
     """The episode table of a scene, (task, seed index, episode) for each of its tasks, and how
     many of its first rows the queue films. The video episodes (the first `videos_per_task` of
     each task, first seed) go first when they fit in the `slots` (0: not filmed by the queue):
@@ -152,6 +196,7 @@ def _episode_arrays(envs_list, keys, tokens, token_mask, protocol):
     """rows [(task, seed, episode)] -> (task_params, reset_keys, tokens, token_mask, limits), each
     with a leading axis over the rows."""
     from envs.batching import stack_trees
+
     params = {i: e.params for i, e in enumerate(envs_list)}
     limits = {i: protocol.wait_steps + e.max_steps for i, e in enumerate(envs_list)}
     return lambda rows: (
@@ -159,20 +204,31 @@ def _episode_arrays(envs_list, keys, tokens, token_mask, protocol):
         jnp.stack([keys[(i, s)][e] for i, s, e in rows]),
         jnp.asarray(tokens[[i for i, _, _ in rows]]),
         jnp.asarray(token_mask[[i for i, _, _ in rows]]),
-        jnp.asarray([limits[i] for i, _, _ in rows], jnp.int32))
+        jnp.asarray([limits[i] for i, _, _ in rows], jnp.int32),
+    )
 
 
 def _run_batch(env, controller, arrays, protocol, horizon, rows, size, record: int = 0):
     """rollout_batch on rows, padded to `size` by repeating the last one (one compiled shape)."""
     padded = rows + [rows[-1]] * (size - len(rows))
-    return jax.device_get(rollout_batch(
-        env, controller, *arrays(padded), jax.random.key(17), horizon=horizon,
-        wait_steps=protocol.wait_steps, record=record, replan_every=protocol.replan_every,
-        temporal_ensemble=protocol.temporal_ensemble))
+    return jax.device_get(
+        rollout_batch(
+            env,
+            controller,
+            *arrays(padded),
+            jax.random.key(17),
+            horizon=horizon,
+            wait_steps=protocol.wait_steps,
+            record=record,
+            replan_every=protocol.replan_every,
+            temporal_ensemble=protocol.temporal_ensemble,
+        )
+    )
 
 
-def evaluate_python_loop(suite_envs, make_controller, protocol: EvalProtocol,
-                         episodes: list[tuple[int, int, int]]) -> list[dict]:
+def evaluate_python_loop(
+    suite_envs, make_controller, protocol: EvalProtocol, episodes: list[tuple[int, int, int]]
+) -> list[dict]:
     """The plain Python-loop evaluator on chosen (task index, seed index, episode) triples."""
     base = suite_envs[0]  # one scene: the first env's functions serve every task
     controller = make_controller(base)
@@ -181,9 +237,19 @@ def evaluate_python_loop(suite_envs, make_controller, protocol: EvalProtocol,
     for i, s, e in episodes:
         env = suite_envs[i]
         key = initial_state_keys(env.name, protocol.seeds[s], protocol.episodes)[e]
-        results.append(rollout_python_loop(
-            base, controller, env.params, key, tokens[i], token_mask[i],
-            protocol.wait_steps + env.max_steps, jax.random.key(17),
-            wait_steps=protocol.wait_steps, replan_every=protocol.replan_every,
-            temporal_ensemble=protocol.temporal_ensemble))
+        results.append(
+            rollout_python_loop(
+                base,
+                controller,
+                env.params,
+                key,
+                tokens[i],
+                token_mask[i],
+                protocol.wait_steps + env.max_steps,
+                jax.random.key(17),
+                wait_steps=protocol.wait_steps,
+                replan_every=protocol.replan_every,
+                temporal_ensemble=protocol.temporal_ensemble,
+            )
+        )
     return results

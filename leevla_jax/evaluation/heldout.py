@@ -31,10 +31,18 @@ BATCH = 64  # one compiled shape; the last batch is padded and its padding dropp
 
 def _frame_errors_fn(policy):
     """-> jitted (params, batch) -> f32[B]: L_action of each sample (Eq. l1_loss)."""
+
     def errors(params, batch):
-        pred = policy.apply_tokens(params, batch["agentview_rgb"], batch["eye_in_hand_rgb"],
-                                   batch["proprio"], batch["tokens"], batch["token_mask"])
+        pred = policy.apply_tokens(
+            params,
+            batch["agentview_rgb"],
+            batch["eye_in_hand_rgb"],
+            batch["proprio"],
+            batch["tokens"],
+            batch["token_mask"],
+        )
         return jax.vmap(losses.action_l1)(pred, batch["actions"], batch["action_mask"])
+
     return jax.jit(errors)
 
 
@@ -43,24 +51,35 @@ def heldout_errors(run, dataset, batch_size: int = BATCH) -> np.ndarray:
     of `dataset` (a LiberoDataset built with the run's stats and chunk). The dataset's
     instruction tokens are replaced in place by the run's tokenizer's."""
     if dataset.config.chunk != run.model_cfg.chunk:
-        raise ValueError(f"held-out dataset chunk {dataset.config.chunk} != the run's chunk "
-                         f"{run.model_cfg.chunk}")
+        raise ValueError(
+            f"held-out dataset chunk {dataset.config.chunk} != the run's chunk "
+            f"{run.model_cfg.chunk}"
+        )
     if dataset.image_hw != (run.model_cfg.image_size,) * 2:
-        raise ValueError(f"held-out images are {dataset.image_hw}, the run's model takes "
-                         f"{run.model_cfg.image_size}px")
+        raise ValueError(
+            f"held-out images are {dataset.image_hw}, the run's model takes "
+            f"{run.model_cfg.image_size}px"
+        )
     policy = run.policy()
     # The run's own tokenizer (byte-level or the pretrained backbone's) for the instructions.
     dataset.task_tokens, dataset.task_token_mask = policy.token_table(dataset.instructions)
     fn = _frame_errors_fn(policy)
-    keys = ("agentview_rgb", "eye_in_hand_rgb", "proprio", "actions", "action_mask", "tokens",
-            "token_mask")
+    keys = (
+        "agentview_rgb",
+        "eye_in_hand_rgb",
+        "proprio",
+        "actions",
+        "action_mask",
+        "tokens",
+        "token_mask",
+    )
     out = np.empty(dataset.num_frames, np.float32)
     for start in range(0, dataset.num_frames, batch_size):
         idx = np.arange(start, min(start + batch_size, dataset.num_frames))
         padded = np.concatenate([idx, np.full(batch_size - len(idx), idx[-1])])
         batch = dataset.get_batch(padded)
         err = fn(run.params, {k: jnp.asarray(batch[k]) for k in keys})
-        out[idx] = np.asarray(err)[:len(idx)]
+        out[idx] = np.asarray(err)[: len(idx)]
     return out
 
 
@@ -72,41 +91,60 @@ def summarize(errors: np.ndarray, dataset) -> dict:
         e = errors[file_of_frame == fi]
         tasks[info.language_instruction] = {"l1": float(e.mean()), "frames": int(e.size)}
     # Frames of one demo are correlated: the standard error is taken over per-demo means.
-    demo_means = np.array([errors[dataset.frame_demo == d].mean()
-                           for d in range(len(dataset.demo_len))])
-    return {"l1": float(errors.mean()),
-            "l1_se": float(demo_means.std(ddof=1) / math.sqrt(len(demo_means)))
-            if len(demo_means) > 1 else 0.0,
-            "frames": int(errors.size), "demos": int(len(demo_means)), "tasks": tasks}
+    demo_means = np.array(
+        [errors[dataset.frame_demo == d].mean() for d in range(len(dataset.demo_len))]
+    )
+    return {
+        "l1": float(errors.mean()),
+        "l1_se": float(demo_means.std(ddof=1) / math.sqrt(len(demo_means)))
+        if len(demo_means) > 1
+        else 0.0,
+        "frames": int(errors.size),
+        "demos": int(len(demo_means)),
+        "tasks": tasks,
+    }
 
 
 def evaluate_heldout(checkpoint: str, data: str, step: int | None = None) -> dict:
     from leevla_jax.data import LiberoDataset, LoaderConfig
     from leevla_jax.evaluation.checkpoint import load_run
+
     run = load_run(checkpoint, step)
-    dataset = LiberoDataset(data, LoaderConfig(batch_size=BATCH, chunk=run.model_cfg.chunk,
-                                               image_size=run.model_cfg.image_size, prefetch=0),
-                            stats=run.stats)
+    dataset = LiberoDataset(
+        data,
+        LoaderConfig(
+            batch_size=BATCH,
+            chunk=run.model_cfg.chunk,
+            image_size=run.model_cfg.image_size,
+            prefetch=0,
+        ),
+        stats=run.stats,
+    )
     result = summarize(heldout_errors(run, dataset), dataset)
     result.update(checkpoint=checkpoint, step=run.step, data=data)
     return result
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--checkpoint", required=True, help="run folder (train.py --out)")
     p.add_argument("--data", required=True, help="held-out demos: a task file or a folder of them")
     p.add_argument("--step", type=int, default=None, help="checkpoint step (default: latest)")
     p.add_argument("--out", default=None, help="write the result as JSON here")
     args = p.parse_args(argv)
     from leevla_jax.training.run_dir import RunDirError
+
     try:
         result = evaluate_heldout(args.checkpoint, args.data, args.step)
     except (RunDirError, ValueError, OSError) as e:
         print(f"heldout: {e}", file=sys.stderr)
         return 2
-    print(f"held-out action L1 of {args.checkpoint} (step {result['step']}): {result['l1']:.4f} "
-          f"± {result['l1_se']:.4f} over {result['demos']} demos ({result['frames']} frames)")
+    print(
+        f"held-out action L1 of {args.checkpoint} (step {result['step']}): {result['l1']:.4f} "
+        f"± {result['l1_se']:.4f} over {result['demos']} demos ({result['frames']} frames)"
+    )
     if args.out:
         fileio.write_json(args.out, result)
     return 0

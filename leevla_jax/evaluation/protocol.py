@@ -42,11 +42,15 @@ class EvalProtocol:
 
     def __post_init__(self):
         if self.episodes < 1 or not self.seeds or self.wait_steps < 0:
-            raise ValueError(f"EvalProtocol: need episodes >= 1, at least one seed and "
-                             f"wait_steps >= 0, got {self}")
+            raise ValueError(
+                f"EvalProtocol: need episodes >= 1, at least one seed and "
+                f"wait_steps >= 0, got {self}"
+            )
         if not 1 <= self.batch_size <= MAX_BATCH:
-            raise ValueError(f"EvalProtocol.batch_size must be in [1, {MAX_BATCH}] (SPEC §9), "
-                             f"got {self.batch_size}")
+            raise ValueError(
+                f"EvalProtocol.batch_size must be in [1, {MAX_BATCH}] (SPEC §9), "
+                f"got {self.batch_size}"
+            )
         check_execution(self.replan_every, self.temporal_ensemble)
 
     def query_interval(self, chunk: int) -> int:
@@ -57,10 +61,15 @@ class EvalProtocol:
         """The protocol as results.json records it; `chunk` (the policy's T), when given, adds
         T and the resolved query interval. Readers of older files (without the execution keys)
         should use .get: a missing key means the default (whole chunk, no ensembling)."""
-        out = {"episodes": self.episodes, "seeds": list(self.seeds), "wait_steps": self.wait_steps,
-               "dummy_action": DUMMY_ACTION.tolist(),
-               "replan_every": self.replan_every, "temporal_ensemble": self.temporal_ensemble,
-               "initial_state_key": "fold_in(fold_in(key(seed), crc32(task)), episode)"}
+        out = {
+            "episodes": self.episodes,
+            "seeds": list(self.seeds),
+            "wait_steps": self.wait_steps,
+            "dummy_action": DUMMY_ACTION.tolist(),
+            "replan_every": self.replan_every,
+            "temporal_ensemble": self.temporal_ensemble,
+            "initial_state_key": "fold_in(fold_in(key(seed), crc32(task)), episode)",
+        }
         if chunk is None:
             whole = self.replan_every is None and self.temporal_ensemble is None
         else:
@@ -73,36 +82,46 @@ class EvalProtocol:
 
 def check_execution(replan_every, temporal_ensemble) -> None:
     """Chunk-independent checks of the two execution options (ValueError naming the field)."""
-    if replan_every is not None and (isinstance(replan_every, bool)
-                                     or not isinstance(replan_every, (int, np.integer))
-                                     or replan_every < 1):
-        raise ValueError(f"EvalProtocol.replan_every must be an integer >= 1 (or None: the whole "
-                         f"chunk), got {replan_every!r}")
+    if replan_every is not None and (
+        isinstance(replan_every, bool)
+        or not isinstance(replan_every, (int, np.integer))
+        or replan_every < 1
+    ):
+        raise ValueError(
+            f"EvalProtocol.replan_every must be an integer >= 1 (or None: the whole "
+            f"chunk), got {replan_every!r}"
+        )
     if temporal_ensemble is not None:
         try:
             m = float(temporal_ensemble)
         except (TypeError, ValueError):
             m = math.nan
         if isinstance(temporal_ensemble, bool) or not math.isfinite(m) or m < 0:
-            raise ValueError(f"EvalProtocol.temporal_ensemble must be a finite number >= 0 (ACT's "
-                             f"m; or None: off), got {temporal_ensemble!r}")
+            raise ValueError(
+                f"EvalProtocol.temporal_ensemble must be a finite number >= 0 (ACT's "
+                f"m; or None: off), got {temporal_ensemble!r}"
+            )
 
 
-def query_interval(chunk: int, replan_every: int | None = None,
-                   temporal_ensemble: float | None = None) -> int:
+def query_interval(
+    chunk: int, replan_every: int | None = None, temporal_ensemble: float | None = None
+) -> int:
     """k: the policy is queried every k control steps. The whole chunk (k = T) by default,
     1 with temporal ensembling unless replan_every says otherwise; 1 <= k <= T."""
     check_execution(replan_every, temporal_ensemble)
     if replan_every is None:
         return 1 if temporal_ensemble is not None else int(chunk)
     if replan_every > chunk:
-        raise ValueError(f"EvalProtocol.replan_every must be in [1, chunk = {chunk}] (the policy "
-                         f"predicts {chunk} actions per query), got {replan_every}")
+        raise ValueError(
+            f"EvalProtocol.replan_every must be in [1, chunk = {chunk}] (the policy "
+            f"predicts {chunk} actions per query), got {replan_every}"
+        )
     return int(replan_every)
 
 
 def initial_state_keys(task: str, seed: int, episodes: int):
     """Reset keys [episodes] of one task under one seed (the fixed per-seed initial states)."""
     from envs.tasks import task_key_id  # lazily: envs imports mujoco
+
     base = jax.random.fold_in(jax.random.key(seed), task_key_id(task))
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(np.arange(episodes))

@@ -29,39 +29,58 @@ def suite_summary(outcome: SuiteOutcome) -> dict:
         "diverged": int(outcome.diverged.sum()),
         "seconds": round(outcome.seconds, 2),
         "tasks": {
-            task: {"instruction": instr, "success": float(outcome.success[i].mean()),
-                   "per_seed": [float(x) for x in outcome.success[i].mean(axis=1)],
-                   "outcomes": outcome.success[i].astype(int).tolist()}
-            for i, (task, instr) in enumerate(zip(outcome.tasks, outcome.instructions))},
+            task: {
+                "instruction": instr,
+                "success": float(outcome.success[i].mean()),
+                "per_seed": [float(x) for x in outcome.success[i].mean(axis=1)],
+                "outcomes": outcome.success[i].astype(int).tolist(),
+            }
+            for i, (task, instr) in enumerate(zip(outcome.tasks, outcome.instructions))
+        },
     }
 
 
 def results_json(outcomes: list[SuiteOutcome], protocol: dict, extra: dict | None = None) -> dict:
-    return {"suites": {o.suite: suite_summary(o) for o in outcomes}, "protocol": protocol,
-            **(extra or {})}
+    return {
+        "suites": {o.suite: suite_summary(o) for o in outcomes},
+        "protocol": protocol,
+        **(extra or {}),
+    }
 
 
 def results_markdown(results: dict, title: str = "LEEVLA-JAX") -> str:
     lines = [f"# Evaluation: {title}", ""]
     protocol = results["protocol"]
-    lines.append(f"{protocol.get('episodes')} episodes × {len(protocol.get('seeds', []))} seeds per "
-                 f"task; success in %, mean ± std over seeds.")
+    lines.append(
+        f"{protocol.get('episodes')} episodes × {len(protocol.get('seeds', []))} seeds per "
+        f"task; success in %, mean ± std over seeds."
+    )
     for suite, s in results["suites"].items():
         tasks = list(s["tasks"].items())
         lines += ["", f"## {suite}", ""]
         header = "| method | " + " | ".join(f"I{i + 1}" for i in range(len(tasks))) + " | Avg |"
         lines += [header, "|" + "---|" * (len(tasks) + 2)]
         cells = " | ".join(f"{100 * t['success']:.1f}" for _, t in tasks)
-        lines.append(f"| {title} (ours) | {cells} | {100 * s['success']:.1f} ± {100 * s['std']:.1f} |")
+        lines.append(
+            f"| {title} (ours) | {cells} | {100 * s['success']:.1f} ± {100 * s['std']:.1f} |"
+        )
         for method, nums in PAPER_LIBERO.items():
             if suite in nums:
-                lines.append(f"| {method} (paper, LIBERO) | " + " | ".join("—" for _ in tasks)
-                             + f" | {nums[suite]:.1f} |")
+                lines.append(
+                    f"| {method} (paper, LIBERO) | "
+                    + " | ".join("—" for _ in tasks)
+                    + f" | {nums[suite]:.1f} |"
+                )
         lines += ["", "| | instruction | success % |", "|---|---|---|"]
-        lines += [f"| I{i + 1} | {t['instruction']} | {100 * t['success']:.1f} |"
-                  for i, (_, t) in enumerate(tasks)]
-    lines += ["", "The paper's rows are LIBERO numbers: our scenes and model scale differ, so they "
-              "are context, not a like-for-like comparison."]
+        lines += [
+            f"| I{i + 1} | {t['instruction']} | {100 * t['success']:.1f} |"
+            for i, (_, t) in enumerate(tasks)
+        ]
+    lines += [
+        "",
+        "The paper's rows are LIBERO numbers: our scenes and model scale differ, so they "
+        "are context, not a like-for-like comparison.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -73,6 +92,7 @@ def write_results(out_dir: str, results: dict, title: str = "LEEVLA-JAX") -> Non
 def write_video(path: str, frames: np.ndarray, fps: int = 20) -> None:
     """frames: u8[T, H, W, 3] RGB -> mp4 (opencv, mp4v), written atomically (fileio)."""
     import cv2
+
     frames = np.asarray(frames, np.uint8)
     if frames.ndim != 4 or frames.shape[-1] != 3:
         raise ValueError(f"frames must be [T, H, W, 3] uint8, got {frames.shape}")

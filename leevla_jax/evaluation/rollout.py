@@ -74,8 +74,10 @@ class Controller:
 def render_views(env, data):
     """Both cameras of a batch of mjx.Data -> (agentview u8[B,H,W,3], eye_in_hand u8[B,H,W,3])."""
     one = lambda d, cam: env.render(d, cam)[0]
-    return (jax.vmap(lambda d: one(d, "agentview"))(data),
-            jax.vmap(lambda d: one(d, "eye_in_hand"))(data))
+    return (
+        jax.vmap(lambda d: one(d, "agentview"))(data),
+        jax.vmap(lambda d: one(d, "eye_in_hand"))(data),
+    )
 
 
 def policy_controller(env, policy, params, stats: NormStats) -> Controller:
@@ -97,13 +99,15 @@ def expert_controller(env) -> Controller:
     def act(task_params, state, tokens, token_mask, keys):
         del tokens, token_mask
         return jax.vmap(lambda p, s, k: env.expert_action_with(p, s, k, 0.0))(
-            task_params, state, keys)[:, None]
+            task_params, state, keys
+        )[:, None]
 
     return Controller(1, act, "expert")
 
 
-def buffer_slots(chunk: int, replan_every: int | None = None,
-                 temporal_ensemble: float | None = None) -> int:
+def buffer_slots(
+    chunk: int, replan_every: int | None = None, temporal_ensemble: float | None = None
+) -> int:
     """Chunks the rollout keeps: 1 (the newest) without ensembling, else ceil(T / k): a chunk
     predicted k·ceil(T/k) >= T steps ago no longer covers the current step."""
     k = query_interval(chunk, replan_every, temporal_ensemble)
@@ -113,8 +117,10 @@ def buffer_slots(chunk: int, replan_every: int | None = None,
 def empty_buffer(batch: int, slots: int, chunk: int):
     """(chunks f32[B, n, T, 7], starts i32[B, n]): no chunk yet (a start of -T covers no step
     >= 0). Each of the B episodes has its own ring of n chunks."""
-    return (jnp.zeros((batch, slots, chunk, 7), jnp.float32),
-            jnp.full((batch, slots), -chunk, jnp.int32))
+    return (
+        jnp.zeros((batch, slots, chunk, 7), jnp.float32),
+        jnp.full((batch, slots), -chunk, jnp.int32),
+    )
 
 
 def clear_buffer(buffer, mask):
@@ -130,7 +136,7 @@ def push_chunk(buffer, new, step, replan_every: int, mask=None):
     chunks, starts = buffer
     batch, n = starts.shape
     step = jnp.broadcast_to(jnp.asarray(step, jnp.int32), (batch,))
-    hit = jnp.arange(n)[None, :] == ((step // replan_every) % n)[:, None]   # [B, n]
+    hit = jnp.arange(n)[None, :] == ((step // replan_every) % n)[:, None]  # [B, n]
     if mask is not None:
         hit = hit & mask[:, None]
     chunks = jnp.where(hit[:, :, None, None], new.astype(jnp.float32)[:, None], chunks)
@@ -144,11 +150,12 @@ def buffer_action(buffer, step, temporal_ensemble: float | None = None):
     chunks, starts = buffer
     batch, n, length = chunks.shape[:3]
     age = jnp.broadcast_to(jnp.asarray(step, jnp.int32), (batch,))[:, None] - starts  # [B, n]
-    picked = jnp.take_along_axis(
-        chunks, jnp.clip(age, 0, length - 1)[:, :, None, None], axis=2)[:, :, 0]     # [B, n, 7]
+    picked = jnp.take_along_axis(chunks, jnp.clip(age, 0, length - 1)[:, :, None, None], axis=2)[
+        :, :, 0
+    ]  # [B, n, 7]
     if temporal_ensemble is None:
         return jnp.take_along_axis(picked, jnp.argmax(starts, axis=1)[:, None, None], axis=1)[:, 0]
-    covers = (age >= 0) & (age < length)                                            # [B, n]
+    covers = (age >= 0) & (age < length)  # [B, n]
     rank = jnp.sum(covers[:, None, :] & (starts[:, None, :] < starts[:, :, None]), axis=2)
     w = jnp.where(covers, jnp.exp(-float(temporal_ensemble) * rank.astype(jnp.float32)), 0.0)
     return jnp.einsum("bn,bnd->bd", w / jnp.sum(w, axis=1, keepdims=True), picked)
@@ -169,12 +176,36 @@ def _take(tree, index):
     return jax.tree_util.tree_map(lambda x: x[index], tree)
 
 
-@functools.partial(jax.jit, static_argnames=("env", "controller", "batch", "wait_steps",
-                                             "replan_every", "temporal_ensemble", "record",
-                                             "record_steps"))
-def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, token_mask, limits,
-                  act_key, *, batch: int, wait_steps: int, replan_every: int | None = None,
-                  temporal_ensemble: float | None = None, record: int = 0, record_steps: int = 0):
+@functools.partial(
+    jax.jit,
+    static_argnames=(
+        "env",
+        "controller",
+        "batch",
+        "wait_steps",
+        "replan_every",
+        "temporal_ensemble",
+        "record",
+        "record_steps",
+    ),
+)
+def rollout_queue(
+    env,
+    controller: Controller,
+    task_params,
+    reset_keys,
+    tokens,
+    token_mask,
+    limits,
+    act_key,
+    *,
+    batch: int,
+    wait_steps: int,
+    replan_every: int | None = None,
+    temporal_ensemble: float | None = None,
+    record: int = 0,
+    record_steps: int = 0,
+):
     """Run a queue of N episodes through `batch` <= N recycled slots (module docstring).
 
     task_params: TaskParams pytree with leading axis N; reset_keys: [N] keys; tokens/token_mask:
@@ -190,25 +221,40 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
     """
     n = reset_keys.shape[0]
     if not 1 <= batch <= n:
-        raise ValueError(f"rollout_queue: batch must be in [1, {n}] (the queue length), got {batch}")
+        raise ValueError(
+            f"rollout_queue: batch must be in [1, {n}] (the queue length), got {batch}"
+        )
     if not 0 <= record <= batch or (record and record_steps < 1):
-        raise ValueError(f"rollout_queue: record must be in [0, {batch}] (the slots) with "
-                         f"record_steps >= 1, got record={record}, record_steps={record_steps}")
+        raise ValueError(
+            f"rollout_queue: record must be in [0, {batch}] (the slots) with "
+            f"record_steps >= 1, got record={record}, record_steps={record_steps}"
+        )
     k = query_interval(controller.chunk, replan_every, temporal_ensemble)
     first = jnp.arange(batch)
     state = jax.vmap(env.reset_with)(_take(task_params, first), reset_keys[:batch])
-    results = {"success": jnp.zeros(n, bool), "success_step": jnp.full(n, -1, jnp.int32),
-               "diverged": jnp.zeros(n, bool),
-               "final_qpos": jnp.zeros((n,) + state.data.qpos.shape[1:], state.data.qpos.dtype)}
-    slot = {"episode": first, "t": jnp.zeros(batch, jnp.int32), "active": jnp.ones(batch, bool),
-            "success": jnp.zeros(batch, bool), "success_step": jnp.full(batch, -1, jnp.int32)}
-    buffer = empty_buffer(batch, buffer_slots(controller.chunk, replan_every, temporal_ensemble),
-                          controller.chunk)
+    results = {
+        "success": jnp.zeros(n, bool),
+        "success_step": jnp.full(n, -1, jnp.int32),
+        "diverged": jnp.zeros(n, bool),
+        "final_qpos": jnp.zeros((n,) + state.data.qpos.shape[1:], state.data.qpos.dtype),
+    }
+    slot = {
+        "episode": first,
+        "t": jnp.zeros(batch, jnp.int32),
+        "active": jnp.ones(batch, bool),
+        "success": jnp.zeros(batch, bool),
+        "success_step": jnp.full(batch, -1, jnp.int32),
+    }
+    buffer = empty_buffer(
+        batch, buffer_slots(controller.chunk, replan_every, temporal_ensemble), controller.chunk
+    )
     film = {}
     if record:
         frame = jax.eval_shape(lambda d: render_views(env, d)[0], _take(state.data, first[:record]))
-        film = {"frames": jnp.zeros((record_steps,) + frame.shape, frame.dtype),
-                "frame_count": jnp.zeros(record, jnp.int32)}
+        film = {
+            "frames": jnp.zeros((record_steps,) + frame.shape, frame.dtype),
+            "frame_count": jnp.zeros(record, jnp.int32),
+        }
 
     def film_step(g, film, slot, state):
         """Slot j < record still running queue episode j (its first): store its frame at g."""
@@ -216,8 +262,11 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
 
         def store():
             views = render_views(env, _take(state.data, jnp.arange(record)))[0]
-            frames = film["frames"].at[g].set(
-                jnp.where(on[:, None, None, None], views, film["frames"][g]), mode="drop")
+            frames = (
+                film["frames"]
+                .at[g]
+                .set(jnp.where(on[:, None, None, None], views, film["frames"][g]), mode="drop")
+            )
             return {"frames": frames, "frame_count": film["frame_count"] + on}
 
         return jax.lax.cond(jnp.any(on), store, lambda: film)
@@ -228,11 +277,22 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
         new = pending + jnp.cumsum(free) - 1
         fill = free & (new < n) & (g % k == 0)
         episode = jnp.where(fill, new, slot["episode"])
-        state = jax.lax.cond(jnp.any(fill), lambda: _merge(fill, jax.vmap(env.reset_with)(
-            _take(task_params, episode), reset_keys[episode]), state), lambda: state)
-        slot = {"episode": episode, "t": jnp.where(fill, 0, slot["t"]),
-                "active": slot["active"] | fill, "success": slot["success"] & ~fill,
-                "success_step": jnp.where(fill, -1, slot["success_step"])}
+        state = jax.lax.cond(
+            jnp.any(fill),
+            lambda: _merge(
+                fill,
+                jax.vmap(env.reset_with)(_take(task_params, episode), reset_keys[episode]),
+                state,
+            ),
+            lambda: state,
+        )
+        slot = {
+            "episode": episode,
+            "t": jnp.where(fill, 0, slot["t"]),
+            "active": slot["active"] | fill,
+            "success": slot["success"] & ~fill,
+            "success_step": jnp.where(fill, -1, slot["success_step"]),
+        }
         return pending + jnp.sum(fill), slot, state, clear_buffer(buffer, fill)
 
     def body(carry):
@@ -242,11 +302,22 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
         params = _take(task_params, ep)
         s = t - wait_steps  # policy step of each slot; s % k == 0 at the same g for all (loading)
         ask = active & (s >= 0) & (s % k == 0)
-        buffer = jax.lax.cond(jnp.any(ask), lambda: push_chunk(buffer, controller.act(
-            params, state, tokens[ep], token_mask[ep], episode_keys(act_key, t)), s, k, ask),
-            lambda: buffer)
-        action = jnp.where(((s < 0) | ~active)[:, None], jnp.asarray(DUMMY_ACTION),
-                           buffer_action(buffer, s, temporal_ensemble))
+        buffer = jax.lax.cond(
+            jnp.any(ask),
+            lambda: push_chunk(
+                buffer,
+                controller.act(params, state, tokens[ep], token_mask[ep], episode_keys(act_key, t)),
+                s,
+                k,
+                ask,
+            ),
+            lambda: buffer,
+        )
+        action = jnp.where(
+            ((s < 0) | ~active)[:, None],
+            jnp.asarray(DUMMY_ACTION),
+            buffer_action(buffer, s, temporal_ensemble),
+        )
         state = jax.vmap(env.step_with)(params, state, action)
         # An active slot has t < its limit, so a success now counts (as in rollout_batch).
         now = active & state.info["success"] & ~slot["success"]
@@ -256,12 +327,19 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
         t = t + active
         end = active & (success | state.info["diverged"] | (t >= limits[ep]))
         out = jnp.where(end, ep, n)  # index n: dropped (slot still running, or idle)
-        results = {"success": results["success"].at[out].set(success, mode="drop"),
-                   "success_step": results["success_step"].at[out].set(success_step, mode="drop"),
-                   "diverged": results["diverged"].at[out].set(state.info["diverged"], mode="drop"),
-                   "final_qpos": results["final_qpos"].at[out].set(state.data.qpos, mode="drop")}
-        slot = {"episode": ep, "t": t, "active": active & ~end, "success": success,
-                "success_step": success_step}
+        results = {
+            "success": results["success"].at[out].set(success, mode="drop"),
+            "success_step": results["success_step"].at[out].set(success_step, mode="drop"),
+            "diverged": results["diverged"].at[out].set(state.info["diverged"], mode="drop"),
+            "final_qpos": results["final_qpos"].at[out].set(state.data.qpos, mode="drop"),
+        }
+        slot = {
+            "episode": ep,
+            "t": t,
+            "active": active & ~end,
+            "success": success,
+            "success_step": success_step,
+        }
         return g + 1, pending, slot, state, buffer, results, film
 
     def running(carry):
@@ -269,15 +347,39 @@ def rollout_queue(env, controller: Controller, task_params, reset_keys, tokens, 
         return (pending < n) | jnp.any(slot["active"])
 
     g, *_, results, film = jax.lax.while_loop(
-        running, body, (jnp.int32(0), jnp.int32(batch), slot, state, buffer, results, film))
+        running, body, (jnp.int32(0), jnp.int32(batch), slot, state, buffer, results, film)
+    )
     return {**results, **film, "steps": g}
 
 
-@functools.partial(jax.jit, static_argnames=("env", "controller", "horizon", "wait_steps", "record",
-                                             "replan_every", "temporal_ensemble"))
-def rollout_batch(env, controller: Controller, task_params, reset_keys, tokens, token_mask, limits,
-                  act_key, *, horizon: int, wait_steps: int, record: int = 0,
-                  replan_every: int | None = None, temporal_ensemble: float | None = None):
+@functools.partial(
+    jax.jit,
+    static_argnames=(
+        "env",
+        "controller",
+        "horizon",
+        "wait_steps",
+        "record",
+        "replan_every",
+        "temporal_ensemble",
+    ),
+)
+def rollout_batch(
+    env,
+    controller: Controller,
+    task_params,
+    reset_keys,
+    tokens,
+    token_mask,
+    limits,
+    act_key,
+    *,
+    horizon: int,
+    wait_steps: int,
+    record: int = 0,
+    replan_every: int | None = None,
+    temporal_ensemble: float | None = None,
+):
     """Run B episodes in closed loop for `horizon` control steps (>= their limits).
 
     task_params: TaskParams pytree with leading axis B; reset_keys: [B] keys; tokens/token_mask:
@@ -299,10 +401,15 @@ def rollout_batch(env, controller: Controller, task_params, reset_keys, tokens, 
         need = (s >= 0) & (s % k == 0)
         keys = episode_keys(act_key, jnp.full(batch, t, jnp.int32))
         buffer = jax.lax.cond(
-            need, lambda: push_chunk(buffer, controller.act(
-                task_params, state, tokens, token_mask, keys), s, k), lambda: buffer)
-        action = jnp.where(s < 0, jnp.asarray(DUMMY_ACTION),
-                           buffer_action(buffer, s, temporal_ensemble))
+            need,
+            lambda: push_chunk(
+                buffer, controller.act(task_params, state, tokens, token_mask, keys), s, k
+            ),
+            lambda: buffer,
+        )
+        action = jnp.where(
+            s < 0, jnp.asarray(DUMMY_ACTION), buffer_action(buffer, s, temporal_ensemble)
+        )
         state = jax.vmap(env.step_with)(task_params, state, action)
         now = ~ended & state.info["success"]  # ~ended: not yet successful, within the limit
         success_step = jnp.where(now, t, success_step)
@@ -310,26 +417,51 @@ def rollout_batch(env, controller: Controller, task_params, reset_keys, tokens, 
         end = ~ended & (success | state.info["diverged"] | (t + 1 >= limits))
         diverged = jnp.where(end, state.info["diverged"], diverged)
         final_qpos = jnp.where(end[:, None], state.data.qpos, final_qpos)
-        frames = (render_views(env, jax.tree_util.tree_map(lambda x: x[:record], state.data))[0]
-                  if record else None)
+        frames = (
+            render_views(env, jax.tree_util.tree_map(lambda x: x[:record], state.data))[0]
+            if record
+            else None
+        )
         return (state, buffer, ended | end, success, success_step, diverged, final_qpos), frames
 
-    init = (state, buffer, jnp.zeros(batch, bool), jnp.zeros(batch, bool),
-            jnp.full(batch, -1, jnp.int32), jnp.zeros(batch, bool), state.data.qpos)
+    init = (
+        state,
+        buffer,
+        jnp.zeros(batch, bool),
+        jnp.zeros(batch, bool),
+        jnp.full(batch, -1, jnp.int32),
+        jnp.zeros(batch, bool),
+        state.data.qpos,
+    )
     (state, _, ended, success, success_step, diverged, final_qpos), frames = jax.lax.scan(
-        body, init, jnp.arange(horizon))
-    out = {"success": success, "success_step": success_step,
-           "diverged": jnp.where(ended, diverged, state.info["diverged"]),
-           "final_qpos": jnp.where(ended[:, None], final_qpos, state.data.qpos)}
+        body, init, jnp.arange(horizon)
+    )
+    out = {
+        "success": success,
+        "success_step": success_step,
+        "diverged": jnp.where(ended, diverged, state.info["diverged"]),
+        "final_qpos": jnp.where(ended[:, None], final_qpos, state.data.qpos),
+    }
     if record:
         out["frames"] = frames
     return out
 
 
-def rollout_python_loop(env, controller: Controller, task_params, reset_key, tokens, token_mask,
-                        limit: int, act_key, *, wait_steps: int, horizon: int | None = None,
-                        replan_every: int | None = None,
-                        temporal_ensemble: float | None = None) -> dict:
+def rollout_python_loop(
+    env,
+    controller: Controller,
+    task_params,
+    reset_key,
+    tokens,
+    token_mask,
+    limit: int,
+    act_key,
+    *,
+    wait_steps: int,
+    horizon: int | None = None,
+    replan_every: int | None = None,
+    temporal_ensemble: float | None = None,
+) -> dict:
     """One episode, one jitted call per control step (the LIBERO-client way), until its end
     (module docstring) or `horizon` steps (None: its limit). Unbatched params, key and tokens
     [M]; returns the same fields as rollout_batch for one episode and "steps", the control
@@ -346,32 +478,43 @@ def rollout_python_loop(env, controller: Controller, task_params, reset_key, tok
             action = jnp.asarray(DUMMY_ACTION)
         else:
             if s % k == 0:
-                chunk = jitted["act"](task_params, state, add(tokens), add(token_mask),
-                                      jax.random.fold_in(act_key, t)[None])[0]
+                chunk = jitted["act"](
+                    task_params,
+                    state,
+                    add(tokens),
+                    add(token_mask),
+                    jax.random.fold_in(act_key, t)[None],
+                )[0]
                 predictions.append((s, chunk))
             predictions = [(q, c) for q, c in predictions if s - q < controller.chunk]
             if temporal_ensemble is None:
                 q, c = predictions[-1]
                 action = c[s - q]
             else:
-                action = ensemble_reference([np.asarray(c[s - q]) for q, c in predictions],
-                                            temporal_ensemble)
+                action = ensemble_reference(
+                    [np.asarray(c[s - q]) for q, c in predictions], temporal_ensemble
+                )
         state = jitted["step"](task_params, state, action)
         if bool(state.info["success"]):
             success, success_step = True, t
         if success or bool(state.info["diverged"]):
             break
-    return {"success": success, "success_step": success_step,
-            "diverged": bool(state.info["diverged"]), "final_qpos": np.asarray(state.data.qpos),
-            "steps": t + 1}
+    return {
+        "success": success,
+        "success_step": success_step,
+        "diverged": bool(state.info["diverged"]),
+        "final_qpos": np.asarray(state.data.qpos),
+        "steps": t + 1,
+    }
 
 
 def ensemble_reference(actions: list[np.ndarray], m: float) -> np.ndarray:
     """ACT's temporal ensemble of the actions [7] that the chunks covering a step predicted for
     it, oldest first: weights exp(-m * i), normalized."""
     w = np.exp(-float(m) * np.arange(len(actions)))
-    return (np.tensordot(w / w.sum(), np.stack(actions).astype(np.float64), axes=1)
-            .astype(np.float32))
+    return np.tensordot(w / w.sum(), np.stack(actions).astype(np.float64), axes=1).astype(
+        np.float32
+    )
 
 
 def _python_loop_fns(env, controller):
@@ -390,4 +533,3 @@ def _act_fn(controller):
         return controller.act(*batched, tokens, token_mask, keys).astype(jnp.float32)
 
     return jax.jit(act)
-

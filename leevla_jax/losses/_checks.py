@@ -26,14 +26,16 @@ def check_array(name: str, x, ndim: int, *, kind: str = "float", shape=None) -> 
         for axis, (want, got) in enumerate(zip(shape, x_shape)):
             if want is not None and want != got:
                 raise ValueError(
-                    f"{name}: expected size {want} on axis {axis}, got shape {tuple(x_shape)}")
+                    f"{name}: expected size {want} on axis {axis}, got shape {tuple(x_shape)}"
+                )
 
 
 def check_same_shape(name_a: str, a, name_b: str, b) -> None:
     if jnp.shape(a) != jnp.shape(b):
         raise ValueError(
             f"{name_a} and {name_b} must have the same shape, got "
-            f"{tuple(jnp.shape(a))} and {tuple(jnp.shape(b))}")
+            f"{tuple(jnp.shape(a))} and {tuple(jnp.shape(b))}"
+        )
 
 
 def check_positive(name: str, value) -> None:

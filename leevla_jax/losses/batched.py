@@ -89,13 +89,15 @@ def auxiliary_losses(pred, v_t, v_tT, x_t, x_tT, lang, lang_mask, cfg: AuxLossCo
     if cfg.use_p2p:
         alpha = cfg.effective_alpha
         per_sample = jax.vmap(lambda p, t, a, bt: p2p_loss(p, t, a, bt, alpha))(
-            pred, target, structure["assign"], out["beta"])
+            pred, target, structure["assign"], out["beta"]
+        )
         out["p2p"] = jnp.mean(per_sample)
     else:
         out["p2p"] = zero
     if cfg.use_mc:
         per_sample = jax.vmap(
-            lambda p, t: mc_loss(p, t, cfg.k, cfg.m, cfg.tau_c, logits=cfg.mc_logits))(pred, target)
+            lambda p, t: mc_loss(p, t, cfg.k, cfg.m, cfg.tau_c, logits=cfg.mc_logits)
+        )(pred, target)
         out["mc"] = jnp.mean(per_sample)
     else:
         out["mc"] = zero

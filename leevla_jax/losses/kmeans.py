@@ -64,8 +64,7 @@ def kmeans_plus_plus_init(x, uniforms):
         cumulative = jnp.cumsum(min_d2)
         total = cumulative[-1]
         drawn = jnp.searchsorted(cumulative, uniforms[l] * total, side="right")  # [trials]
-        candidates = jnp.where(total > 0, jnp.minimum(drawn, n - 1),
-                               uniform_index(uniforms[l, 0]))
+        candidates = jnp.where(total > 0, jnp.minimum(drawn, n - 1), uniform_index(uniforms[l, 0]))
         new_d2 = jnp.minimum(min_d2[None, :], jax.vmap(d2_to)(candidates))  # [trials, N]
         best = jnp.argmin(jnp.sum(new_d2, axis=-1))
         return centroids.at[l].set(x[candidates[best]]), new_d2[best]

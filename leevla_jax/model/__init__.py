@@ -15,6 +15,14 @@ from leevla_jax.model.policy import (
 )
 
 __all__ = [
-    "LEEVLA", "Policy", "abstract_params", "count", "dummy_inputs", "inference_params",
-    "init_params", "param_counts", "policy_for", "published_tower_count",
+    "LEEVLA",
+    "Policy",
+    "abstract_params",
+    "count",
+    "dummy_inputs",
+    "inference_params",
+    "init_params",
+    "param_counts",
+    "policy_for",
+    "published_tower_count",
 ]

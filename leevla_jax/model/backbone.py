@@ -20,8 +20,9 @@ class TokenEmbed(nn.Module):
 
     @nn.compact
     def __call__(self, tokens):
-        return nn.Embed(self.vocab, self.width, embedding_init=nn.initializers.normal(0.02),
-                        name="table")(tokens)
+        return nn.Embed(
+            self.vocab, self.width, embedding_init=nn.initializers.normal(0.02), name="table"
+        )(tokens)
 
 
 class Backbone(nn.Module):
@@ -42,6 +43,14 @@ class Backbone(nn.Module):
         rope = rope_cos_sin(jnp.maximum(positions, 0), c.head_dim, c.rope_theta)
         bias = attention_bias(key_mask, causal=False, seq_len=s)
         for i in range(c.layers):
-            x = QwenBlock(c.heads, c.kv_heads, c.ffn, c.qkv_bias, c.rms_eps, c.lora_rank,
-                          c.lora_alpha, name=f"layer_{i}")(x, bias, rope)
+            x = QwenBlock(
+                c.heads,
+                c.kv_heads,
+                c.ffn,
+                c.qkv_bias,
+                c.rms_eps,
+                c.lora_rank,
+                c.lora_alpha,
+                name=f"layer_{i}",
+            )(x, bias, rope)
         return RMSNorm(c.rms_eps, name="final_norm")(x)

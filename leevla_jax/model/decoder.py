@@ -50,7 +50,8 @@ class FutureFeatureDecoder(nn.Module):
         bias = attention_bias(None, causal=True, seq_len=ta + n)
         for i in range(c.layers):
             x = QwenBlock(c.heads, c.kv_heads, c.ffn, True, self.rms_eps, name=f"layer_{i}")(
-                x, bias, None)
+                x, bias, None
+            )
         x = RMSNorm(self.rms_eps, name="final_norm")(x[:, ta:])
         pred = flat(nn.Dense(self.d0, kernel_init=_INIT, name="out_proj"), x)
         return scatter_back(pred, perm)

@@ -68,7 +68,7 @@ class ActionHead(nn.Module):
     -> LN -> Linear(d, F).
     """
 
-    chunk: int       # T
+    chunk: int  # T
     action_dim: int  # F
     blocks: int = 2
     tokens_per_step: int | None = None  # K; None = F

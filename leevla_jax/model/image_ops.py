@@ -61,9 +61,9 @@ def adjust_saturation(image, factor):
     return (image - g) * factor + g
 
 
-_RGB2YIQ = jnp.array([[0.299, 0.587, 0.114],
-                      [0.596, -0.274, -0.322],
-                      [0.211, -0.523, 0.312]], jnp.float32)
+_RGB2YIQ = jnp.array(
+    [[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]], jnp.float32
+)
 
 
 def adjust_hue(image, delta):

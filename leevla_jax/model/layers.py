@@ -79,7 +79,7 @@ class GQAttention(nn.Module):
     kv_heads: int
     qkv_bias: bool = True
     o_bias: bool = False  # ViT towers have an output-projection bias, Qwen/Llama do not
-    lora_rank: int = 0    # > 0: LoRA adapters on q/k/v/o (model/lora.py)
+    lora_rank: int = 0  # > 0: LoRA adapters on q/k/v/o (model/lora.py)
     lora_alpha: float = 16.0
 
     @nn.compact
@@ -88,14 +88,21 @@ class GQAttention(nn.Module):
         if d % self.heads or self.heads % self.kv_heads:
             raise ValueError(f"width {d} / heads {self.heads} / kv_heads {self.kv_heads} mismatch")
         dh = d // self.heads
-        dense = lambda n, name, bias_: lora.dense(n, use_bias=bias_, kernel_init=_DENSE_INIT,
-                                                 name=name, lora_rank=self.lora_rank,
-                                                 lora_alpha=self.lora_alpha)
+        dense = lambda n, name, bias_: lora.dense(
+            n,
+            use_bias=bias_,
+            kernel_init=_DENSE_INIT,
+            name=name,
+            lora_rank=self.lora_rank,
+            lora_alpha=self.lora_alpha,
+        )
         q = flat(dense(self.heads * dh, "q_proj", self.qkv_bias), x).reshape(b, s, self.heads, dh)
         k = flat(dense(self.kv_heads * dh, "k_proj", self.qkv_bias), x).reshape(
-            b, s, self.kv_heads, dh)
+            b, s, self.kv_heads, dh
+        )
         v = flat(dense(self.kv_heads * dh, "v_proj", self.qkv_bias), x).reshape(
-            b, s, self.kv_heads, dh)
+            b, s, self.kv_heads, dh
+        )
         if rope is not None:
             q, k = apply_rope(q, *rope), apply_rope(k, *rope)
         g = self.heads // self.kv_heads
@@ -121,8 +128,14 @@ class SwiGLU(nn.Module):
     def __call__(self, x):
         shape = x.shape
         x = x.reshape(-1, shape[-1])
-        dense = lambda n, name: lora.dense(n, use_bias=False, kernel_init=_DENSE_INIT, name=name,
-                                           lora_rank=self.lora_rank, lora_alpha=self.lora_alpha)
+        dense = lambda n, name: lora.dense(
+            n,
+            use_bias=False,
+            kernel_init=_DENSE_INIT,
+            name=name,
+            lora_rank=self.lora_rank,
+            lora_alpha=self.lora_alpha,
+        )
         gate = dense(self.ffn, "gate_proj")(x)
         up = dense(self.ffn, "up_proj")(x)
         y = dense(shape[-1], "down_proj")(jax.nn.silu(gate) * up)
@@ -143,7 +156,13 @@ class QwenBlock(nn.Module):
     @nn.compact
     def __call__(self, x, bias, rope=None):
         h = RMSNorm(self.eps, name="input_norm")(x)
-        x = x + GQAttention(self.heads, self.kv_heads, self.qkv_bias, lora_rank=self.lora_rank,
-                            lora_alpha=self.lora_alpha, name="attn")(h, bias, rope)
+        x = x + GQAttention(
+            self.heads,
+            self.kv_heads,
+            self.qkv_bias,
+            lora_rank=self.lora_rank,
+            lora_alpha=self.lora_alpha,
+            name="attn",
+        )(h, bias, rope)
         h = RMSNorm(self.eps, name="post_attn_norm")(x)
         return x + SwiGLU(self.ffn, self.lora_rank, self.lora_alpha, name="mlp")(h)

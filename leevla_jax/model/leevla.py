@@ -71,8 +71,9 @@ class LEEVLA(nn.Module):
         if n != c.num_vision_tokens:
             raise ValueError(f"expected {c.num_vision_tokens} vision tokens, got {n}")
         if tokens.ndim != 2 or token_mask.shape != tokens.shape:
-            raise ValueError(f"tokens {tokens.shape} and token_mask {token_mask.shape} must both "
-                             "be [B, M]")
+            raise ValueError(
+                f"tokens {tokens.shape} and token_mask {token_mask.shape} must both be [B, M]"
+            )
         x_v = self.project(f)
         x_s = self.proprio(proprio.astype(jnp.float32))[:, None]
         x_l, l_mask = self.embed_tokens(tokens), token_mask.astype(bool)
@@ -86,8 +87,11 @@ class LEEVLA(nn.Module):
         key_mask = jnp.concatenate([ones(n + 1), l_mask, ones(ta)], axis=1)
         h = self.backbone(x, key_mask)
         action_h = h[:, -ta:]
-        return {"actions": self.action_head(action_h), "action_hidden": action_h,
-                "vision_hidden": h[:, :n]}
+        return {
+            "actions": self.action_head(action_h),
+            "action_hidden": action_h,
+            "vision_hidden": h[:, :n],
+        }
 
     def predict_future(self, action_hidden, vision_hidden, perm):
         """D: -> predicted frame t+T features f32[B, N, d0] in raster order."""
@@ -102,7 +106,7 @@ class LEEVLA(nn.Module):
     def init_all(self, agentview, wrist, proprio, tokens, token_mask):
         """Touches every stage (decoder included) so `init` creates all parameters."""
         out = self.forward(self.encode(agentview, wrist), proprio, tokens, token_mask)
-        perm = jnp.broadcast_to(jnp.arange(self.cfg.num_vision_tokens),
-                                out["vision_hidden"].shape[:2])
-        return out["actions"], self.predict_future(out["action_hidden"], out["vision_hidden"],
-                                                   perm)
+        perm = jnp.broadcast_to(
+            jnp.arange(self.cfg.num_vision_tokens), out["vision_hidden"].shape[:2]
+        )
+        return out["actions"], self.predict_future(out["action_hidden"], out["vision_hidden"], perm)

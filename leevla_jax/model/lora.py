@@ -38,14 +38,24 @@ class LoRADense(nn.Module):
         y = jnp.dot(x, kernel)
         if self.use_bias:
             y = y + self.param("bias", nn.initializers.zeros, (self.features,))
-        a = self.param("lora_a", nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform"),
-                       (d_in, self.rank))
+        a = self.param(
+            "lora_a",
+            nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform"),
+            (d_in, self.rank),
+        )
         b = self.param("lora_b", nn.initializers.zeros, (self.rank, self.features))
         return y + (self.alpha / self.rank) * jnp.dot(jnp.dot(x, a), b)
 
 
-def dense(features: int, *, use_bias: bool, name: str, kernel_init, lora_rank: int = 0,
-          lora_alpha: float = 16.0):
+def dense(
+    features: int,
+    *,
+    use_bias: bool,
+    name: str,
+    kernel_init,
+    lora_rank: int = 0,
+    lora_alpha: float = 16.0,
+):
     """nn.Dense when lora_rank == 0 (bit-identical to the plain layer), else LoRADense."""
     if lora_rank:
         return LoRADense(features, lora_rank, lora_alpha, use_bias, kernel_init, name=name)
@@ -56,9 +66,11 @@ def lora_trainable_mask(params, frozen_top=("backbone", "embed")):
     """bool pytree like params: False for the pretrained LLM's own weights (every leaf under the
     `frozen_top` subtrees except the LoRA adapters), True elsewhere (adapters, vision, projector,
     proprio, action head, decoder)."""
+
     def leaf(path, _):
         keys = [getattr(k, "key", str(k)) for k in path]
         return not (keys[0] in frozen_top and keys[-1] not in LORA_LEAVES)
+
     return jax.tree_util.tree_map_with_path(leaf, params)
 
 

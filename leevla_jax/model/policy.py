@@ -27,8 +27,13 @@ INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 def dummy_inputs(cfg: ModelConfig, batch: int = 1, num_tokens: int = 8):
     s = cfg.image_size
     img = jnp.zeros((batch, s, s, 3), jnp.uint8)
-    return (img, img, jnp.zeros((batch, cfg.proprio_dim), jnp.float32),
-            jnp.zeros((batch, num_tokens), jnp.int32), jnp.ones((batch, num_tokens), bool))
+    return (
+        img,
+        img,
+        jnp.zeros((batch, cfg.proprio_dim), jnp.float32),
+        jnp.zeros((batch, num_tokens), jnp.int32),
+        jnp.ones((batch, num_tokens), bool),
+    )
 
 
 def init_params(cfg: ModelConfig, key, num_tokens: int = 8):
@@ -39,8 +44,9 @@ def init_params(cfg: ModelConfig, key, num_tokens: int = 8):
 def init_fn(cfg: ModelConfig, num_tokens: int = 8):
     """The un-jitted key -> params function."""
     model = LEEVLA(cfg)
-    return lambda key: model.init(key, *dummy_inputs(cfg, 1, num_tokens),
-                                  method=LEEVLA.init_all)["params"]
+    return lambda key: model.init(key, *dummy_inputs(cfg, 1, num_tokens), method=LEEVLA.init_all)[
+        "params"
+    ]
 
 
 @functools.lru_cache(maxsize=None)
@@ -73,7 +79,8 @@ def published_tower_count(tower: VisionTowerConfig) -> int:
     s = tower.image_size
     p = jax.eval_shape(
         lambda k: ViTTower(tower, published=True).init(k, jnp.zeros((1, s, s, 3)))["params"],
-        jax.random.key(0))
+        jax.random.key(0),
+    )
     return count(p)
 
 
@@ -92,18 +99,26 @@ class Policy:
     of a pretrained backbone (a run trained with --backbone keeps a copy in its folder).
     """
 
-    def __init__(self, cfg: ModelConfig, crop_area: float | None = None,
-                 compiler_options: dict | None = None, tokenizer_file: str | None = None):
+    def __init__(
+        self,
+        cfg: ModelConfig,
+        crop_area: float | None = None,
+        compiler_options: dict | None = None,
+        tokenizer_file: str | None = None,
+    ):
         self.cfg = cfg
         self.crop_area = crop_area
         if tokenizer_file is None:
             if cfg.backbone.vocab != tokenizer.VOCAB_SIZE:
-                raise ValueError(f"the backbone's vocabulary has {cfg.backbone.vocab} entries, not "
-                                 f"the byte-level {tokenizer.VOCAB_SIZE}: pass the pretrained "
-                                 "backbone's tokenizer_file (tokenizer.json)")
+                raise ValueError(
+                    f"the backbone's vocabulary has {cfg.backbone.vocab} entries, not "
+                    f"the byte-level {tokenizer.VOCAB_SIZE}: pass the pretrained "
+                    "backbone's tokenizer_file (tokenizer.json)"
+                )
             self.tokenizer = tokenizer.ByteTokenizer()
         else:
             from leevla_jax.model.pretrained.tokenizer import HFTokenizer
+
             self.tokenizer = HFTokenizer(tokenizer_file, vocab_limit=cfg.backbone.vocab)
         self.model = LEEVLA(cfg)
         self._jit_apply = jax.jit(self.apply_tokens, compiler_options=compiler_options)
@@ -116,8 +131,14 @@ class Policy:
 
     def apply_tokens(self, params, agentview, wrist, proprio, tokens, token_mask):
         """u8[B,H,W,3] x 2, f32[B,8], i32[B,M], bool[B,M] -> actions f32[B,T,F]."""
-        return self.model.apply({"params": inference_params(params)}, self._prepare(agentview),
-                                self._prepare(wrist), proprio, tokens, token_mask)
+        return self.model.apply(
+            {"params": inference_params(params)},
+            self._prepare(agentview),
+            self._prepare(wrist),
+            proprio,
+            tokens,
+            token_mask,
+        )
 
     def tokenize(self, instruction: str):
         """-> (i32[M], bool[M]); M rounded up to a multiple of 16 to limit recompilations (the
@@ -147,6 +168,7 @@ class Policy:
 
 
 @functools.lru_cache(maxsize=None)
-def policy_for(cfg: ModelConfig, crop_area: float | None = None,
-               tokenizer_file: str | None = None) -> Policy:
+def policy_for(
+    cfg: ModelConfig, crop_area: float | None = None, tokenizer_file: str | None = None
+) -> Policy:
     return Policy(cfg, crop_area, tokenizer_file=tokenizer_file)

@@ -45,11 +45,15 @@ class ViTBlock(nn.Module):
     @nn.compact
     def __call__(self, x):
         d = x.shape[-1]
-        scale = lambda name: (self.param(name, nn.initializers.constant(1e-5 if d > 256 else 1.0),
-                                         (d,)) if self.layer_scale else 1.0)
+        scale = lambda name: (
+            self.param(name, nn.initializers.constant(1e-5 if d > 256 else 1.0), (d,))
+            if self.layer_scale
+            else 1.0
+        )
         h = nn.LayerNorm(self.eps, name="norm1")(x)
         h = GQAttention(self.heads, self.heads, qkv_bias=True, o_bias=True, name="attn")(
-            h, jnp.zeros((1, 1, 1, 1), jnp.float32))
+            h, jnp.zeros((1, 1, 1, 1), jnp.float32)
+        )
         x = x + scale("ls1") * h
         h = nn.LayerNorm(self.eps, name="norm2")(x)
         h = flat(nn.Dense(self.mlp_dim, kernel_init=_INIT, name="fc1"), h)
@@ -75,7 +79,8 @@ class MAPHead(nn.Module):
         h = nn.LayerNorm(1e-6, name="norm")(y)
         h = nn.Dense(self.mlp_dim, kernel_init=_INIT, name="fc1")(h)
         h = nn.Dense(d, kernel_init=_INIT, name="fc2")(
-            nn.gelu(h, approximate=self.gelu_approximate))
+            nn.gelu(h, approximate=self.gelu_approximate)
+        )
         return (y + h)[:, 0]
 
 
@@ -94,8 +99,14 @@ class ViTTower(nn.Module):
     def __call__(self, images):
         c = self.cfg
         b = check_image_size(images, c.image_size)
-        x = nn.Conv(c.width, (c.patch, c.patch), strides=(c.patch, c.patch), padding="VALID",
-                    kernel_init=_INIT, name="patch_embed")(images)
+        x = nn.Conv(
+            c.width,
+            (c.patch, c.patch),
+            strides=(c.patch, c.patch),
+            padding="VALID",
+            kernel_init=_INIT,
+            name="patch_embed",
+        )(images)
         x = x.reshape(b, c.num_patches, c.width)
         x = x + self.param("pos_embed", _INIT, (1, c.num_patches, c.width))
         if c.num_prefix_tokens:
@@ -103,13 +114,14 @@ class ViTTower(nn.Module):
             x = jnp.concatenate([jnp.broadcast_to(prefix, (b,) + prefix.shape[1:]), x], axis=1)
         n_layers = c.layers if self.published else c.used_layers
         for i in range(n_layers):
-            x = ViTBlock(c.heads, c.mlp_dim, c.layer_scale, c.gelu_approximate, c.ln_eps,
-                         name=f"block_{i}")(x)
+            x = ViTBlock(
+                c.heads, c.mlp_dim, c.layer_scale, c.gelu_approximate, c.ln_eps, name=f"block_{i}"
+            )(x)
         if c.final_norm or self.published:
             x = nn.LayerNorm(c.ln_eps, name="final_norm")(x)
         if self.published and c.map_head:
             MAPHead(c.heads, c.mlp_dim, c.gelu_approximate, name="map_head")(x)
-        return x[:, c.num_prefix_tokens:]
+        return x[:, c.num_prefix_tokens :]
 
 
 class ConvTower(nn.Module):
@@ -127,8 +139,9 @@ class ConvTower(nn.Module):
         b = check_image_size(images, c.image_size)
 
         def conv_gn(x, ch, stride, name, relu=True):
-            x = nn.Conv(ch, (3, 3), strides=(stride, stride), padding="SAME", use_bias=False,
-                        name=name)(x)
+            x = nn.Conv(
+                ch, (3, 3), strides=(stride, stride), padding="SAME", use_bias=False, name=name
+            )(x)
             x = nn.GroupNorm(num_groups=c.groups, epsilon=1e-5, name=name + "_gn")(x)
             return nn.relu(x) if relu else x
 
@@ -145,7 +158,9 @@ class ConvTower(nn.Module):
 
 
 def make_tower(cfg: VisionTowerConfig | ConvTowerConfig, name: str) -> nn.Module:
-    return ConvTower(cfg, name=name) if isinstance(cfg, ConvTowerConfig) else ViTTower(cfg, name=name)
+    return (
+        ConvTower(cfg, name=name) if isinstance(cfg, ConvTowerConfig) else ViTTower(cfg, name=name)
+    )
 
 
 class VisionEncoder(nn.Module):

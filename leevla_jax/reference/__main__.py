@@ -30,30 +30,45 @@ def main(argv=None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     export = sub.add_parser("export", help="write the golden vectors")
     export.add_argument("directory")
-    export.add_argument("--suites", type=_suites, default=SUITES,
-                        help="comma-separated subset of " + ",".join(SUITES))
+    export.add_argument(
+        "--suites",
+        type=_suites,
+        default=SUITES,
+        help="comma-separated subset of " + ",".join(SUITES),
+    )
     check = sub.add_parser("check", help="check an implementation against the golden vectors")
     check.add_argument("directory")
-    check.add_argument("--impl", required=True,
-                       help="importable module name, or path to a .py file or package folder")
-    check.add_argument("--suites", type=_suites, default=SUITES,
-                       help="comma-separated subset of " + ",".join(SUITES))
+    check.add_argument(
+        "--impl",
+        required=True,
+        help="importable module name, or path to a .py file or package folder",
+    )
+    check.add_argument(
+        "--suites",
+        type=_suites,
+        default=SUITES,
+        help="comma-separated subset of " + ",".join(SUITES),
+    )
     args = parser.parse_args(argv)
 
     if args.command == "check":
         from leevla_jax.reference import check as check_mod
+
         return check_mod.main(args.directory, args.impl, args.suites)
 
     if "losses" in args.suites:
         from leevla_jax.reference import golden_losses
+
         manifest = golden_losses.export(args.directory)
         print(f"losses: wrote {len(manifest['cases'])} cases to {args.directory}")
     if "grads" in args.suites:
         from leevla_jax.reference import golden_grads
+
         manifest = golden_grads.export(args.directory)
         print(f"grads: wrote {len(manifest['cases'])} cases to {args.directory}/grads")
     if "model" in args.suites:
         from leevla_jax.reference import golden_model
+
         manifest = golden_model.export(args.directory)
         print(f"model: wrote {len(manifest['items'])} items to {args.directory}/model")
     return 0

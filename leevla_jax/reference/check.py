@@ -29,10 +29,16 @@ import numpy as np
 
 SUITES = ("losses", "grads", "model")
 # Versions this checker understands, per suite (docs/parity.md: a checker refuses the others).
-FORMATS = {"losses": ("leevla-golden", 1), "grads": ("leevla-golden-grads", 1),
-           "model": ("leevla-golden-model", 1)}
-MANIFESTS = {"losses": "manifest.json", "grads": os.path.join("grads", "manifest.json"),
-             "model": os.path.join("model", "manifest.json")}
+FORMATS = {
+    "losses": ("leevla-golden", 1),
+    "grads": ("leevla-golden-grads", 1),
+    "model": ("leevla-golden-model", 1),
+}
+MANIFESTS = {
+    "losses": "manifest.json",
+    "grads": os.path.join("grads", "manifest.json"),
+    "model": os.path.join("model", "manifest.json"),
+}
 
 
 class CheckError(Exception):
@@ -43,7 +49,7 @@ class CheckError(Exception):
 class Row:
     suite: str
     item: str
-    status: str                 # "PASS", "FAIL" or "ERROR"
+    status: str  # "PASS", "FAIL" or "ERROR"
     max_abs: float | None = None
     max_rel: float | None = None
     rtol: float | None = None
@@ -68,11 +74,19 @@ def load_impl(spec: str):
             path = os.path.join(path, "__init__.py")
         if not os.path.isfile(path):
             raise CheckError(f"--impl {spec!r}: no such file {path}")
-        name = "_leevla_impl_" + os.path.splitext(os.path.basename(os.path.dirname(path)
-                                                   if path.endswith("__init__.py") else path))[0]
+        name = (
+            "_leevla_impl_"
+            + os.path.splitext(
+                os.path.basename(os.path.dirname(path) if path.endswith("__init__.py") else path)
+            )[0]
+        )
         module_spec = importlib.util.spec_from_file_location(
-            name, path, submodule_search_locations=[os.path.dirname(path)]
-            if path.endswith("__init__.py") else None)
+            name,
+            path,
+            submodule_search_locations=[os.path.dirname(path)]
+            if path.endswith("__init__.py")
+            else None,
+        )
         module = importlib.util.module_from_spec(module_spec)
         sys.modules[name] = module
         try:
@@ -91,12 +105,18 @@ def _one_line(e: BaseException) -> str:
     """`Type: message (at file:line in function)` on one line; the frame is the innermost one
     outside installed libraries, the standard library and this checker: the impl's own line."""
     tb = traceback.extract_tb(e.__traceback__)
-    library = (os.path.dirname(os.__file__), "site-packages", "dist-packages", "<frozen",
-               os.path.dirname(os.path.abspath(__file__)))  # and this checker itself
+    library = (
+        os.path.dirname(os.__file__),
+        "site-packages",
+        "dist-packages",
+        "<frozen",
+        os.path.dirname(os.path.abspath(__file__)),
+    )  # and this checker itself
     own = [f for f in tb if not any(part in f.filename for part in library)]
     frame = own[-1] if own else None
-    where = f" (at {os.path.basename(frame.filename)}:{frame.lineno} in {frame.name})" \
-        if frame else ""
+    where = (
+        f" (at {os.path.basename(frame.filename)}:{frame.lineno} in {frame.name})" if frame else ""
+    )
     msg = " ".join(str(e).split())
     if len(msg) > 300:
         msg = msg[:300] + "..."
@@ -106,20 +126,30 @@ def _one_line(e: BaseException) -> str:
 def read_manifest(directory: str, suite: str) -> dict:
     path = os.path.join(directory, MANIFESTS[suite])
     if not os.path.isfile(path):
-        raise CheckError(f"{path}: missing (write it with `python -m leevla_jax.reference export "
-                         f"{directory}`, or leave the suite out with --suites)")
+        raise CheckError(
+            f"{path}: missing (write it with `python -m leevla_jax.reference export "
+            f"{directory}`, or leave the suite out with --suites)"
+        )
     try:
         with open(path) as f:
             manifest = json.load(f)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise CheckError(f"{path}: not valid JSON ({_one_line(e)})") from None
     want_format, want_version = FORMATS[suite]
-    if not isinstance(manifest, dict) or manifest.get("format") != want_format \
-            or manifest.get("version") != want_version:
-        got = manifest if not isinstance(manifest, dict) else \
-            f"format {manifest.get('format')!r} version {manifest.get('version')!r}"
-        raise CheckError(f"{path}: this checker reads format {want_format!r} version "
-                         f"{want_version}, the file says {got}")
+    if (
+        not isinstance(manifest, dict)
+        or manifest.get("format") != want_format
+        or manifest.get("version") != want_version
+    ):
+        got = (
+            manifest
+            if not isinstance(manifest, dict)
+            else f"format {manifest.get('format')!r} version {manifest.get('version')!r}"
+        )
+        raise CheckError(
+            f"{path}: this checker reads format {want_format!r} version "
+            f"{want_version}, the file says {got}"
+        )
     listing = "items" if suite == "model" else "cases"
     if not isinstance(manifest.get(listing), list):
         raise CheckError(f"{path}: no {listing!r} list")
@@ -140,8 +170,9 @@ def _torch():
     try:
         import torch
     except ImportError:
-        raise CheckError("torch is not installed (pip install torch==2.13.0, or the project's "
-                         "`.[torch]` extra)") from None
+        raise CheckError(
+            "torch is not installed (pip install torch==2.13.0, or the project's `.[torch]` extra)"
+        ) from None
     return torch
 
 
@@ -339,12 +370,12 @@ def check_model(directory, impl):
                 flat = read_safetensors(os.path.join(sub, spec["params"]["file"]))
                 missing = sorted(set(spec["params"]["keys"]) - set(flat))
                 if missing:
-                    raise CheckError(f"{spec['params']['file']} lacks {len(missing)} keys, "
-                                     f"e.g. {missing[:3]}")
+                    raise CheckError(
+                        f"{spec['params']['file']} lacks {len(missing)} keys, e.g. {missing[:3]}"
+                    )
                 build = impl_function(impl, "build_model")
                 try:
-                    models[name] = build({k: to_torch(v) for k, v in flat.items()},
-                                         spec["config"])
+                    models[name] = build({k: to_torch(v) for k, v in flat.items()}, spec["config"])
                 except Exception as e:  # noqa: BLE001
                     raise CheckError(f"build_model raised {_one_line(e)}") from None
             except CheckError as e:
@@ -372,8 +403,9 @@ def check_model(directory, impl):
             args = []
             for a in entry["args"]:
                 if a == "batch":
-                    args.append({k[6:]: to_torch(v) for k, v in inputs.items()
-                                 if k.startswith("batch.")})
+                    args.append(
+                        {k[6:]: to_torch(v) for k, v in inputs.items() if k.startswith("batch.")}
+                    )
                 else:
                     args.append(to_torch(inputs[a]))
             kwargs = dict(entry.get("kwargs", {}))
@@ -393,12 +425,19 @@ def check_model(directory, impl):
             item = f"{name}:{out_name}"
             tol = entry["outputs"].get(out_name, {})
             if out_name not in got:
-                rows.append(Row("model", item, "ERROR",
-                                message="the impl returned no such output"))
+                rows.append(Row("model", item, "ERROR", message="the impl returned no such output"))
                 continue
             try:
-                rows.append(compare("model", item, to_numpy(got[out_name], item), value,
-                                    float(tol.get("rtol", 1e-4)), float(tol.get("atol", 0.0))))
+                rows.append(
+                    compare(
+                        "model",
+                        item,
+                        to_numpy(got[out_name], item),
+                        value,
+                        float(tol.get("rtol", 1e-4)),
+                        float(tol.get("atol", 0.0)),
+                    )
+                )
             except CheckError as e:
                 rows.append(Row("model", item, "ERROR", message=str(e)))
     return rows
@@ -437,15 +476,29 @@ def format_table(rows: list[Row]) -> str:
         return "-" if x is None else ("inf" if x == math.inf else f"{x:.2e}")
 
     header = ("suite", "item", "max abs", "max rel", "rtol", "atol", "result")
-    body = [(r.suite, r.item, num(r.max_abs), num(r.max_rel), num(r.rtol), num(r.atol),
-             r.status + (f"  {r.message}" if r.message else "")) for r in rows]
-    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h)
-              for i, h in enumerate(header[:-1])]
+    body = [
+        (
+            r.suite,
+            r.item,
+            num(r.max_abs),
+            num(r.max_rel),
+            num(r.rtol),
+            num(r.atol),
+            r.status + (f"  {r.message}" if r.message else ""),
+        )
+        for r in rows
+    ]
+    widths = [
+        max(len(h), *(len(b[i]) for b in body)) if body else len(h)
+        for i, h in enumerate(header[:-1])
+    ]
     lines = ["  ".join(h.ljust(w) for h, w in zip(header[:-1], widths)) + "  " + header[-1]]
     lines += ["  ".join(c.ljust(w) for c, w in zip(b[:-1], widths)) + "  " + b[-1] for b in body]
     n_ok = sum(r.ok for r in rows)
-    lines.append(f"{n_ok}/{len(rows)} passed" + ("" if n_ok == len(rows) else
-                                                  f", {len(rows) - n_ok} failed or errored"))
+    lines.append(
+        f"{n_ok}/{len(rows)} passed"
+        + ("" if n_ok == len(rows) else f", {len(rows) - n_ok} failed or errored")
+    )
     return "\n".join(lines)
 
 

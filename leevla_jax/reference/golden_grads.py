@@ -32,9 +32,9 @@ RTOL, ATOL = 1e-4, 1e-6
 class GradCase:
     name: str
     function: str
-    inputs: dict      # arrays, keyed by the SPEC §2 argument names
-    params: dict      # keyword hyperparameters
-    wrt: tuple        # float inputs whose gradients are stored
+    inputs: dict  # arrays, keyed by the SPEC §2 argument names
+    params: dict  # keyword hyperparameters
+    wrt: tuple  # float inputs whose gradients are stored
     cotangent: np.ndarray | None = None  # for array outputs: objective = Σ cotangent·out
 
 
@@ -56,29 +56,67 @@ def build_cases() -> list[GradCase]:
     act_p, act_t = _normal(104, 8, 7), _normal(105, 8, 7)
     mask = np.array([1, 1, 1, 1, 1, 1, 0, 0], bool)
     return [
-        GradCase("cosine/zero_vectors", "cosine", {"a": zero_a, "b": b}, {}, ("a", "b"),
-                 _normal(106, n)),
-        GradCase("p2p_loss/basic", "p2p_loss",
-                 {"pred": pred, "target": b, "assign": assign, "beta": beta}, {"alpha": 1.0},
-                 ("pred", "target", "beta")),
-        GradCase("mc_loss/pred_logits", "mc_loss", {"pred": pred, "target": b},
-                 {"k": 5, "m": 3, "tau_c": 0.1, "logits": "pred"}, ("pred", "target")),
-        GradCase("mc_loss/pred_target_logits", "mc_loss", {"pred": pred, "target": b},
-                 {"k": 5, "m": 3, "tau_c": 0.1, "logits": "pred_target"}, ("pred", "target")),
-        GradCase("dpp_scores/basic", "dpp_scores", {"v_t": a, "v_tT": b}, {}, ("v_t", "v_tT"),
-                 _normal(107, n)),
-        GradCase("dgdp_weights/basic", "dgdp_weights", {"theta": theta, "omega": omega}, {},
-                 ("theta", "omega"), _normal(108, n)),
-        GradCase("action_l1/masked", "action_l1", {"pred": act_p, "target": act_t, "mask": mask},
-                 {}, ("pred", "target")),
+        GradCase(
+            "cosine/zero_vectors", "cosine", {"a": zero_a, "b": b}, {}, ("a", "b"), _normal(106, n)
+        ),
+        GradCase(
+            "p2p_loss/basic",
+            "p2p_loss",
+            {"pred": pred, "target": b, "assign": assign, "beta": beta},
+            {"alpha": 1.0},
+            ("pred", "target", "beta"),
+        ),
+        GradCase(
+            "mc_loss/pred_logits",
+            "mc_loss",
+            {"pred": pred, "target": b},
+            {"k": 5, "m": 3, "tau_c": 0.1, "logits": "pred"},
+            ("pred", "target"),
+        ),
+        GradCase(
+            "mc_loss/pred_target_logits",
+            "mc_loss",
+            {"pred": pred, "target": b},
+            {"k": 5, "m": 3, "tau_c": 0.1, "logits": "pred_target"},
+            ("pred", "target"),
+        ),
+        GradCase(
+            "dpp_scores/basic",
+            "dpp_scores",
+            {"v_t": a, "v_tT": b},
+            {},
+            ("v_t", "v_tT"),
+            _normal(107, n),
+        ),
+        GradCase(
+            "dgdp_weights/basic",
+            "dgdp_weights",
+            {"theta": theta, "omega": omega},
+            {},
+            ("theta", "omega"),
+            _normal(108, n),
+        ),
+        GradCase(
+            "action_l1/masked",
+            "action_l1",
+            {"pred": act_p, "target": act_t, "mask": mask},
+            {},
+            ("pred", "target"),
+        ),
     ]
 
 
 def _call(function, inputs, params):
     fn = getattr(losses, function)
     if function == "mc_loss":
-        return fn(inputs["pred"], inputs["target"], params["k"], params["m"], params["tau_c"],
-                  logits=params["logits"])
+        return fn(
+            inputs["pred"],
+            inputs["target"],
+            params["k"],
+            params["m"],
+            params["tau_c"],
+            logits=params["logits"],
+        )
     return fn(**inputs, **params)
 
 
@@ -112,12 +150,24 @@ def export(directory: str) -> dict:
             arrays["cotangent.out"] = case.cotangent
         file = case.name.replace("/", "__") + ".npz"
         fileio.write_atomic(os.path.join(sub, file), lambda f: np.savez(f, **arrays))
-        entries.append({
-            "name": case.name, "function": case.function, "file": file,
-            "inputs": io.describe(case.inputs), "params": case.params, "wrt": list(case.wrt),
-            "outputs": io.describe(outputs), "rtol": RTOL, "atol": ATOL,
-        })
-    manifest = {"format": FORMAT, "version": VERSION, "jax_version": jax.__version__,
-                "cases": entries}
+        entries.append(
+            {
+                "name": case.name,
+                "function": case.function,
+                "file": file,
+                "inputs": io.describe(case.inputs),
+                "params": case.params,
+                "wrt": list(case.wrt),
+                "outputs": io.describe(outputs),
+                "rtol": RTOL,
+                "atol": ATOL,
+            }
+        )
+    manifest = {
+        "format": FORMAT,
+        "version": VERSION,
+        "jax_version": jax.__version__,
+        "cases": entries,
+    }
     fileio.write_json(os.path.join(sub, "manifest.json"), manifest)
     return manifest

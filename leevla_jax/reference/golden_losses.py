@@ -39,8 +39,11 @@ def _normal(seed, *shape):
 
 def _kmeans_inputs(x, num_clusters, seed):
     key = jax.random.PRNGKey(seed)
-    return {"x": x, "key": np.asarray(jax.random.key_data(key)),
-            "uniforms": np.asarray(losses.kmeans_seeding_uniforms(key, num_clusters))}
+    return {
+        "x": x,
+        "key": np.asarray(jax.random.key_data(key)),
+        "uniforms": np.asarray(losses.kmeans_seeding_uniforms(key, num_clusters)),
+    }
 
 
 def _np_cos_matrix(a, b):
@@ -57,62 +60,125 @@ def build_cases() -> list[Case]:
     a, b = _normal(1, n, d), _normal(2, n, d)
     zero_a = a.copy()
     zero_a[:3] = 0.0
-    cases += [Case("cosine/basic", "cosine", {"a": a, "b": b}, {}),
-              Case("cosine/zero_vectors", "cosine", {"a": zero_a, "b": b}, {})]
+    cases += [
+        Case("cosine/basic", "cosine", {"a": a, "b": b}, {}),
+        Case("cosine/zero_vectors", "cosine", {"a": zero_a, "b": b}, {}),
+    ]
 
-    blobs = np.concatenate([c + 0.2 * _normal(3 + i, 8, d) for i, c in enumerate(_normal(9, 4, d) * 4)])
+    blobs = np.concatenate(
+        [c + 0.2 * _normal(3 + i, 8, d) for i, c in enumerate(_normal(9, 4, d) * 4)]
+    )
     dup = np.repeat(_normal(10, 3, d), 4, axis=0)
     cases += [
         Case("kmeans/basic", "kmeans", _kmeans_inputs(a, 5, 0), {"num_clusters": 5, "iters": 10}),
-        Case("kmeans/blobs", "kmeans", _kmeans_inputs(blobs, 4, 1), {"num_clusters": 4, "iters": 10}),
-        Case("kmeans/duplicates_fewer_distinct_than_clusters", "kmeans", _kmeans_inputs(dup, 5, 2),
-             {"num_clusters": 5, "iters": 10}),
-        Case("kmeans/zero_features", "kmeans", _kmeans_inputs(np.zeros((6, d), np.float32), 3, 3),
-             {"num_clusters": 3, "iters": 3}),
+        Case(
+            "kmeans/blobs", "kmeans", _kmeans_inputs(blobs, 4, 1), {"num_clusters": 4, "iters": 10}
+        ),
+        Case(
+            "kmeans/duplicates_fewer_distinct_than_clusters",
+            "kmeans",
+            _kmeans_inputs(dup, 5, 2),
+            {"num_clusters": 5, "iters": 10},
+        ),
+        Case(
+            "kmeans/zero_features",
+            "kmeans",
+            _kmeans_inputs(np.zeros((6, d), np.float32), 3, 3),
+            {"num_clusters": 3, "iters": 3},
+        ),
     ]
     assign, centroids = map(np.asarray, losses.kmeans(blobs, 4, jax.random.PRNGKey(1)))
     tie_x = blobs.copy()
     tie_x[5] = tie_x[1]
     tie_assign, tie_centroids = map(np.asarray, losses.kmeans(tie_x, 4, jax.random.PRNGKey(1)))
     cases += [
-        Case("p2p_order/basic", "p2p_order", {"x": blobs, "assign": assign, "centroids": centroids}, {}),
-        Case("p2p_order/duplicate_ties", "p2p_order",
-             {"x": tie_x, "assign": tie_assign, "centroids": tie_centroids}, {}),
+        Case(
+            "p2p_order/basic",
+            "p2p_order",
+            {"x": blobs, "assign": assign, "centroids": centroids},
+            {},
+        ),
+        Case(
+            "p2p_order/duplicate_ties",
+            "p2p_order",
+            {"x": tie_x, "assign": tie_assign, "centroids": tie_centroids},
+            {},
+        ),
     ]
     rng = np.random.default_rng(11)
     p_assign = rng.integers(0, 6, n).astype(np.int32)
     p_assign[p_assign == 2] = 3  # an empty cluster
     beta = rng.uniform(0.5, 1.0, n).astype(np.float32)
     cases += [
-        Case("p2p_loss/basic", "p2p_loss", {"pred": a, "target": b, "assign": p_assign, "beta": beta},
-             {"alpha": 1.0}),
-        Case("p2p_loss/no_alpha", "p2p_loss", {"pred": a, "target": b, "assign": p_assign, "beta": beta},
-             {"alpha": 0.0}),
-        Case("p2p_loss/zero_pred", "p2p_loss",
-             {"pred": np.zeros_like(a), "target": b, "assign": p_assign, "beta": beta}, {"alpha": 1.0}),
+        Case(
+            "p2p_loss/basic",
+            "p2p_loss",
+            {"pred": a, "target": b, "assign": p_assign, "beta": beta},
+            {"alpha": 1.0},
+        ),
+        Case(
+            "p2p_loss/no_alpha",
+            "p2p_loss",
+            {"pred": a, "target": b, "assign": p_assign, "beta": beta},
+            {"alpha": 0.0},
+        ),
+        Case(
+            "p2p_loss/zero_pred",
+            "p2p_loss",
+            {"pred": np.zeros_like(a), "target": b, "assign": p_assign, "beta": beta},
+            {"alpha": 1.0},
+        ),
     ]
     sim = _np_cos_matrix(b, b)
     small = _normal(12, 5, d)
     cases += [
         Case("mutual_neighbors/basic", "mutual_neighbors", {"sim": sim}, {"k": 10, "m": 5}),
-        Case("mutual_neighbors/all_ties", "mutual_neighbors", {"sim": np.ones((8, 8), np.float32)},
-             {"k": 3, "m": 2}),
-        Case("mutual_neighbors/n_le_k", "mutual_neighbors",
-             {"sim": _np_cos_matrix(small, small)}, {"k": 10, "m": 5}),
+        Case(
+            "mutual_neighbors/all_ties",
+            "mutual_neighbors",
+            {"sim": np.ones((8, 8), np.float32)},
+            {"k": 3, "m": 2},
+        ),
+        Case(
+            "mutual_neighbors/n_le_k",
+            "mutual_neighbors",
+            {"sim": _np_cos_matrix(small, small)},
+            {"k": 10, "m": 5},
+        ),
     ]
     pred = b + 0.5 * a
     odd = np.array([[1, 0], [1, 0.01], [0, 1], [-1, -1]], np.float32)
     cases += [
-        Case("mc_loss/basic", "mc_loss", {"pred": pred, "target": b},
-             {"k": 10, "m": 5, "tau_c": 0.1, "logits": "pred"}),
-        Case("mc_loss/pred_target_logits", "mc_loss", {"pred": pred, "target": b},
-             {"k": 10, "m": 5, "tau_c": 0.1, "logits": "pred_target"}),
-        Case("mc_loss/n_le_k", "mc_loss", {"pred": small + 0.1, "target": small},
-             {"k": 10, "m": 5, "tau_c": 0.1, "logits": "pred"}),
-        Case("mc_loss/zero_target", "mc_loss", {"pred": small, "target": np.zeros_like(small)},
-             {"k": 10, "m": 5, "tau_c": 0.1, "logits": "pred"}),
-        Case("mc_loss/some_anchors_without_positives", "mc_loss",
-             {"pred": _normal(13, 4, 2), "target": odd}, {"k": 1, "m": 0, "tau_c": 0.1, "logits": "pred"}),
+        Case(
+            "mc_loss/basic",
+            "mc_loss",
+            {"pred": pred, "target": b},
+            {"k": 10, "m": 5, "tau_c": 0.1, "logits": "pred"},
+        ),
+        Case(
+            "mc_loss/pred_target_logits",
+            "mc_loss",
+            {"pred": pred, "target": b},
+            {"k": 10, "m": 5, "tau_c": 0.1, "logits": "pred_target"},
+        ),
+        Case(
+            "mc_loss/n_le_k",
+            "mc_loss",
+            {"pred": small + 0.1, "target": small},
+            {"k": 10, "m": 5, "tau_c": 0.1, "logits": "pred"},
+        ),
+        Case(
+            "mc_loss/zero_target",
+            "mc_loss",
+            {"pred": small, "target": np.zeros_like(small)},
+            {"k": 10, "m": 5, "tau_c": 0.1, "logits": "pred"},
+        ),
+        Case(
+            "mc_loss/some_anchors_without_positives",
+            "mc_loss",
+            {"pred": _normal(13, 4, 2), "target": odd},
+            {"k": 1, "m": 0, "tau_c": 0.1, "logits": "pred"},
+        ),
     ]
     x_t, c = _normal(14, n, dm), _normal(16, m, dm)
     c_mask = np.array([1, 1, 1, 0, 1, 0, 0], bool)
@@ -123,26 +189,53 @@ def build_cases() -> list[Case]:
     cases += [
         Case("dpp_scores/basic", "dpp_scores", {"v_t": a, "v_tT": b}, {}),
         Case("dpp_scores/zero_vectors", "dpp_scores", {"v_t": zero_a, "v_tT": b}, {}),
-        Case("instruction_relevance/basic", "instruction_relevance",
-             {"x": x_t, "c": c, "c_mask": c_mask}, {}),
-        Case("instruction_relevance/fully_masked", "instruction_relevance",
-             {"x": x_t, "c": c, "c_mask": np.zeros(m, bool)}, {}),
-        Case("sdg_factor/basic", "sdg_factor", {"r_t": r_t, "r_tT": r_tT},
-             {"tau": 1.0, "delta": 0.25, "tau_gain": None}),
-        Case("sdg_factor/temperatures", "sdg_factor", {"r_t": r_t, "r_tT": r_tT},
-             {"tau": 0.5, "delta": 0.1, "tau_gain": 2.0}),
-        Case("sdg_factor/all_equal_drift", "sdg_factor",
-             {"r_t": np.full(n, 0.2, np.float32), "r_tT": np.full(n, 0.6, np.float32)},
-             {"tau": 1.0, "delta": 0.25, "tau_gain": None}),
+        Case(
+            "instruction_relevance/basic",
+            "instruction_relevance",
+            {"x": x_t, "c": c, "c_mask": c_mask},
+            {},
+        ),
+        Case(
+            "instruction_relevance/fully_masked",
+            "instruction_relevance",
+            {"x": x_t, "c": c, "c_mask": np.zeros(m, bool)},
+            {},
+        ),
+        Case(
+            "sdg_factor/basic",
+            "sdg_factor",
+            {"r_t": r_t, "r_tT": r_tT},
+            {"tau": 1.0, "delta": 0.25, "tau_gain": None},
+        ),
+        Case(
+            "sdg_factor/temperatures",
+            "sdg_factor",
+            {"r_t": r_t, "r_tT": r_tT},
+            {"tau": 0.5, "delta": 0.1, "tau_gain": 2.0},
+        ),
+        Case(
+            "sdg_factor/all_equal_drift",
+            "sdg_factor",
+            {"r_t": np.full(n, 0.2, np.float32), "r_tT": np.full(n, 0.6, np.float32)},
+            {"tau": 1.0, "delta": 0.25, "tau_gain": None},
+        ),
         Case("dgdp_weights/basic", "dgdp_weights", {"theta": theta, "omega": omega}, {}),
     ]
     act_p, act_t = _normal(17, 8, 7), _normal(18, 8, 7)
     cases += [
         Case("action_l1/basic", "action_l1", {"pred": act_p, "target": act_t}, {}),
-        Case("action_l1/masked", "action_l1",
-             {"pred": act_p, "target": act_t, "mask": np.array([1, 1, 1, 1, 1, 0, 0, 0], bool)}, {}),
-        Case("action_l1/all_masked", "action_l1",
-             {"pred": act_p, "target": act_t, "mask": np.zeros(8, bool)}, {}),
+        Case(
+            "action_l1/masked",
+            "action_l1",
+            {"pred": act_p, "target": act_t, "mask": np.array([1, 1, 1, 1, 1, 0, 0, 0], bool)},
+            {},
+        ),
+        Case(
+            "action_l1/all_masked",
+            "action_l1",
+            {"pred": act_p, "target": act_t, "mask": np.zeros(8, bool)},
+            {},
+        ),
     ]
     # Cases that make common porting slips visible (docs/parity.md): norms below the epsilons
     # (a wrong epsilon or torch's old max(‖a‖·‖b‖, eps) form changes the value), a drift spread
@@ -154,13 +247,24 @@ def build_cases() -> list[Case]:
     tiny_x[:4] *= 1e-14
     cases += [
         Case("cosine/tiny_norms", "cosine", {"a": tiny_a, "b": tiny_b}, {}),
-        Case("instruction_relevance/tiny_norms", "instruction_relevance",
-             {"x": tiny_x, "c": c, "c_mask": c_mask}, {}),
-        Case("sdg_factor/tiny_spread", "sdg_factor",
-             {"r_t": np.zeros(n, np.float32), "r_tT": (1e-7 * r_tT).astype(np.float32)},
-             {"tau": 1.0, "delta": 0.25, "tau_gain": None}),
-        Case("mutual_neighbors/asymmetric", "mutual_neighbors",
-             {"sim": _np_cos_matrix(a, b)}, {"k": 4, "m": 3}),
+        Case(
+            "instruction_relevance/tiny_norms",
+            "instruction_relevance",
+            {"x": tiny_x, "c": c, "c_mask": c_mask},
+            {},
+        ),
+        Case(
+            "sdg_factor/tiny_spread",
+            "sdg_factor",
+            {"r_t": np.zeros(n, np.float32), "r_tT": (1e-7 * r_tT).astype(np.float32)},
+            {"tau": 1.0, "delta": 0.25, "tau_gain": None},
+        ),
+        Case(
+            "mutual_neighbors/asymmetric",
+            "mutual_neighbors",
+            {"sim": _np_cos_matrix(a, b)},
+            {"k": 4, "m": 3},
+        ),
     ]
     return cases
 
@@ -200,16 +304,29 @@ def export(directory: str) -> dict:
         arrays.update({f"out.{k}": v for k, v in outputs.items()})
         file = _case_file(case.name)
         fileio.write_atomic(os.path.join(directory, file), lambda f: np.savez(f, **arrays))
-        entries.append({
-            "name": case.name, "function": case.function, "file": file,
-            "inputs": {k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))}
-                       for k, v in case.inputs.items()},
-            "params": case.params,
-            "outputs": {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in outputs.items()},
-            "rtol": RTOL, "atol": ATOL,
-        })
-    manifest = {"format": FORMAT, "version": VERSION, "jax_version": jax.__version__,
-                "cases": entries}
+        entries.append(
+            {
+                "name": case.name,
+                "function": case.function,
+                "file": file,
+                "inputs": {
+                    k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))}
+                    for k, v in case.inputs.items()
+                },
+                "params": case.params,
+                "outputs": {
+                    k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in outputs.items()
+                },
+                "rtol": RTOL,
+                "atol": ATOL,
+            }
+        )
+    manifest = {
+        "format": FORMAT,
+        "version": VERSION,
+        "jax_version": jax.__version__,
+        "cases": entries,
+    }
     fileio.write_json(os.path.join(directory, "manifest.json"), manifest)
     return manifest
 
@@ -219,8 +336,10 @@ def load(directory: str) -> tuple[dict, list[tuple[Case, dict]]]:
     with open(os.path.join(directory, "manifest.json")) as f:
         manifest = json.load(f)
     if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
-        raise ValueError(f"{directory}/manifest.json: expected format {FORMAT!r} version {VERSION}, "
-                         f"got {manifest.get('format')!r} version {manifest.get('version')!r}")
+        raise ValueError(
+            f"{directory}/manifest.json: expected format {FORMAT!r} version {VERSION}, "
+            f"got {manifest.get('format')!r} version {manifest.get('version')!r}"
+        )
     cases = []
     for entry in manifest["cases"]:
         with np.load(os.path.join(directory, entry["file"]), allow_pickle=False) as z:

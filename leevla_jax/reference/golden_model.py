@@ -33,8 +33,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from leevla_jax import losses
-from leevla_jax.config import (SCALES, TRAIN_DEFAULTS, ConvTowerConfig, VisionConfig,
-                               VisionTowerConfig, config_to_dict, flat_train_dict)
+from leevla_jax.config import (
+    SCALES,
+    TRAIN_DEFAULTS,
+    ConvTowerConfig,
+    VisionConfig,
+    VisionTowerConfig,
+    config_to_dict,
+    flat_train_dict,
+)
 from leevla_jax.model import LEEVLA, abstract_params
 from leevla_jax import fileio
 from leevla_jax.reference import io
@@ -80,8 +87,20 @@ COMPACT_ITEMS = (
     ("action_head_compact", "action_head", ("action_hidden",)),
     ("policy_compact", "policy", ("agentview", "wrist", "proprio", "tokens", "token_mask")),
 )
-TRAIN_OUTPUTS = ("action", "p2p", "mc", "loss", "v_t", "v_tT", "assign", "perm", "pred",
-                 "theta", "omega", "beta")
+TRAIN_OUTPUTS = (
+    "action",
+    "p2p",
+    "mc",
+    "loss",
+    "v_t",
+    "v_tT",
+    "assign",
+    "perm",
+    "pred",
+    "theta",
+    "omega",
+    "beta",
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -127,8 +146,11 @@ def _draw(rng, name, shape):
 
 def golden_params(cfg, seed: int = SEED) -> dict[str, np.ndarray]:
     """Flat {key: float32 array} of all LEEVLA parameters and the target encoder."""
-    shapes = flatten(jax.tree_util.tree_map(lambda s: tuple(s.shape), abstract_params(cfg),
-                                            is_leaf=lambda x: hasattr(x, "shape")))
+    shapes = flatten(
+        jax.tree_util.tree_map(
+            lambda s: tuple(s.shape), abstract_params(cfg), is_leaf=lambda x: hasattr(x, "shape")
+        )
+    )
     rng = np.random.default_rng(seed)
     flat = {k: _draw(rng, k, s).astype(np.float32) for k, s in shapes.items()}
     target_rng = np.random.default_rng(seed + 1)
@@ -140,20 +162,43 @@ def golden_params(cfg, seed: int = SEED) -> dict[str, np.ndarray]:
 
 def fused_config():
     towers = (
-        VisionTowerConfig(width=16, layers=3, heads=2, mlp_dim=32, patch=8, image_size=16,
-                          num_prefix_tokens=2, layer_scale=True, feature_layers=2,
-                          final_norm=False),
-        VisionTowerConfig(width=8, layers=3, heads=2, mlp_dim=16, patch=8, image_size=16,
-                          gelu_approximate=True, map_head=True, feature_layers=2,
-                          final_norm=False),
+        VisionTowerConfig(
+            width=16,
+            layers=3,
+            heads=2,
+            mlp_dim=32,
+            patch=8,
+            image_size=16,
+            num_prefix_tokens=2,
+            layer_scale=True,
+            feature_layers=2,
+            final_norm=False,
+        ),
+        VisionTowerConfig(
+            width=8,
+            layers=3,
+            heads=2,
+            mlp_dim=16,
+            patch=8,
+            image_size=16,
+            gelu_approximate=True,
+            map_head=True,
+            feature_layers=2,
+            final_norm=False,
+        ),
     )
     return dataclasses.replace(SCALES[SCALE], name=FUSED, vision=VisionConfig(towers))
 
 
 def compact_config():
     tower = ConvTowerConfig(width=16, channels=(8, 16), image_size=16, stem=8, blocks=1, groups=4)
-    return dataclasses.replace(SCALES[SCALE], name=COMPACT, vision=VisionConfig((tower,)),
-                               action_tokens_per_step=1, lang_group=4)
+    return dataclasses.replace(
+        SCALES[SCALE],
+        name=COMPACT,
+        vision=VisionConfig((tower,)),
+        action_tokens_per_step=1,
+        lang_group=4,
+    )
 
 
 def golden_batch(cfg, seed: int = SEED) -> dict[str, np.ndarray]:
@@ -168,20 +213,43 @@ def golden_batch(cfg, seed: int = SEED) -> dict[str, np.ndarray]:
     tokens[~token_mask] = 0
     action_mask = np.ones((b, t), bool)
     action_mask[1, -1] = False
-    return {"agentview_rgb": img(), "eye_in_hand_rgb": img(), "future_agentview_rgb": img(),
-            "future_eye_in_hand_rgb": img(),
-            "proprio": rng.uniform(-1, 1, (b, cfg.proprio_dim)).astype(np.float32),
-            "actions": rng.uniform(-1, 1, (b, t, cfg.action_dim)).astype(np.float32),
-            "action_mask": action_mask, "tokens": tokens, "token_mask": token_mask}
+    return {
+        "agentview_rgb": img(),
+        "eye_in_hand_rgb": img(),
+        "future_agentview_rgb": img(),
+        "future_eye_in_hand_rgb": img(),
+        "proprio": rng.uniform(-1, 1, (b, cfg.proprio_dim)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (b, t, cfg.action_dim)).astype(np.float32),
+        "action_mask": action_mask,
+        "tokens": tokens,
+        "token_mask": token_mask,
+    }
 
 
 def golden_train_config():
     return dataclasses.replace(TRAIN_DEFAULTS[SCALE], augment=False)
 
 
-TRAIN_FIELDS = ("lambda_action", "lambda_p2p", "lambda_mc", "use_p2p", "use_mc", "use_dpp",
-                "use_sdg", "use_alpha", "reorder", "num_clusters", "kmeans_iters", "k", "m",
-                "tau_c", "tau", "delta", "alpha", "mc_logits")
+TRAIN_FIELDS = (
+    "lambda_action",
+    "lambda_p2p",
+    "lambda_mc",
+    "use_p2p",
+    "use_mc",
+    "use_dpp",
+    "use_sdg",
+    "use_alpha",
+    "reorder",
+    "num_clusters",
+    "kmeans_iters",
+    "k",
+    "m",
+    "tau_c",
+    "tau",
+    "delta",
+    "alpha",
+    "mc_logits",
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -239,23 +307,34 @@ def compute_items(seed: int = SEED, max_tries: int = 64, batch_seed: int | None 
     # One training step's losses (no augmentation; k-means seeded by stored uniforms).
     train_cfg = golden_train_config()
     key = jax.random.PRNGKey(seed + 4)
-    loss_fn = jax.jit(make_loss_fn(cfg, train_cfg, with_internals=True),
-                      compiler_options=_FAST_COMPILE)
+    loss_fn = jax.jit(
+        make_loss_fn(cfg, train_cfg, with_internals=True), compiler_options=_FAST_COMPILE
+    )
     seeds = [batch_seed] if batch_seed is not None else [seed + 10 * a for a in range(max_tries)]
     for batch_seed in seeds:
         batch = golden_batch(cfg, batch_seed)
         _, (metrics, internals) = loss_fn(tree, target, batch, key)
-        why = well_conditioned(internals["v_tT"], np_(internals["assign"]),
-                               np_(internals["centroids"]), np_(internals["perm"]), train_cfg)
+        why = well_conditioned(
+            internals["v_tT"],
+            np_(internals["assign"]),
+            np_(internals["centroids"]),
+            np_(internals["perm"]),
+            train_cfg,
+        )
         if why is None:
             break
     else:
-        raise RuntimeError(f"no well-conditioned golden batch among seeds {seeds[0]}..{seeds[-1]} "
-                           f"({why})")
+        raise RuntimeError(
+            f"no well-conditioned golden batch among seeds {seeds[0]}..{seeds[-1]} ({why})"
+        )
     _, k_km = jax.random.split(key)  # as the step splits it: (augmentation, k-means)
     b = batch["actions"].shape[0]
-    uniforms = np.stack([np_(losses.kmeans_seeding_uniforms(k, train_cfg.aux.num_clusters))
-                         for k in jax.random.split(k_km, b)])
+    uniforms = np.stack(
+        [
+            np_(losses.kmeans_seeding_uniforms(k, train_cfg.aux.num_clusters))
+            for k in jax.random.split(k_km, b)
+        ]
+    )
     for i in range(b):  # the stored uniforms reproduce the step's clustering
         init = losses.kmeans_plus_plus_init(internals["v_tT"][i], uniforms[i])
         assign, _ = losses.lloyd(internals["v_tT"][i], init, train_cfg.aux.kmeans_iters)
@@ -265,20 +344,31 @@ def compute_items(seed: int = SEED, max_tries: int = 64, batch_seed: int | None 
 
     n = cfg.num_vision_tokens
     perm = np.stack([np.random.default_rng(seed + 3 + i).permutation(n) for i in range(b)])
-    m = _module_outputs(cfg, variables, batch["agentview_rgb"], batch["eye_in_hand_rgb"],
-                        batch["proprio"], batch["tokens"], batch["token_mask"],
-                        perm.astype(np.int32))
+    m = _module_outputs(
+        cfg,
+        variables,
+        batch["agentview_rgb"],
+        batch["eye_in_hand_rgb"],
+        batch["proprio"],
+        batch["tokens"],
+        batch["token_mask"],
+        perm.astype(np.int32),
+    )
     av, wr = batch["agentview_rgb"], batch["eye_in_hand_rgb"]
     proprio, tokens, token_mask = batch["proprio"], batch["tokens"], batch["token_mask"]
     f, x, key_mask, action_h = m["f"], m["x"], m["key_mask"], m["action_hidden"]
     # The sequence assembled here must be the one forward() builds (else the items lie).
-    np.testing.assert_allclose(np_(action_h), np_(m["h"][:, -cfg.num_action_tokens:]),
-                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        np_(action_h), np_(m["h"][:, -cfg.num_action_tokens :]), rtol=1e-5, atol=1e-6
+    )
     perm = np_(m["perm"])
     x_v, x_s, x_l, block0, h = m["x_v"], m["x_s"], m["x_l"], m["block0"], m["h"]
     pred, actions = m["pred"], m["actions"]
-    out = {"action_hidden": action_h, "vision_hidden": m["vision_hidden"],
-           "actions": m["head_actions"]}
+    out = {
+        "action_hidden": action_h,
+        "vision_hidden": m["vision_hidden"],
+        "actions": m["head_actions"],
+    }
 
     items = {
         "vision_encoder": ({"agentview": av, "wrist": wr}, {"out": f}),
@@ -288,19 +378,37 @@ def compute_items(seed: int = SEED, max_tries: int = 64, batch_seed: int | None 
         "backbone_block": ({"x": x, "key_mask": key_mask}, {"out": block0}),
         "backbone": ({"x": x, "key_mask": key_mask}, {"out": h}),
         "action_head": ({"action_hidden": out["action_hidden"]}, {"out": out["actions"]}),
-        "future_decoder": ({"action_hidden": out["action_hidden"],
-                            "vision_hidden": out["vision_hidden"], "perm": perm}, {"out": pred}),
-        "policy": ({"agentview": av, "wrist": wr, "proprio": proprio, "tokens": tokens,
-                    "token_mask": token_mask}, {"out": actions}),
-        "training_losses": ({**{f"batch.{k}": v for k, v in batch.items()},
-                             "uniforms": uniforms}, train_outs),
+        "future_decoder": (
+            {
+                "action_hidden": out["action_hidden"],
+                "vision_hidden": out["vision_hidden"],
+                "perm": perm,
+            },
+            {"out": pred},
+        ),
+        "policy": (
+            {
+                "agentview": av,
+                "wrist": wr,
+                "proprio": proprio,
+                "tokens": tokens,
+                "token_mask": token_mask,
+            },
+            {"out": actions},
+        ),
+        "training_losses": (
+            {**{f"batch.{k}": v for k, v in batch.items()}, "uniforms": uniforms},
+            train_outs,
+        ),
     }
     fused_cfg = fused_config()
     fused_flat = golden_params(fused_cfg, seed + 5)
     fused_tree = unflatten({k: jnp.asarray(v) for k, v in fused_flat.items()})
     fused_tree.pop("target_vision")
-    items["vision_encoder_fused"] = ({"agentview": av, "wrist": wr},
-                                     {"out": _encode(fused_cfg, {"params": fused_tree}, av, wr)})
+    items["vision_encoder_fused"] = (
+        {"agentview": av, "wrist": wr},
+        {"out": _encode(fused_cfg, {"params": fused_tree}, av, wr)},
+    )
     # The compact model: its own parameter draw (seed + 7), the same batch; drawn after the
     # others so their vectors do not move.
     compact_cfg = compact_config()
@@ -313,30 +421,54 @@ def compute_items(seed: int = SEED, max_tries: int = 64, batch_seed: int | None 
     c_mask = token_mask.copy()
     c_mask[1, 3:] = False
     c_tokens = np.where(c_mask, tokens, 0).astype(np.int32)
-    c = _compact_outputs(compact_cfg, {"params": compact_tree}, av, wr, proprio, c_tokens,
-                         c_mask)
-    np.testing.assert_allclose(np_(c["action_hidden"]),
-                               np_(c["h"][:, -compact_cfg.num_action_tokens:]),
-                               rtol=1e-5, atol=1e-6)
-    items.update({
-        "vision_encoder_compact": ({"agentview": av, "wrist": wr}, {"out": c["f"]}),
-        "language_tokens_compact": ({"tokens": c_tokens, "token_mask": c_mask},
-                                    {"out": c["x_l"], "mask": c["l_mask"]}),
-        "backbone_compact": ({"x": c["x"], "key_mask": c["key_mask"]}, {"out": c["h"]}),
-        "action_head_compact": ({"action_hidden": c["action_hidden"]},
-                                {"out": c["head_actions"]}),
-        "policy_compact": ({"agentview": av, "wrist": wr, "proprio": proprio,
-                            "tokens": c_tokens, "token_mask": c_mask}, {"out": c["actions"]}),
-    })
-    items = {k: ({a: np_(v) for a, v in i.items()}, {a: np_(v) for a, v in o.items()})
-             for k, (i, o) in items.items()}
+    c = _compact_outputs(compact_cfg, {"params": compact_tree}, av, wr, proprio, c_tokens, c_mask)
+    np.testing.assert_allclose(
+        np_(c["action_hidden"]),
+        np_(c["h"][:, -compact_cfg.num_action_tokens :]),
+        rtol=1e-5,
+        atol=1e-6,
+    )
+    items.update(
+        {
+            "vision_encoder_compact": ({"agentview": av, "wrist": wr}, {"out": c["f"]}),
+            "language_tokens_compact": (
+                {"tokens": c_tokens, "token_mask": c_mask},
+                {"out": c["x_l"], "mask": c["l_mask"]},
+            ),
+            "backbone_compact": ({"x": c["x"], "key_mask": c["key_mask"]}, {"out": c["h"]}),
+            "action_head_compact": (
+                {"action_hidden": c["action_hidden"]},
+                {"out": c["head_actions"]},
+            ),
+            "policy_compact": (
+                {
+                    "agentview": av,
+                    "wrist": wr,
+                    "proprio": proprio,
+                    "tokens": c_tokens,
+                    "token_mask": c_mask,
+                },
+                {"out": c["actions"]},
+            ),
+        }
+    )
+    items = {
+        k: ({a: np_(v) for a, v in i.items()}, {a: np_(v) for a, v in o.items()})
+        for k, (i, o) in items.items()
+    }
     # Extra models carry only the parameters their items use (fused: E_v; compact: all but the
     # decoder and the target encoder).
     fused_vision = {k: v for k, v in fused_flat.items() if k.startswith("vision.")}
-    compact_used = {k: v for k, v in compact_flat.items()
-                    if not k.startswith(("decoder.", "target_vision."))}
-    return {"cfg": cfg, "params": flat, "items": items, "batch_seed": batch_seed,
-            "models": {FUSED: (fused_cfg, fused_vision), COMPACT: (compact_cfg, compact_used)}}
+    compact_used = {
+        k: v for k, v in compact_flat.items() if not k.startswith(("decoder.", "target_vision."))
+    }
+    return {
+        "cfg": cfg,
+        "params": flat,
+        "items": items,
+        "batch_seed": batch_seed,
+        "models": {FUSED: (fused_cfg, fused_vision), COMPACT: (compact_cfg, compact_used)},
+    }
 
 
 @functools.partial(jax.jit, static_argnums=0, compiler_options=_FAST_COMPILE)
@@ -351,17 +483,32 @@ def _module_outputs(cfg, variables, av, wr, proprio, tokens, token_mask, perm):
     b, n = f.shape[:2]
     ta = cfg.num_action_tokens
     x = jnp.concatenate([x_v, x_s[:, None], x_l, jnp.zeros((b, ta, x_v.shape[-1]))], axis=1)
-    key_mask = jnp.concatenate([jnp.ones((b, n + 1), bool), token_mask,
-                                jnp.ones((b, ta), bool)], 1)
-    h, inter = model.apply(variables, x, key_mask, method=lambda m, x, k: m.backbone(x, k),
-                           capture_intermediates=True, mutable=["intermediates"])
+    key_mask = jnp.concatenate([jnp.ones((b, n + 1), bool), token_mask, jnp.ones((b, ta), bool)], 1)
+    h, inter = model.apply(
+        variables,
+        x,
+        key_mask,
+        method=lambda m, x, k: m.backbone(x, k),
+        capture_intermediates=True,
+        mutable=["intermediates"],
+    )
     out = run(LEEVLA.forward, f, proprio, tokens, token_mask)
-    return {"f": f, "x_v": x_v, "x_s": x_s, "x_l": x_l, "x": x, "key_mask": key_mask, "h": h,
-            "block0": inter["intermediates"]["backbone"]["layer_0"]["__call__"][0],
-            "action_hidden": out["action_hidden"], "vision_hidden": out["vision_hidden"],
-            "head_actions": out["actions"], "perm": perm,
-            "pred": run(LEEVLA.predict_future, out["action_hidden"], out["vision_hidden"], perm),
-            "actions": run(LEEVLA.__call__, av, wr, proprio, tokens, token_mask)}
+    return {
+        "f": f,
+        "x_v": x_v,
+        "x_s": x_s,
+        "x_l": x_l,
+        "x": x,
+        "key_mask": key_mask,
+        "h": h,
+        "block0": inter["intermediates"]["backbone"]["layer_0"]["__call__"][0],
+        "action_hidden": out["action_hidden"],
+        "vision_hidden": out["vision_hidden"],
+        "head_actions": out["actions"],
+        "perm": perm,
+        "pred": run(LEEVLA.predict_future, out["action_hidden"], out["vision_hidden"], perm),
+        "actions": run(LEEVLA.__call__, av, wr, proprio, tokens, token_mask),
+    }
 
 
 @functools.partial(jax.jit, static_argnums=0, compiler_options=_FAST_COMPILE)
@@ -372,17 +519,26 @@ def _compact_outputs(cfg, variables, av, wr, proprio, tokens, token_mask):
     f = run(LEEVLA.encode, av, wr)
     x_v = run(LEEVLA.project, f)
     x_s = run(lambda m, s: m.proprio(s), proprio)
-    x_l, l_mask = run(lambda m, t, k: m.lang_proj(m.embed_tokens(t), k), tokens,
-                      token_mask.astype(bool))
+    x_l, l_mask = run(
+        lambda m, t, k: m.lang_proj(m.embed_tokens(t), k), tokens, token_mask.astype(bool)
+    )
     b, n = f.shape[:2]
     ta = cfg.num_action_tokens
     x = jnp.concatenate([x_v, x_s[:, None], x_l, jnp.zeros((b, ta, x_v.shape[-1]))], axis=1)
     key_mask = jnp.concatenate([jnp.ones((b, n + 1), bool), l_mask, jnp.ones((b, ta), bool)], 1)
     h = run(lambda m, x, k: m.backbone(x, k), x, key_mask)
     out = run(LEEVLA.forward, f, proprio, tokens, token_mask)
-    return {"f": f, "x_l": x_l, "l_mask": l_mask, "x": x, "key_mask": key_mask, "h": h,
-            "action_hidden": out["action_hidden"], "head_actions": out["actions"],
-            "actions": run(LEEVLA.__call__, av, wr, proprio, tokens, token_mask)}
+    return {
+        "f": f,
+        "x_l": x_l,
+        "l_mask": l_mask,
+        "x": x,
+        "key_mask": key_mask,
+        "h": h,
+        "action_hidden": out["action_hidden"],
+        "head_actions": out["actions"],
+        "actions": run(LEEVLA.__call__, av, wr, proprio, tokens, token_mask),
+    }
 
 
 @functools.partial(jax.jit, static_argnums=0, compiler_options=_FAST_COMPILE)
@@ -404,40 +560,61 @@ def export(directory: str) -> dict:
     os.makedirs(sub, exist_ok=True)
     result = compute_items()
     cfg, flat, items = result["cfg"], result["params"], result["items"]
-    fileio.write_atomic(os.path.join(sub, "params.safetensors"),
-                        lambda f: f.write(safetensors.numpy.save(flat)))
+    fileio.write_atomic(
+        os.path.join(sub, "params.safetensors"), lambda f: f.write(safetensors.numpy.save(flat))
+    )
     extra = {}
     for name, (mcfg, mflat) in result["models"].items():
         file = f"params.{name}.safetensors"
-        fileio.write_atomic(os.path.join(sub, file), lambda f: f.write(safetensors.numpy.save(mflat)))
-        extra[name] = {"config": config_to_dict(mcfg),
-                       "params": {"file": file, "keys": io.describe(mflat)}}
+        fileio.write_atomic(
+            os.path.join(sub, file), lambda f: f.write(safetensors.numpy.save(mflat))
+        )
+        extra[name] = {
+            "config": config_to_dict(mcfg),
+            "params": {"file": file, "keys": io.describe(mflat)},
+        }
     train_cfg = golden_train_config()
     train_dict = flat_train_dict(train_cfg)
     train = {k: train_dict[k] for k in TRAIN_FIELDS} | {"tau_gain": None}
     kwargs = {"backbone_block": {"layer": 0}, "training_losses": {"train": train}}
     entries = []
-    listing = ([(n, n, a, None) for n, a in ITEMS] + [(n, m, a, FUSED) for n, m, a in FUSED_ITEMS]
-               + [(n, m, a, COMPACT) for n, m, a in COMPACT_ITEMS])
+    listing = (
+        [(n, n, a, None) for n, a in ITEMS]
+        + [(n, m, a, FUSED) for n, m, a in FUSED_ITEMS]
+        + [(n, m, a, COMPACT) for n, m, a in COMPACT_ITEMS]
+    )
     for name, method, args, model_name in listing:
         inputs, outputs = items[name]
         # np.array(order="C") keeps 0-d scalars 0-d (np.ascontiguousarray makes them [1]).
         arrays = {f"in.{k}": np.array(v, order="C") for k, v in inputs.items()}
         arrays.update({f"out.{k}": np.array(v, order="C") for k, v in outputs.items()})
         file = f"{name}.safetensors"
-        fileio.write_atomic(os.path.join(sub, file), lambda f: f.write(safetensors.numpy.save(arrays)))
+        fileio.write_atomic(
+            os.path.join(sub, file), lambda f: f.write(safetensors.numpy.save(arrays))
+        )
         described = io.describe(outputs)
         for k, v in outputs.items():
             described[k].update(_tolerance(v))
-        entry = {"name": name, "method": method, "args": list(args), "file": file,
-                 "kwargs": kwargs.get(name, {}), "inputs": io.describe(inputs),
-                 "outputs": described}
+        entry = {
+            "name": name,
+            "method": method,
+            "args": list(args),
+            "file": file,
+            "kwargs": kwargs.get(name, {}),
+            "inputs": io.describe(inputs),
+            "outputs": described,
+        }
         if model_name:
             entry["model"] = model_name
         entries.append(entry)
     manifest = {
-        "format": FORMAT, "version": VERSION, "jax_version": jax.__version__, "scale": SCALE,
-        "seed": SEED, "batch_seed": result["batch_seed"], "config": config_to_dict(cfg),
+        "format": FORMAT,
+        "version": VERSION,
+        "jax_version": jax.__version__,
+        "scale": SCALE,
+        "seed": SEED,
+        "batch_seed": result["batch_seed"],
+        "config": config_to_dict(cfg),
         "train": train,
         "params": {"file": "params.safetensors", "keys": io.describe(flat)},
         "extra_models": extra,

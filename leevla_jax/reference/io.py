@@ -7,5 +7,8 @@ import numpy as np
 
 def describe(arrays: dict) -> dict:
     """{name: {"dtype", "shape"}} of a dict of arrays (None values are skipped)."""
-    return {k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))}
-            for k, v in arrays.items() if v is not None}
+    return {
+        k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))}
+        for k, v in arrays.items()
+        if v is not None
+    }

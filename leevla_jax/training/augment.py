@@ -47,6 +47,7 @@ def augment_batch(batch, key, cfg: TrainConfig):
         if cfg.augment:
             ks = jax.random.split(k, img_t.shape[0])
             img_t, img_tT = jax.vmap(lambda a, b, kk: _augment_pair(a, b, kk, cfg))(
-                img_t, img_tT, ks)
+                img_t, img_tT, ks
+            )
         out[name], out["future_" + name] = img_t, img_tT
     return out

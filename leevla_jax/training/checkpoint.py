@@ -24,8 +24,12 @@ from leevla_jax.training.state import TrainState
 
 
 def _as_dict(state: TrainState) -> dict:
-    return {"step": state.step, "params": state.params, "target_params": state.target_params,
-            "opt_state": state.opt_state}
+    return {
+        "step": state.step,
+        "params": state.params,
+        "target_params": state.target_params,
+        "opt_state": state.opt_state,
+    }
 
 
 TMP_SUFFIX = ".orbax-checkpoint-tmp"
@@ -50,22 +54,33 @@ class Checkpointer:
         self.directory = os.path.abspath(directory)
         self.manager = ocp.CheckpointManager(
             self.directory,
-            options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True,
-                                                 cleanup_tmp_directories=True,
-                                                 enable_async_checkpointing=False))
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=keep,
+                create=True,
+                cleanup_tmp_directories=True,
+                enable_async_checkpointing=False,
+            ),
+        )
 
     def save(self, state: TrainState, meta: dict | None = None, *, force: bool = True) -> int:
         step = int(jax.device_get(state.step))
         try:
-            self.manager.save(step, args=ocp.args.Composite(
-                state=ocp.args.StandardSave(_as_dict(state)),
-                meta=ocp.args.JsonSave(meta or {})), force=force)
+            self.manager.save(
+                step,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardSave(_as_dict(state)), meta=ocp.args.JsonSave(meta or {})
+                ),
+                force=force,
+            )
             self.manager.wait_until_finished()
         except OSError as e:
             for tmp in glob.glob(os.path.join(self.directory, f"{step}{TMP_SUFFIX}*")):
                 shutil.rmtree(tmp, ignore_errors=True)
-            raise OSError(e.errno, f"checkpoint of step {step} not written "
-                                   f"({e.strerror or e})", e.filename or self.directory) from e
+            raise OSError(
+                e.errno,
+                f"checkpoint of step {step} not written ({e.strerror or e})",
+                e.filename or self.directory,
+            ) from e
         return step
 
     def latest_step(self) -> int | None:
@@ -81,12 +96,21 @@ class Checkpointer:
         if step is None:
             raise FileNotFoundError(f"no complete checkpoint in {self.directory}")
         target = jax.tree_util.tree_map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), _as_dict(abstract_state))
-        out = self.manager.restore(step, args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(target), meta=ocp.args.JsonRestore()))
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), _as_dict(abstract_state)
+        )
+        out = self.manager.restore(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(target), meta=ocp.args.JsonRestore()
+            ),
+        )
         d = out["state"]
-        state = TrainState(step=d["step"], params=d["params"], target_params=d["target_params"],
-                           opt_state=d["opt_state"])
+        state = TrainState(
+            step=d["step"],
+            params=d["params"],
+            target_params=d["target_params"],
+            opt_state=d["opt_state"],
+        )
         return state, dict(out["meta"] or {})
 
     def close(self):

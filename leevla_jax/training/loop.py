@@ -28,10 +28,12 @@ CHECKED_TERMS = ("action", "p2p", "mc", "loss", "grad_norm")
 class NonFiniteLossError(FloatingPointError):
     def __init__(self, step: int, term: str, value: float, last_checkpoint: int | None):
         self.step, self.term, self.value, self.last_checkpoint = step, term, value, last_checkpoint
-        where = ("no checkpoint was written yet" if last_checkpoint is None
-                 else f"the last good checkpoint is step {last_checkpoint}")
-        super().__init__(f"non-finite {term} = {value} at step {step}; training stopped, "
-                         f"{where}")
+        where = (
+            "no checkpoint was written yet"
+            if last_checkpoint is None
+            else f"the last good checkpoint is step {last_checkpoint}"
+        )
+        super().__init__(f"non-finite {term} = {value} at step {step}; training stopped, {where}")
 
 
 def check_finite(metrics: dict, step: int, last_checkpoint: int | None = None):
@@ -44,12 +46,20 @@ def step_key(seed: int, step: int):
     return jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), 1), step)
 
 
-def train(model_cfg: ModelConfig, train_cfg: TrainConfig,
-          batches: Iterable[dict] | Callable[[int], dict], *,
-          checkpoint_dir: str | None = None, resume: bool = False, num_steps: int | None = None,
-          num_tokens: int = 8, mesh=None, train_step=None,
-          on_metrics: Callable[[int, dict], None] | None = None,
-          compiler_options: dict | None = None):
+def train(
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    batches: Iterable[dict] | Callable[[int], dict],
+    *,
+    checkpoint_dir: str | None = None,
+    resume: bool = False,
+    num_steps: int | None = None,
+    num_tokens: int = 8,
+    mesh=None,
+    train_step=None,
+    on_metrics: Callable[[int, dict], None] | None = None,
+    compiler_options: dict | None = None,
+):
     """Train until state.step == num_steps (default train_cfg.steps).
 
     batches: an iterator of batch dicts (interface (C)) or a function step -> batch (preferred:
@@ -73,23 +83,27 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig,
         exists = os.path.isdir(checkpoint_dir) and bool(os.listdir(checkpoint_dir))
         ckpt = Checkpointer(checkpoint_dir, keep=train_cfg.keep_checkpoints)
         if exists and not resume and ckpt.latest_step() is not None:
-            raise FileExistsError(f"{checkpoint_dir} already holds checkpoints (latest step "
-                                  f"{ckpt.latest_step()}); pass resume=True to continue")
+            raise FileExistsError(
+                f"{checkpoint_dir} already holds checkpoints (latest step "
+                f"{ckpt.latest_step()}); pass resume=True to continue"
+            )
         if resume and ckpt.latest_step() is not None:
             state, _ = ckpt.restore(abstract_train_state(model_cfg, train_cfg, num_tokens))
     if state is None:
-        state = create_train_state(model_cfg, train_cfg, jax.random.key(train_cfg.seed),
-                                   num_tokens)
+        state = create_train_state(model_cfg, train_cfg, jax.random.key(train_cfg.seed), num_tokens)
     fsdp = mesh is not None and shd.FSDP_AXIS in mesh.axis_names
     if train_step is None:
         if fsdp:
             train_step = shd.shard_train_step_fsdp(
-                make_train_step(model_cfg, train_cfg, jit=False), mesh,
+                make_train_step(model_cfg, train_cfg, jit=False),
+                mesh,
                 abstract_train_state(model_cfg, train_cfg, num_tokens),
-                compiler_options=compiler_options)
+                compiler_options=compiler_options,
+            )
         elif mesh is not None:
-            train_step = shd.shard_train_step(make_train_step(model_cfg, train_cfg, jit=False),
-                                              mesh, compiler_options)
+            train_step = shd.shard_train_step(
+                make_train_step(model_cfg, train_cfg, jit=False), mesh, compiler_options
+            )
         else:
             train_step = make_train_step(model_cfg, train_cfg, compiler_options=compiler_options)
     if fsdp:

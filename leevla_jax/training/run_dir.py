@@ -18,8 +18,12 @@ import math
 import os
 
 from leevla_jax import fileio
-from leevla_jax.config import (ModelConfig, TrainConfig, model_config_from_dict,
-                               train_config_from_dict)
+from leevla_jax.config import (
+    ModelConfig,
+    TrainConfig,
+    model_config_from_dict,
+    train_config_from_dict,
+)
 
 CONFIG = "config.json"
 NORM_STATS = "norm_stats.json"
@@ -36,8 +40,10 @@ def prepare(out: str, *, resume: bool) -> None:
     """Create OUT, or check it is resumable. An existing non-empty OUT without resume is refused."""
     exists = os.path.isdir(out) and bool(os.listdir(out))
     if exists and not resume:
-        raise RunDirError(f"{out} already exists and is not empty: pass --resume to continue "
-                          "that run, or choose another --out")
+        raise RunDirError(
+            f"{out} already exists and is not empty: pass --resume to continue "
+            "that run, or choose another --out"
+        )
     if resume and not os.path.isfile(os.path.join(out, CONFIG)):
         raise RunDirError(f"--resume: {out} has no {CONFIG}; nothing to resume")
     try:  # a read-only or full output fails here, before anything is collected or compiled
@@ -116,11 +122,12 @@ class MetricsLog:
         self._tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter
+
             self._tb = SummaryWriter(os.path.join(out, "tensorboard"), purge_step=resume_step)
 
     def _write(self, data: bytes) -> None:
         while data:  # os.write may write part of it
-            data = data[os.write(self._fd, data):]
+            data = data[os.write(self._fd, data) :]
 
     def log(self, step: int, metrics: dict) -> None:
         clean = {k: (v if math.isfinite(v) else str(v)) for k, v in metrics.items()}
@@ -129,8 +136,9 @@ class MetricsLog:
             self._write((json.dumps({"step": step, **clean}) + "\n").encode())
         except OSError as e:
             os.ftruncate(self._fd, size)  # drop what part of the row was written
-            raise OSError(e.errno, f"row of step {step} not written ({e.strerror or e})",
-                          self.path) from e
+            raise OSError(
+                e.errno, f"row of step {step} not written ({e.strerror or e})", self.path
+            ) from e
         if self._tb is not None:
             for k, v in metrics.items():
                 self._tb.add_scalar(f"train/{k}", v, step)

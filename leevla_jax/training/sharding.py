@@ -62,8 +62,10 @@ def replicated(mesh: Mesh) -> NamedSharding:
 def check_divisible(batch_size: int, mesh: Mesh):
     n = mesh.devices.size
     if batch_size % n:
-        raise ValueError(f"batch_size {batch_size} is not divisible by the {n} devices of the "
-                         "mesh: pick a multiple")
+        raise ValueError(
+            f"batch_size {batch_size} is not divisible by the {n} devices of the "
+            "mesh: pick a multiple"
+        )
 
 
 def shard_batch(batch: dict, mesh: Mesh) -> dict:
@@ -82,8 +84,12 @@ def shard_train_step(train_step, mesh: Mesh, compiler_options: dict | None = Non
     """jit an UNjitted train_step(state, batch, key) (make_train_step(..., jit=False)) with
     state/key replicated, batch split along "data", outputs replicated."""
     rep, bat = replicated(mesh), batch_sharding(mesh)
-    return jax.jit(train_step, in_shardings=(rep, bat, rep), out_shardings=(rep, rep),
-                   compiler_options=compiler_options)
+    return jax.jit(
+        train_step,
+        in_shardings=(rep, bat, rep),
+        out_shardings=(rep, rep),
+        compiler_options=compiler_options,
+    )
 
 
 # ---- FSDP (large-paper) -------------------------------------------------------------------------
@@ -126,7 +132,8 @@ def fsdp_shardings(tree, mesh: Mesh, min_size: int = FSDP_MIN_SIZE):
     `jax.eval_shape`)."""
     size = mesh.shape[FSDP_AXIS]
     return jax.tree_util.tree_map(
-        lambda x: NamedSharding(mesh, fsdp_spec(np.shape(x), size, min_size)), tree)
+        lambda x: NamedSharding(mesh, fsdp_spec(np.shape(x), size, min_size)), tree
+    )
 
 
 def fsdp_batch_sharding(mesh: Mesh) -> NamedSharding:
@@ -144,12 +151,21 @@ def shard_state_fsdp(state, mesh: Mesh, min_size: int = FSDP_MIN_SIZE):
     return jax.device_put(state, fsdp_shardings(state, mesh, min_size))
 
 
-def shard_train_step_fsdp(train_step, mesh: Mesh, abstract_state, min_size: int = FSDP_MIN_SIZE,
-                          compiler_options: dict | None = None):
+def shard_train_step_fsdp(
+    train_step,
+    mesh: Mesh,
+    abstract_state,
+    min_size: int = FSDP_MIN_SIZE,
+    compiler_options: dict | None = None,
+):
     """jit an UNjitted train_step(state, batch, key) with the state sharded by the FSDP rule
     (in and out: the step keeps parameters where they live), the batch split over both mesh
     axes, key and metrics replicated. abstract_state: e.g. training.abstract_train_state(...)."""
     st = fsdp_shardings(abstract_state, mesh, min_size)
     rep = replicated(mesh)
-    return jax.jit(train_step, in_shardings=(st, fsdp_batch_sharding(mesh), rep),
-                   out_shardings=(st, rep), compiler_options=compiler_options)
+    return jax.jit(
+        train_step,
+        in_shardings=(st, fsdp_batch_sharding(mesh), rep),
+        out_shardings=(st, rep),
+        compiler_options=compiler_options,
+    )

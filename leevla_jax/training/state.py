@@ -18,9 +18,9 @@ from leevla_jax.model.policy import INIT_COMPILER_OPTIONS
 
 @struct.dataclass
 class TrainState:
-    step: jax.Array          # i32[]
-    params: Any              # all LEEVLA parameters (see leevla_jax.model.leevla)
-    target_params: Any       # EMA target encoder: same tree as params["vision"]
+    step: jax.Array  # i32[]
+    params: Any  # all LEEVLA parameters (see leevla_jax.model.leevla)
+    target_params: Any  # EMA target encoder: same tree as params["vision"]
     opt_state: Any
 
 
@@ -28,8 +28,12 @@ def lr_schedule(cfg: TrainConfig):
     """Linear warmup from 0 to cfg.lr over warmup_steps, then cosine decay to
     cfg.lr * end_lr_fraction at cfg.steps."""
     return optax.warmup_cosine_decay_schedule(
-        init_value=0.0, peak_value=cfg.lr, warmup_steps=max(cfg.warmup_steps, 1),
-        decay_steps=max(cfg.steps, cfg.warmup_steps + 1), end_value=cfg.lr * cfg.end_lr_fraction)
+        init_value=0.0,
+        peak_value=cfg.lr,
+        warmup_steps=max(cfg.warmup_steps, 1),
+        decay_steps=max(cfg.steps, cfg.warmup_steps + 1),
+        end_value=cfg.lr * cfg.end_lr_fraction,
+    )
 
 
 def _decay_mask(params):
@@ -40,20 +44,24 @@ def _decay_mask(params):
 def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
     return optax.chain(
         optax.clip_by_global_norm(cfg.grad_clip),
-        optax.adamw(lr_schedule(cfg), b1=cfg.b1, b2=cfg.b2, weight_decay=cfg.weight_decay,
-                    mask=_decay_mask))
+        optax.adamw(
+            lr_schedule(cfg), b1=cfg.b1, b2=cfg.b2, weight_decay=cfg.weight_decay, mask=_decay_mask
+        ),
+    )
 
 
-def create_train_state(model_cfg: ModelConfig, train_cfg: TrainConfig, key,
-                       num_tokens: int = 8) -> TrainState:
+def create_train_state(
+    model_cfg: ModelConfig, train_cfg: TrainConfig, key, num_tokens: int = 8
+) -> TrainState:
     """Fresh state: params from `key`, target encoder = a copy of params["vision"]."""
     return _create_jit(model_cfg, train_cfg, num_tokens)(key)
 
 
 @functools.lru_cache(maxsize=None)
 def _create_jit(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int):
-    return jax.jit(_create_fn(model_cfg, train_cfg, num_tokens),
-                   compiler_options=INIT_COMPILER_OPTIONS)
+    return jax.jit(
+        _create_fn(model_cfg, train_cfg, num_tokens), compiler_options=INIT_COMPILER_OPTIONS
+    )
 
 
 def _create_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int):
@@ -61,17 +69,23 @@ def _create_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int):
     tx = make_optimizer(train_cfg)
 
     def create(key):
-        params = model.init(key, *dummy_inputs(model_cfg, 1, num_tokens),
-                            method=LEEVLA.init_all)["params"]
+        params = model.init(key, *dummy_inputs(model_cfg, 1, num_tokens), method=LEEVLA.init_all)[
+            "params"
+        ]
         target = jax.tree_util.tree_map(jnp.copy, params["vision"])
-        return TrainState(step=jnp.zeros((), jnp.int32), params=params, target_params=target,
-                          opt_state=tx.init(params))
+        return TrainState(
+            step=jnp.zeros((), jnp.int32),
+            params=params,
+            target_params=target,
+            opt_state=tx.init(params),
+        )
 
     return create
 
 
-def abstract_train_state(model_cfg: ModelConfig, train_cfg: TrainConfig,
-                         num_tokens: int = 8) -> TrainState:
+def abstract_train_state(
+    model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int = 8
+) -> TrainState:
     """Shapes/dtypes of a train state (for checkpoint restore), nothing allocated."""
     return jax.eval_shape(_create_fn(model_cfg, train_cfg, num_tokens), jax.random.key(0))
 

@@ -36,16 +36,23 @@ def check_batch(batch, model_cfg: ModelConfig):
     b = batch["actions"].shape[0]
     s = model_cfg.image_size
     want = {k: (b, s, s, 3) for k in BATCH_KEYS[:4]}
-    want.update(proprio=(b, model_cfg.proprio_dim),
-                actions=(b, model_cfg.chunk, model_cfg.action_dim),
-                action_mask=(b, model_cfg.chunk))
+    want.update(
+        proprio=(b, model_cfg.proprio_dim),
+        actions=(b, model_cfg.chunk, model_cfg.action_dim),
+        action_mask=(b, model_cfg.chunk),
+    )
     for k, shape in want.items():
         if tuple(batch[k].shape) != shape:
             raise ValueError(f"batch[{k!r}] has shape {tuple(batch[k].shape)}, expected {shape}")
-    if batch["tokens"].ndim != 2 or batch["tokens"].shape != batch["token_mask"].shape \
-            or batch["tokens"].shape[0] != b:
-        raise ValueError(f"batch['tokens'] {batch['tokens'].shape} and batch['token_mask'] "
-                         f"{batch['token_mask'].shape} must both be [{b}, M]")
+    if (
+        batch["tokens"].ndim != 2
+        or batch["tokens"].shape != batch["token_mask"].shape
+        or batch["tokens"].shape[0] != b
+    ):
+        raise ValueError(
+            f"batch['tokens'] {batch['tokens'].shape} and batch['token_mask'] "
+            f"{batch['token_mask'].shape} must both be [{b}, M]"
+        )
 
 
 def make_loss_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, *, with_internals=False):
@@ -64,8 +71,11 @@ def make_loss_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, *, with_interna
         return model.apply({"params": params}, *args, method=method)
 
     def loss_fn(params, target_params, batch, key, weights=None):
-        lam = {"action": train_cfg.lambda_action, "p2p": train_cfg.lambda_p2p,
-               "mc": train_cfg.lambda_mc}
+        lam = {
+            "action": train_cfg.lambda_action,
+            "p2p": train_cfg.lambda_p2p,
+            "mc": train_cfg.lambda_mc,
+        }
         lam.update(weights or {})
         check_batch(batch, model_cfg)
         k_aug, k_km = jax.random.split(key)
@@ -73,39 +83,70 @@ def make_loss_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, *, with_interna
         b = batch["actions"].shape[0]
 
         f_t = apply(params, img["agentview_rgb"], img["eye_in_hand_rgb"], method=LEEVLA.encode)
-        out = apply(params, f_t, batch["proprio"], batch["tokens"], batch["token_mask"],
-                    method=LEEVLA.forward)
-        l_action = jnp.mean(jax.vmap(losses.action_l1)(
-            out["actions"], batch["actions"].astype(jnp.float32),
-            batch["action_mask"].astype(bool)))
+        out = apply(
+            params,
+            f_t,
+            batch["proprio"],
+            batch["tokens"],
+            batch["token_mask"],
+            method=LEEVLA.forward,
+        )
+        l_action = jnp.mean(
+            jax.vmap(losses.action_l1)(
+                out["actions"],
+                batch["actions"].astype(jnp.float32),
+                batch["action_mask"].astype(bool),
+            )
+        )
         total = lam["action"] * l_action
         metrics = {"action": l_action}
         internals = {"actions": out["actions"]}
 
         if train_cfg.use_decoder:
             # Target features of frames t and t+T in one pass of the EMA encoder.
-            v = sg(apply({"vision": target_params},
-                         jnp.concatenate([img["agentview_rgb"], img["future_agentview_rgb"]]),
-                         jnp.concatenate([img["eye_in_hand_rgb"],
-                                          img["future_eye_in_hand_rgb"]]),
-                         method=LEEVLA.encode))
+            v = sg(
+                apply(
+                    {"vision": target_params},
+                    jnp.concatenate([img["agentview_rgb"], img["future_agentview_rgb"]]),
+                    jnp.concatenate([img["eye_in_hand_rgb"], img["future_eye_in_hand_rgb"]]),
+                    method=LEEVLA.encode,
+                )
+            )
             v_t, v_tT = v[:b], v[b:]
             structure = losses.p2p_structure(v_tT, k_km, aux_cfg)
-            pred = apply(params, out["action_hidden"], out["vision_hidden"], structure["perm"],
-                         method=LEEVLA.predict_future)
+            pred = apply(
+                params,
+                out["action_hidden"],
+                out["vision_hidden"],
+                structure["perm"],
+                method=LEEVLA.predict_future,
+            )
             x = sg(apply(params, v, method=LEEVLA.project))
             lang = sg(apply(params, batch["tokens"], method=LEEVLA.embed_tokens))
-            aux = losses.auxiliary_losses(pred, v_t, v_tT, x[:b], x[b:], lang,
-                                          batch["token_mask"].astype(bool), aux_cfg,
-                                          structure=structure)
+            aux = losses.auxiliary_losses(
+                pred,
+                v_t,
+                v_tT,
+                x[:b],
+                x[b:],
+                lang,
+                batch["token_mask"].astype(bool),
+                aux_cfg,
+                structure=structure,
+            )
             if train_cfg.aux.use_p2p:
                 total = total + lam["p2p"] * aux["p2p"]
                 metrics["p2p"] = aux["p2p"]
             if train_cfg.aux.use_mc:
                 total = total + lam["mc"] * aux["mc"]
                 metrics["mc"] = aux["mc"]
-            internals.update(pred=pred, v_t=v_t, v_tT=v_tT, **structure,
-                             **{k: aux[k] for k in ("theta", "omega", "beta")})
+            internals.update(
+                pred=pred,
+                v_t=v_t,
+                v_tT=v_tT,
+                **structure,
+                **{k: aux[k] for k in ("theta", "omega", "beta")},
+            )
             metrics["beta_mean"] = jnp.mean(aux["beta"])
             metrics["theta_mean"] = jnp.mean(aux["theta"])
         metrics["loss"] = total
@@ -114,8 +155,13 @@ def make_loss_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, *, with_interna
     return loss_fn
 
 
-def make_train_step(model_cfg: ModelConfig, train_cfg: TrainConfig, *, jit: bool = True,
-                    compiler_options: dict | None = None):
+def make_train_step(
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    *,
+    jit: bool = True,
+    compiler_options: dict | None = None,
+):
     """-> train_step(state, batch, key) -> (state, metrics). Pure; jitted unless jit=False
     (the sharded variant jits it with shardings, see training.sharding). compiler_options go
     to jax.jit (tests use {"xla_backend_optimization_level": 0} to compile faster)."""
@@ -130,8 +176,9 @@ def make_train_step(model_cfg: ModelConfig, train_cfg: TrainConfig, *, jit: bool
         params = optax.apply_updates(state.params, updates)
         target = ema_update(state.target_params, params["vision"], train_cfg.ema_decay)
         metrics = dict(metrics, grad_norm=optax.tree.norm(grads), lr=schedule(state.step))
-        new = TrainState(step=state.step + 1, params=params, target_params=target,
-                         opt_state=opt_state)
+        new = TrainState(
+            step=state.step + 1, params=params, target_params=target, opt_state=opt_state
+        )
         return new, metrics
 
     return jax.jit(train_step, compiler_options=compiler_options) if jit else train_step

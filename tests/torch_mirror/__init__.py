@@ -11,12 +11,35 @@ It exposes the SPEC §2 loss functions (torch tensors in and out; `kmeans` takes
 seeding uniforms instead of a JAX key) and `build_model(params, config)` for the model suite.
 """
 
-from .losses import (action_l1, cosine, cosine_matrix, dgdp_weights, dpp_scores,
-                     instruction_relevance, kmeans, mc_loss, mutual_neighbors, p2p_loss,
-                     p2p_order, sdg_factor)
+from .losses import (
+    action_l1,
+    cosine,
+    cosine_matrix,
+    dgdp_weights,
+    dpp_scores,
+    instruction_relevance,
+    kmeans,
+    mc_loss,
+    mutual_neighbors,
+    p2p_loss,
+    p2p_order,
+    sdg_factor,
+)
 
 from .model import build_model
 
-__all__ = ["action_l1", "cosine", "cosine_matrix", "dgdp_weights", "dpp_scores",
-           "instruction_relevance", "kmeans", "mc_loss", "mutual_neighbors", "p2p_loss",
-           "p2p_order", "sdg_factor", "build_model"]
+__all__ = [
+    "action_l1",
+    "cosine",
+    "cosine_matrix",
+    "dgdp_weights",
+    "dpp_scores",
+    "instruction_relevance",
+    "kmeans",
+    "mc_loss",
+    "mutual_neighbors",
+    "p2p_loss",
+    "p2p_order",
+    "sdg_factor",
+    "build_model",
+]

@@ -12,9 +12,9 @@ import math
 
 import torch
 
-COSINE_EPS = 1e-8      # SPEC §2 cosine: max(‖a‖, 1e-8)·max(‖b‖, 1e-8)
+COSINE_EPS = 1e-8  # SPEC §2 cosine: max(‖a‖, 1e-8)·max(‖b‖, 1e-8)
 RELEVANCE_EPS = 1e-12  # SPEC §2 instruction_relevance: x / max(‖x‖, 1e-12)
-SPREAD_EPS = 1e-12     # SPEC §2 sdg_factor: Δ̃ = 0 where max Δ − min Δ ≤ 1e-12
+SPREAD_EPS = 1e-12  # SPEC §2 sdg_factor: Δ̃ = 0 where max Δ − min Δ ≤ 1e-12
 
 
 def _norm(x, eps):
@@ -137,9 +137,9 @@ def mutual_neighbors(sim, k=10, m=5):
     if n <= 1:
         return torch.zeros((n, n), dtype=torch.bool)
     ranked = _ranked_others(sim.detach())
-    g1 = ranked[:, :min(k, n - 1)]             # [N, k']
-    top_m = ranked[:, :min(m, n - 1)]          # [N, m']
-    g2 = top_m[g1].reshape(n, -1)              # ∪_{j∈G1_i} top-m of row j
+    g1 = ranked[:, : min(k, n - 1)]  # [N, k']
+    top_m = ranked[:, : min(m, n - 1)]  # [N, m']
+    g2 = top_m[g1].reshape(n, -1)  # ∪_{j∈G1_i} top-m of row j
     nb = torch.zeros((n, n), dtype=torch.bool)
     rows = torch.arange(n)[:, None]
     nb[rows.expand_as(g1), g1] = True

@@ -69,8 +69,15 @@ def _attention(p, prefix, x, heads, kv_heads, allowed=None, rope=None):
 
 
 def _qwen_block(p, prefix, x, heads, kv_heads, eps, allowed, rope):
-    x = x + _attention(p, prefix + ".attn", _rms_norm(p, prefix + ".input_norm", x, eps),
-                       heads, kv_heads, allowed, rope)
+    x = x + _attention(
+        p,
+        prefix + ".attn",
+        _rms_norm(p, prefix + ".input_norm", x, eps),
+        heads,
+        kv_heads,
+        allowed,
+        rope,
+    )
     h = _rms_norm(p, prefix + ".post_attn_norm", x, eps)
     mlp = prefix + ".mlp"
     gated = F.silu(_linear(p, mlp + ".gate_proj", h)) * _linear(p, mlp + ".up_proj", h)
@@ -109,8 +116,9 @@ class MirrorLEEVLA:
         """images f32 [B, H, W, 3] in [-1, 1] -> [B, N_v, width]."""
         p = self.p
         w = p[prefix + ".patch_embed.kernel"].permute(3, 2, 0, 1)  # HWIO -> OIHW
-        x = F.conv2d(images.permute(0, 3, 1, 2), w, p[prefix + ".patch_embed.bias"],
-                     stride=t["patch"])
+        x = F.conv2d(
+            images.permute(0, 3, 1, 2), w, p[prefix + ".patch_embed.bias"], stride=t["patch"]
+        )
         x = x.flatten(2).transpose(1, 2)  # raster order of the patch grid
         x = x + p[prefix + ".pos_embed"]
         npre = t["num_prefix_tokens"]
@@ -122,10 +130,12 @@ class MirrorLEEVLA:
         for i in range(n_layers):
             blk = f"{prefix}.block_{i}"
             ls = (lambda n: p[f"{blk}.{n}"]) if t["layer_scale"] else (lambda n: 1.0)
-            x = x + ls("ls1") * _attention(p, blk + ".attn", _layer_norm(p, blk + ".norm1", x, eps),
-                                           t["heads"], t["heads"])
-            h = F.gelu(_linear(p, blk + ".fc1", _layer_norm(p, blk + ".norm2", x, eps)),
-                       approximate=gelu)
+            x = x + ls("ls1") * _attention(
+                p, blk + ".attn", _layer_norm(p, blk + ".norm1", x, eps), t["heads"], t["heads"]
+            )
+            h = F.gelu(
+                _linear(p, blk + ".fc1", _layer_norm(p, blk + ".norm2", x, eps)), approximate=gelu
+            )
             x = x + ls("ls2") * _linear(p, blk + ".fc2", h)
         if t["final_norm"]:
             x = _layer_norm(p, prefix + ".final_norm", x, eps)
@@ -140,8 +150,9 @@ class MirrorLEEVLA:
 
         def conv_gn(x, name, stride, relu=True):
             x = _conv_same(x, p[f"{prefix}.{name}.kernel"], stride)
-            x = F.group_norm(x, groups, p[f"{prefix}.{name}_gn.scale"],
-                             p[f"{prefix}.{name}_gn.bias"], 1e-5)
+            x = F.group_norm(
+                x, groups, p[f"{prefix}.{name}_gn.scale"], p[f"{prefix}.{name}_gn.bias"], 1e-5
+            )
             return F.relu(x) if relu else x
 
         x = conv_gn(images.permute(0, 3, 1, 2), "stem", 1)
@@ -160,13 +171,21 @@ class MirrorLEEVLA:
             x = x / 255.0
         x = x * 2.0 - 1.0
         towers = self.cfg["vision"]["towers"]
-        return torch.cat([(self._conv_tower if t.get("kind") == "conv" else self._tower)(
-            f"{prefix}.tower_{i}", t, x) for i, t in enumerate(towers)], dim=-1)
+        return torch.cat(
+            [
+                (self._conv_tower if t.get("kind") == "conv" else self._tower)(
+                    f"{prefix}.tower_{i}", t, x
+                )
+                for i, t in enumerate(towers)
+            ],
+            dim=-1,
+        )
 
     def vision_encoder(self, agentview, wrist, prefix="vision"):
         """-> [B, 2·N_v, d0], third-person view first."""
-        return torch.cat([self._encode_view(agentview, prefix), self._encode_view(wrist, prefix)],
-                         dim=1)
+        return torch.cat(
+            [self._encode_view(agentview, prefix), self._encode_view(wrist, prefix)], dim=1
+        )
 
     # ---- tokens ----------------------------------------------------------------------------
 
@@ -209,14 +228,30 @@ class MirrorLEEVLA:
 
     def backbone_block(self, x, key_mask, layer=0):
         allowed, rope = self._backbone_context(key_mask)
-        return _qwen_block(self.p, f"backbone.layer_{layer}", x, self.bb["heads"],
-                           self.bb["kv_heads"], self.bb["rms_eps"], allowed, rope)
+        return _qwen_block(
+            self.p,
+            f"backbone.layer_{layer}",
+            x,
+            self.bb["heads"],
+            self.bb["kv_heads"],
+            self.bb["rms_eps"],
+            allowed,
+            rope,
+        )
 
     def backbone(self, x, key_mask):
         allowed, rope = self._backbone_context(key_mask)
         for i in range(self.bb["layers"]):
-            x = _qwen_block(self.p, f"backbone.layer_{i}", x, self.bb["heads"],
-                            self.bb["kv_heads"], self.bb["rms_eps"], allowed, rope)
+            x = _qwen_block(
+                self.p,
+                f"backbone.layer_{i}",
+                x,
+                self.bb["heads"],
+                self.bb["kv_heads"],
+                self.bb["rms_eps"],
+                allowed,
+                rope,
+            )
         return _rms_norm(self.p, "backbone.final_norm", x, self.bb["rms_eps"])
 
     # ---- heads -----------------------------------------------------------------------------
@@ -242,10 +277,19 @@ class MirrorLEEVLA:
         s = x.shape[1]
         causal = torch.ones(s, s, dtype=torch.bool).tril()[None]
         for i in range(dec["layers"]):
-            x = _qwen_block(p, f"decoder.layer_{i}", x, dec["heads"], dec["kv_heads"],
-                            self.bb["rms_eps"], causal, None)
-        y = _linear(p, "decoder.out_proj",
-                    _rms_norm(p, "decoder.final_norm", x[:, -n:], self.bb["rms_eps"]))
+            x = _qwen_block(
+                p,
+                f"decoder.layer_{i}",
+                x,
+                dec["heads"],
+                dec["kv_heads"],
+                self.bb["rms_eps"],
+                causal,
+                None,
+            )
+        y = _linear(
+            p, "decoder.out_proj", _rms_norm(p, "decoder.final_norm", x[:, -n:], self.bb["rms_eps"])
+        )
         out = torch.empty_like(y)
         out.scatter_(1, perm[..., None].expand(-1, -1, y.shape[-1]), y)  # out[perm[r]] = y[r]
         return out
@@ -256,39 +300,60 @@ class MirrorLEEVLA:
         b, n = f.shape[:2]
         ta = self.T * self.K
         lang = self.language_tokens(tokens, token_mask)
-        x = torch.cat([self.projector(f), self.proprio_embed(proprio)[:, None],
-                       lang["out"], torch.zeros(b, ta, self.d)], dim=1)
-        key_mask = torch.cat([torch.ones(b, n + 1, dtype=torch.bool), lang["mask"],
-                              torch.ones(b, ta, dtype=torch.bool)], dim=1)
+        x = torch.cat(
+            [
+                self.projector(f),
+                self.proprio_embed(proprio)[:, None],
+                lang["out"],
+                torch.zeros(b, ta, self.d),
+            ],
+            dim=1,
+        )
+        key_mask = torch.cat(
+            [
+                torch.ones(b, n + 1, dtype=torch.bool),
+                lang["mask"],
+                torch.ones(b, ta, dtype=torch.bool),
+            ],
+            dim=1,
+        )
         h = self.backbone(x, key_mask)
         return self.action_head(h[:, -ta:]), h[:, -ta:], h[:, :n]
 
     def policy(self, agentview, wrist, proprio, tokens, token_mask):
-        return self._forward(self.vision_encoder(agentview, wrist), proprio, tokens,
-                             token_mask)[0]
+        return self._forward(self.vision_encoder(agentview, wrist), proprio, tokens, token_mask)[0]
 
     def training_losses(self, batch, uniforms, train):
         """One training step's losses (SPEC §6 / paper Eq. total_loss) without augmentation;
         k-means of sample b is seeded by uniforms[b]."""
-        img = {k: batch[k].float() / 255.0 for k in ("agentview_rgb", "eye_in_hand_rgb",
-                                                      "future_agentview_rgb",
-                                                      "future_eye_in_hand_rgb")}
+        img = {
+            k: batch[k].float() / 255.0
+            for k in (
+                "agentview_rgb",
+                "eye_in_hand_rgb",
+                "future_agentview_rgb",
+                "future_eye_in_hand_rgb",
+            )
+        }
         f_t = self.vision_encoder(img["agentview_rgb"], img["eye_in_hand_rgb"])
-        actions, action_h, vision_h = self._forward(f_t, batch["proprio"], batch["tokens"],
-                                                    batch["token_mask"])
+        actions, action_h, vision_h = self._forward(
+            f_t, batch["proprio"], batch["tokens"], batch["token_mask"]
+        )
         b = actions.shape[0]
         mask = batch["action_mask"].bool()
-        l_action = torch.stack([L.action_l1(actions[i], batch["actions"][i].float(), mask[i])
-                                for i in range(b)]).mean()
+        l_action = torch.stack(
+            [L.action_l1(actions[i], batch["actions"][i].float(), mask[i]) for i in range(b)]
+        ).mean()
         with torch.no_grad():  # EMA target encoder: stop-gradient
-            v_t = self.vision_encoder(img["agentview_rgb"], img["eye_in_hand_rgb"],
-                                      "target_vision")
-            v_tT = self.vision_encoder(img["future_agentview_rgb"],
-                                       img["future_eye_in_hand_rgb"], "target_vision")
+            v_t = self.vision_encoder(img["agentview_rgb"], img["eye_in_hand_rgb"], "target_vision")
+            v_tT = self.vision_encoder(
+                img["future_agentview_rgb"], img["future_eye_in_hand_rgb"], "target_vision"
+            )
         assign, perm = [], []
         for i in range(b):
-            a, c = L.kmeans(v_tT[i], train["num_clusters"], uniforms[i],
-                            iters=train["kmeans_iters"])
+            a, c = L.kmeans(
+                v_tT[i], train["num_clusters"], uniforms[i], iters=train["kmeans_iters"]
+            )
             assign.append(a)
             perm.append(L.p2p_order(v_tT[i], a, c) if train["reorder"] else torch.arange(len(a)))
         assign, perm = torch.stack(assign), torch.stack(perm)
@@ -303,26 +368,57 @@ class MirrorLEEVLA:
         else:
             theta = torch.zeros(b, n)
         if train["use_sdg"] and train["use_dpp"]:
-            omega = torch.stack([L.sdg_factor(
-                L.instruction_relevance(x_t[i], lang[i], lang_mask[i]),
-                L.instruction_relevance(x_tT[i], lang[i], lang_mask[i]),
-                train["tau"], train["delta"], train.get("tau_gain")) for i in range(b)])
+            omega = torch.stack(
+                [
+                    L.sdg_factor(
+                        L.instruction_relevance(x_t[i], lang[i], lang_mask[i]),
+                        L.instruction_relevance(x_tT[i], lang[i], lang_mask[i]),
+                        train["tau"],
+                        train["delta"],
+                        train.get("tau_gain"),
+                    )
+                    for i in range(b)
+                ]
+            )
         else:
             omega = torch.ones(b, n)
-        beta = torch.stack([L.dgdp_weights(theta[i], omega[i]) for i in range(b)]) \
-            if train["use_dpp"] else torch.zeros(b, n)
+        beta = (
+            torch.stack([L.dgdp_weights(theta[i], omega[i]) for i in range(b)])
+            if train["use_dpp"]
+            else torch.zeros(b, n)
+        )
         alpha = train["alpha"] if train["use_alpha"] else 0.0
-        out = {"action": l_action, "v_t": v_t, "v_tT": v_tT, "assign": assign, "perm": perm,
-               "pred": pred, "theta": theta, "omega": omega, "beta": beta}
+        out = {
+            "action": l_action,
+            "v_t": v_t,
+            "v_tT": v_tT,
+            "assign": assign,
+            "perm": perm,
+            "pred": pred,
+            "theta": theta,
+            "omega": omega,
+            "beta": beta,
+        }
         total = train["lambda_action"] * l_action
         if train["use_p2p"]:
-            out["p2p"] = torch.stack([L.p2p_loss(pred[i], v_tT[i], assign[i], beta[i], alpha)
-                                      for i in range(b)]).mean()
+            out["p2p"] = torch.stack(
+                [L.p2p_loss(pred[i], v_tT[i], assign[i], beta[i], alpha) for i in range(b)]
+            ).mean()
             total = total + train["lambda_p2p"] * out["p2p"]
         if train["use_mc"]:
-            out["mc"] = torch.stack([L.mc_loss(pred[i], v_tT[i], train["k"], train["m"],
-                                               train["tau_c"], logits=train["mc_logits"])
-                                     for i in range(b)]).mean()
+            out["mc"] = torch.stack(
+                [
+                    L.mc_loss(
+                        pred[i],
+                        v_tT[i],
+                        train["k"],
+                        train["m"],
+                        train["tau_c"],
+                        logits=train["mc_logits"],
+                    )
+                    for i in range(b)
+                ]
+            ).mean()
             total = total + train["lambda_mc"] * out["mc"]
         out["loss"] = total
         return out

@@ -29,8 +29,7 @@ from leevla_jax.config import ModelConfig, VisionConfig
 from leevla_jax.model.lora import LORA_LEAVES
 from leevla_jax.model.pretrained import hf_backbone, hf_vision
 from leevla_jax.model.pretrained.hf_dir import HFCheckpoint, HFDirError
-from leevla_jax.model.pretrained.report import (LoadReport, Mapping, PretrainedLoadError,
-                                                path_str)
+from leevla_jax.model.pretrained.report import LoadReport, Mapping, PretrainedLoadError, path_str
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,10 +48,15 @@ def _open(d: str, problems: list) -> HFCheckpoint | None:
         return None
 
 
-def pretrained_config(model_cfg: ModelConfig, backbone: str | None = None,
-                      vision: Sequence[str] = (), *, lora_rank: int = 0,
-                      lora_alpha: float | None = None, feature_layer: int = -2
-                      ) -> tuple[ModelConfig, Checkpoints]:
+def pretrained_config(
+    model_cfg: ModelConfig,
+    backbone: str | None = None,
+    vision: Sequence[str] = (),
+    *,
+    lora_rank: int = 0,
+    lora_alpha: float | None = None,
+    feature_layer: int = -2,
+) -> tuple[ModelConfig, Checkpoints]:
     """Read the directories' configs (no weights) -> (model config, opened checkpoints).
 
     lora_alpha: default min(rank, 16) (OpenVLA-OFT)."""
@@ -78,31 +82,45 @@ def pretrained_config(model_cfg: ModelConfig, backbone: str | None = None,
     cfg, notes = model_cfg, []
     if b is not None:
         if b != dataclasses.replace(model_cfg.backbone, lora_rank=0, lora_alpha=16.0):
-            notes.append(f"backbone from {bb.directory} ({b.hidden} wide, {b.layers} layers, "
-                         f"{b.heads}/{b.kv_heads} heads, vocab {b.vocab}) replaces scale "
-                         f"{model_cfg.name!r}'s ({model_cfg.backbone.hidden} wide, "
-                         f"{model_cfg.backbone.layers} layers)")
-        cfg = dataclasses.replace(cfg, backbone=b, decoder=dataclasses.replace(
-            cfg.decoder, heads=b.heads, kv_heads=b.kv_heads))
+            notes.append(
+                f"backbone from {bb.directory} ({b.hidden} wide, {b.layers} layers, "
+                f"{b.heads}/{b.kv_heads} heads, vocab {b.vocab}) replaces scale "
+                f"{model_cfg.name!r}'s ({model_cfg.backbone.hidden} wide, "
+                f"{model_cfg.backbone.layers} layers)"
+            )
+        cfg = dataclasses.replace(
+            cfg,
+            backbone=b,
+            decoder=dataclasses.replace(cfg.decoder, heads=b.heads, kv_heads=b.kv_heads),
+        )
     if lora_rank:
         alpha = float(min(lora_rank, 16) if lora_alpha is None else lora_alpha)
-        cfg = dataclasses.replace(cfg, backbone=dataclasses.replace(
-            cfg.backbone, lora_rank=int(lora_rank), lora_alpha=alpha))
+        cfg = dataclasses.replace(
+            cfg,
+            backbone=dataclasses.replace(cfg.backbone, lora_rank=int(lora_rank), lora_alpha=alpha),
+        )
     if tcfgs:
         vc = VisionConfig(tuple(tcfgs))
         if len({t.grid for t in tcfgs}) != 1:
-            raise PretrainedLoadError([f"the vision towers give different patch grids at "
-                                       f"{model_cfg.image_size} px: {[t.grid for t in tcfgs]}"])
+            raise PretrainedLoadError(
+                [
+                    f"the vision towers give different patch grids at "
+                    f"{model_cfg.image_size} px: {[t.grid for t in tcfgs]}"
+                ]
+            )
         if vc != model_cfg.vision:
-            notes.append(f"vision towers from {[t.directory for t in towers]} (widths "
-                         f"{[t.width for t in tcfgs]}, d0 = {vc.d0}) replace scale "
-                         f"{model_cfg.name!r}'s (d0 = {model_cfg.vision.d0})")
+            notes.append(
+                f"vision towers from {[t.directory for t in towers]} (widths "
+                f"{[t.width for t in tcfgs]}, d0 = {vc.d0}) replace scale "
+                f"{model_cfg.name!r}'s (d0 = {model_cfg.vision.d0})"
+            )
         cfg = dataclasses.replace(cfg, vision=vc)
     return cfg, Checkpoints(bb, tuple(towers), feature_layer, tuple(notes))
 
 
-def mappings(cfg: ModelConfig, ckpts: Checkpoints, fold_normalization: bool = True
-             ) -> list[tuple[Mapping, HFCheckpoint]]:
+def mappings(
+    cfg: ModelConfig, ckpts: Checkpoints, fold_normalization: bool = True
+) -> list[tuple[Mapping, HFCheckpoint]]:
     out = []
     if ckpts.backbone is not None:
         out.append((hf_backbone.backbone_mapping(ckpts.backbone, cfg.backbone), ckpts.backbone))
@@ -143,8 +161,10 @@ def convert(maps: list[tuple[Mapping, HFCheckpoint]], abstract) -> tuple[dict, L
                 if want is None:
                     bad.append(f"{', '.join(src)}: the model has no parameter {path_str(path)}")
                 elif tuple(arr.shape) != want:
-                    bad.append(f"{', '.join(src)} -> {path_str(path)}: converted shape "
-                               f"{list(arr.shape)}, the model expects {list(want)}")
+                    bad.append(
+                        f"{', '.join(src)} -> {path_str(path)}: converted shape "
+                        f"{list(arr.shape)}, the model expects {list(want)}"
+                    )
                 else:
                     loaded[path] = np.asarray(arr, np.float32)
                     report.loaded[path_str(path)] = [actual[s] for s in rule.sources]
@@ -160,8 +180,13 @@ def convert(maps: list[tuple[Mapping, HFCheckpoint]], abstract) -> tuple[dict, L
         if bad:
             problems.append(f"{where}: {len(bad)} shape mismatches: " + "; ".join(bad))
         if not (missing or unexpected or bad):
-            left = sorted(path_str(p) for p in shapes if any(p[:len(c)] == c for c in m.covers)
-                          and p not in loaded and p[-1] not in LORA_LEAVES)
+            left = sorted(
+                path_str(p)
+                for p in shapes
+                if any(p[: len(c)] == c for c in m.covers)
+                and p not in loaded
+                and p[-1] not in LORA_LEAVES
+            )
             if left:  # a rule gap: never leave a pretrained module partly random
                 problems.append(f"{where}: parameters not filled from the checkpoint: {left}")
     if problems:
@@ -177,26 +202,45 @@ def merge(params, loaded: dict):
     return traverse_util.unflatten_dict(flat)
 
 
-def load_params(cfg: ModelConfig, ckpts: Checkpoints, key, *, params=None,
-                fold_normalization: bool = True, num_tokens: int = 8):
+def load_params(
+    cfg: ModelConfig,
+    ckpts: Checkpoints,
+    key,
+    *,
+    params=None,
+    fold_normalization: bool = True,
+    num_tokens: int = 8,
+):
     """-> (params with the pretrained parts loaded, LoadReport). `params`: a fresh tree to fill
     (default init_params(cfg, key)); everything not loaded keeps its initialization."""
     from leevla_jax.model.policy import abstract_params, init_params
+
     maps = mappings(cfg, ckpts, fold_normalization)
     loaded, report = convert(maps, abstract_params(cfg) if params is None else params)
     if params is None:
         params = init_params(cfg, key, num_tokens)
-    report.new = sorted(path_str(_key(p)) for p, _ in jax.tree_util.tree_leaves_with_path(params)
-                        if _key(p) not in loaded)
+    report.new = sorted(
+        path_str(_key(p))
+        for p, _ in jax.tree_util.tree_leaves_with_path(params)
+        if _key(p) not in loaded
+    )
     report.notes = list(ckpts.notes)
     return merge(params, loaded), report
 
 
-def load_pretrained(model_cfg: ModelConfig, key, backbone: str | None = None,
-                    vision: Sequence[str] = (), *, lora_rank: int = 0,
-                    feature_layer: int = -2, num_tokens: int = 8):
+def load_pretrained(
+    model_cfg: ModelConfig,
+    key,
+    backbone: str | None = None,
+    vision: Sequence[str] = (),
+    *,
+    lora_rank: int = 0,
+    feature_layer: int = -2,
+    num_tokens: int = 8,
+):
     """One call: -> (model config, params, LoadReport)."""
-    cfg, ckpts = pretrained_config(model_cfg, backbone, vision, lora_rank=lora_rank,
-                                   feature_layer=feature_layer)
+    cfg, ckpts = pretrained_config(
+        model_cfg, backbone, vision, lora_rank=lora_rank, feature_layer=feature_layer
+    )
     params, report = load_params(cfg, ckpts, key, num_tokens=num_tokens)
     return cfg, params, report

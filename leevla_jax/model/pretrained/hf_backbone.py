@@ -23,8 +23,9 @@ _PREFIXES = ("", "model.", "language_model.model.")
 def _rope_theta(c: dict, problems: list) -> float:
     rp = c.get("rope_parameters") or {}
     scaling = c.get("rope_scaling") or None
-    rtype = rp.get("rope_type", (scaling or {}).get("rope_type", (scaling or {}).get("type",
-                                                                                   "default")))
+    rtype = rp.get(
+        "rope_type", (scaling or {}).get("rope_type", (scaling or {}).get("type", "default"))
+    )
     if rtype not in ("default", None):
         problems.append(f"rope_type {rtype!r} (RoPE scaling) is not supported, only 'default'")
     theta = rp.get("rope_theta", c.get("rope_theta"))
@@ -38,11 +39,20 @@ def backbone_config(ckpt: HFCheckpoint) -> BackboneConfig:
     c, d = ckpt.config, ckpt.directory
     mt = c.get("model_type")
     if mt not in SUPPORTED:
-        raise PretrainedLoadError([f"{d}: model_type {mt!r} is not a supported language model "
-                                   f"(supported: {list(SUPPORTED)})"])
+        raise PretrainedLoadError(
+            [
+                f"{d}: model_type {mt!r} is not a supported language model "
+                f"(supported: {list(SUPPORTED)})"
+            ]
+        )
     problems: list[str] = []
-    need = ("hidden_size", "intermediate_size", "num_hidden_layers", "num_attention_heads",
-            "vocab_size")
+    need = (
+        "hidden_size",
+        "intermediate_size",
+        "num_hidden_layers",
+        "num_attention_heads",
+        "vocab_size",
+    )
     absent = [k for k in need if k not in c]
     if absent:
         raise PretrainedLoadError([f"{d}/config.json lacks {absent}"])
@@ -53,8 +63,9 @@ def backbone_config(ckpt: HFCheckpoint) -> BackboneConfig:
     if hidden % heads or heads % kv:
         problems.append(f"hidden {hidden} / heads {heads} / kv heads {kv} do not divide")
     elif c.get("head_dim") not in (None, hidden // heads):
-        problems.append(f"head_dim {c['head_dim']} != hidden_size / num_attention_heads "
-                        f"= {hidden // heads}")
+        problems.append(
+            f"head_dim {c['head_dim']} != hidden_size / num_attention_heads = {hidden // heads}"
+        )
     if c.get("mlp_bias"):
         problems.append("mlp_bias = true")
     if mt == "qwen2":
@@ -69,10 +80,17 @@ def backbone_config(ckpt: HFCheckpoint) -> BackboneConfig:
     if problems:
         raise PretrainedLoadError([f"{d} ({mt}): unsupported {p}" for p in problems])
     return BackboneConfig(
-        hidden=hidden, layers=int(c["num_hidden_layers"]), heads=heads, kv_heads=kv,
-        ffn=int(c["intermediate_size"]), vocab=int(c["vocab_size"]), qkv_bias=qkv_bias,
-        rope_theta=theta, rms_eps=float(c.get("rms_norm_eps", 1e-6)),
-        tied_embeddings=bool(c.get("tie_word_embeddings", False)))
+        hidden=hidden,
+        layers=int(c["num_hidden_layers"]),
+        heads=heads,
+        kv_heads=kv,
+        ffn=int(c["intermediate_size"]),
+        vocab=int(c["vocab_size"]),
+        qkv_bias=qkv_bias,
+        rope_theta=theta,
+        rms_eps=float(c.get("rms_norm_eps", 1e-6)),
+        tied_embeddings=bool(c.get("tie_word_embeddings", False)),
+    )
 
 
 def _t(x):
@@ -82,12 +100,18 @@ def _t(x):
 def backbone_mapping(ckpt: HFCheckpoint, cfg: BackboneConfig) -> Mapping:
     names = set(ckpt.names())
     prefix = next((p for p in _PREFIXES if p + "embed_tokens.weight" in names), "")
-    rules = [Rule((prefix + "embed_tokens.weight",),
-                  lambda w: {("embed", "table", "embedding"): w})]
-    proj = [("self_attn.q_proj", ("attn", "q_proj")), ("self_attn.k_proj", ("attn", "k_proj")),
-            ("self_attn.v_proj", ("attn", "v_proj")), ("self_attn.o_proj", ("attn", "o_proj")),
-            ("mlp.gate_proj", ("mlp", "gate_proj")), ("mlp.up_proj", ("mlp", "up_proj")),
-            ("mlp.down_proj", ("mlp", "down_proj"))]
+    rules = [
+        Rule((prefix + "embed_tokens.weight",), lambda w: {("embed", "table", "embedding"): w})
+    ]
+    proj = [
+        ("self_attn.q_proj", ("attn", "q_proj")),
+        ("self_attn.k_proj", ("attn", "k_proj")),
+        ("self_attn.v_proj", ("attn", "v_proj")),
+        ("self_attn.o_proj", ("attn", "o_proj")),
+        ("mlp.gate_proj", ("mlp", "gate_proj")),
+        ("mlp.up_proj", ("mlp", "up_proj")),
+        ("mlp.down_proj", ("mlp", "down_proj")),
+    ]
     for i in range(cfg.layers):
         hf, ours = f"{prefix}layers.{i}.", ("backbone", f"layer_{i}")
 
@@ -98,19 +122,27 @@ def backbone_mapping(ckpt: HFCheckpoint, cfg: BackboneConfig) -> Mapping:
             return lambda x: {ours + path: _t(x)}
 
         rules.append(Rule((hf + "input_layernorm.weight",), put(("input_norm", "scale"))))
-        rules.append(Rule((hf + "post_attention_layernorm.weight",),
-                          put(("post_attn_norm", "scale"))))
+        rules.append(
+            Rule((hf + "post_attention_layernorm.weight",), put(("post_attn_norm", "scale")))
+        )
         for h, o in proj:
             rules.append(Rule((f"{hf}{h}.weight",), put_t(o + ("kernel",))))
             if cfg.qkv_bias and h in ("self_attn.q_proj", "self_attn.k_proj", "self_attn.v_proj"):
                 rules.append(Rule((f"{hf}{h}.bias",), put(o + ("bias",))))
-    rules.append(Rule((prefix + "norm.weight",),
-                      lambda w: {("backbone", "final_norm", "scale"): w}))
+    rules.append(
+        Rule((prefix + "norm.weight",), lambda w: {("backbone", "final_norm", "scale"): w})
+    )
     skipped = {}
     for n in names:
         if re.fullmatch(r"(model\.)?lm_head\.weight", n):
             skipped[n] = "LM head: no language loss, none instantiated"
         elif n.endswith("rotary_emb.inv_freq"):
             skipped[n] = "RoPE frequency buffer (recomputed from rope_theta)"
-    return Mapping(ckpt.directory, f"{ckpt.model_type} backbone", tuple(rules), skipped,
-                   covers=(("embed",), ("backbone",)), rename={})
+    return Mapping(
+        ckpt.directory,
+        f"{ckpt.model_type} backbone",
+        tuple(rules),
+        skipped,
+        covers=(("embed",), ("backbone",)),
+        rename={},
+    )

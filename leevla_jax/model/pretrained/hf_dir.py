@@ -26,9 +26,18 @@ INDEX = "model.safetensors.index.json"
 TOKENIZER = "tokenizer.json"
 PREPROCESSOR = "preprocessor_config.json"
 
-_DTYPES = {"F64": np.float64, "F32": np.float32, "F16": np.float16,
-           "BF16": ml_dtypes.bfloat16, "I64": np.int64, "I32": np.int32, "I16": np.int16,
-           "I8": np.int8, "U8": np.uint8, "BOOL": np.bool_}
+_DTYPES = {
+    "F64": np.float64,
+    "F32": np.float32,
+    "F16": np.float16,
+    "BF16": ml_dtypes.bfloat16,
+    "I64": np.int64,
+    "I32": np.int32,
+    "I16": np.int16,
+    "I8": np.int8,
+    "U8": np.uint8,
+    "BOOL": np.bool_,
+}
 
 
 class HFDirError(ValueError):
@@ -75,8 +84,10 @@ class HFCheckpoint:
     def __init__(self, directory: str):
         directory = os.fspath(directory)
         if not os.path.isdir(directory):
-            raise HFDirError(f"{directory}: not a directory (expected a Hugging Face model folder "
-                             f"with {CONFIG} and *.safetensors)")
+            raise HFDirError(
+                f"{directory}: not a directory (expected a Hugging Face model folder "
+                f"with {CONFIG} and *.safetensors)"
+            )
         self.directory = directory
         cfg_path = os.path.join(directory, CONFIG)
         if not os.path.isfile(cfg_path):
@@ -123,8 +134,11 @@ class HFCheckpoint:
         if len(files) == 1:
             return _read_header(os.path.join(d, files[0]))
         bins = [f for f in os.listdir(d) if f.endswith((".bin", ".pt", ".pth"))]
-        hint = (f"; found {bins}: PyTorch pickles are not read (convert them to safetensors)"
-                if bins else "")
+        hint = (
+            f"; found {bins}: PyTorch pickles are not read (convert them to safetensors)"
+            if bins
+            else ""
+        )
         raise HFDirError(f"{d}: no {WEIGHTS} or {INDEX}{hint}")
 
     def names(self) -> list[str]:
@@ -137,10 +151,13 @@ class HFCheckpoint:
         info = self.tensors[name]
         if info.file not in self._maps:
             self._maps[info.file] = np.memmap(info.file, dtype=np.uint8, mode="r")
-        raw = self._maps[info.file][info.start:info.end]
+        raw = self._maps[info.file][info.start : info.end]
         x = np.frombuffer(raw, dtype=_DTYPES[info.dtype]).reshape(info.shape)
-        return x.astype(np.float32) if np.issubdtype(x.dtype, np.floating) or \
-            x.dtype == ml_dtypes.bfloat16 else np.array(x)
+        return (
+            x.astype(np.float32)
+            if np.issubdtype(x.dtype, np.floating) or x.dtype == ml_dtypes.bfloat16
+            else np.array(x)
+        )
 
     @property
     def model_type(self) -> str | None:

@@ -53,13 +53,16 @@ def pixel_stats(ckpt: HFCheckpoint) -> tuple[np.ndarray, np.ndarray]:
     return np.full(3, 0.5), np.full(3, 0.5)
 
 
-def tower_config(ckpt: HFCheckpoint, image_size: int, feature_layer: int = -2
-                 ) -> VisionTowerConfig:
+def tower_config(ckpt: HFCheckpoint, image_size: int, feature_layer: int = -2) -> VisionTowerConfig:
     """HF config -> our tower at `image_size` px; all unsupported settings in one error."""
     mt, d = ckpt.model_type, ckpt.directory
     if mt not in SUPPORTED:
-        raise PretrainedLoadError([f"{d}: model_type {mt!r} is not a supported vision tower "
-                                   f"(supported: {list(SUPPORTED)})"])
+        raise PretrainedLoadError(
+            [
+                f"{d}: model_type {mt!r} is not a supported vision tower "
+                f"(supported: {list(SUPPORTED)})"
+            ]
+        )
     c = _vision_dict(ckpt)
     problems = []
     act = c.get("hidden_act", "gelu" if mt in DINO_TYPES else "gelu_pytorch_tanh")
@@ -68,8 +71,10 @@ def tower_config(ckpt: HFCheckpoint, image_size: int, feature_layer: int = -2
     if c.get("num_channels", 3) != 3:
         problems.append(f"num_channels {c['num_channels']}")
     width, layers = int(c.get("hidden_size", 768)), int(c.get("num_hidden_layers", 12))
-    heads, patch = int(c.get("num_attention_heads", 12)), int(c.get("patch_size", 14 if
-                                                                   mt in DINO_TYPES else 16))
+    heads, patch = (
+        int(c.get("num_attention_heads", 12)),
+        int(c.get("patch_size", 14 if mt in DINO_TYPES else 16)),
+    )
     if width % heads:
         problems.append(f"hidden_size {width} not divisible by {heads} heads")
     if mt in DINO_TYPES:
@@ -90,11 +95,20 @@ def tower_config(ckpt: HFCheckpoint, image_size: int, feature_layer: int = -2
         raise PretrainedLoadError([f"{d} ({mt}): unsupported {p}" for p in problems])
     last = feature_layer == -1
     return VisionTowerConfig(
-        width=width, layers=layers, heads=heads, mlp_dim=mlp, patch=patch, image_size=image_size,
-        num_prefix_tokens=prefix, layer_scale=layer_scale, gelu_approximate=_GELU[act],
+        width=width,
+        layers=layers,
+        heads=heads,
+        mlp_dim=mlp,
+        patch=patch,
+        image_size=image_size,
+        num_prefix_tokens=prefix,
+        layer_scale=layer_scale,
+        gelu_approximate=_GELU[act],
         map_head=mt in SIGLIP_TYPES and c.get("vision_use_head", True),
-        feature_layers=None if last else layers + feature_layer + 1, final_norm=last,
-        ln_eps=float(c.get("layer_norm_eps", 1e-6)))
+        feature_layers=None if last else layers + feature_layer + 1,
+        final_norm=last,
+        ln_eps=float(c.get("layer_norm_eps", 1e-6)),
+    )
 
 
 def _fold_patch(w, b, mean, std):
@@ -115,16 +129,19 @@ def _canonical(names, model_type) -> tuple[dict, str]:
     for n in names:
         m = re.sub(r"^(vision_model\.|dinov2\.)", "", n)
         if model_type in DINO_TYPES:
-            m = (m.replace("attention.q_proj", "attention.attention.query")
-                 .replace("attention.k_proj", "attention.attention.key")
-                 .replace("attention.v_proj", "attention.attention.value")
-                 .replace("attention.o_proj", "attention.output.dense"))
+            m = (
+                m.replace("attention.q_proj", "attention.attention.query")
+                .replace("attention.k_proj", "attention.attention.key")
+                .replace("attention.v_proj", "attention.attention.value")
+                .replace("attention.o_proj", "attention.output.dense")
+            )
         out[n] = m
     return out
 
 
-def tower_mapping(ckpt: HFCheckpoint, cfg: VisionTowerConfig, index: int,
-                  fold_normalization: bool = True) -> Mapping:
+def tower_mapping(
+    ckpt: HFCheckpoint, cfg: VisionTowerConfig, index: int, fold_normalization: bool = True
+) -> Mapping:
     mt = ckpt.model_type
     rename = _canonical(ckpt.names(), mt)
     canon = set(rename.values())
@@ -142,25 +159,39 @@ def tower_mapping(ckpt: HFCheckpoint, cfg: VisionTowerConfig, index: int,
         return lambda x: {ours + path: x.T if transpose else x}
 
     if dino:
-        rules.append(Rule(("embeddings.patch_embeddings.projection.weight",
-                           "embeddings.patch_embeddings.projection.bias"), patch))
+        rules.append(
+            Rule(
+                (
+                    "embeddings.patch_embeddings.projection.weight",
+                    "embeddings.patch_embeddings.projection.bias",
+                ),
+                patch,
+            )
+        )
         reg = ("embeddings.register_tokens",) if cfg.num_prefix_tokens > 1 else ()
 
         def pos_and_prefix(pos, cls, *regs):
             prefix = [cls[0] + pos[0, :1]] + [r[0] for r in regs]
             aa = mt == "dinov2_with_registers"  # as HF's own interpolate_pos_encoding
-            return {ours + ("pos_embed",): resample_grid(pos[0, 1:], grid, aa)[None],
-                    ours + ("prefix_tokens",): np.concatenate(prefix, axis=0)[None]}
+            return {
+                ours + ("pos_embed",): resample_grid(pos[0, 1:], grid, aa)[None],
+                ours + ("prefix_tokens",): np.concatenate(prefix, axis=0)[None],
+            }
 
-        rules.append(Rule(("embeddings.position_embeddings", "embeddings.cls_token") + reg,
-                          pos_and_prefix))
+        rules.append(
+            Rule(("embeddings.position_embeddings", "embeddings.cls_token") + reg, pos_and_prefix)
+        )
         blk = "encoder.layer.{}."
-        parts = [("norm1", ("norm1",)), ("norm2", ("norm2",)),
-                 ("attention.attention.query", ("attn", "q_proj")),
-                 ("attention.attention.key", ("attn", "k_proj")),
-                 ("attention.attention.value", ("attn", "v_proj")),
-                 ("attention.output.dense", ("attn", "o_proj")),
-                 ("mlp.fc1", ("fc1",)), ("mlp.fc2", ("fc2",))]
+        parts = [
+            ("norm1", ("norm1",)),
+            ("norm2", ("norm2",)),
+            ("attention.attention.query", ("attn", "q_proj")),
+            ("attention.attention.key", ("attn", "k_proj")),
+            ("attention.attention.value", ("attn", "v_proj")),
+            ("attention.output.dense", ("attn", "o_proj")),
+            ("mlp.fc1", ("fc1",)),
+            ("mlp.fc2", ("fc2",)),
+        ]
         final = "layernorm"
         for n in canon:
             if n == "embeddings.mask_token":
@@ -168,16 +199,26 @@ def tower_mapping(ckpt: HFCheckpoint, cfg: VisionTowerConfig, index: int,
             elif n.startswith("classifier."):
                 skipped[n] = "classification head"
     else:
-        rules.append(Rule(("embeddings.patch_embedding.weight", "embeddings.patch_embedding.bias"),
-                          patch))
-        rules.append(Rule(("embeddings.position_embedding.weight",),
-                          lambda pos: {ours + ("pos_embed",): resample_grid(pos, grid)[None]}))
+        rules.append(
+            Rule(("embeddings.patch_embedding.weight", "embeddings.patch_embedding.bias"), patch)
+        )
+        rules.append(
+            Rule(
+                ("embeddings.position_embedding.weight",),
+                lambda pos: {ours + ("pos_embed",): resample_grid(pos, grid)[None]},
+            )
+        )
         blk = "encoder.layers.{}."
-        parts = [("layer_norm1", ("norm1",)), ("layer_norm2", ("norm2",)),
-                 ("self_attn.q_proj", ("attn", "q_proj")), ("self_attn.k_proj", ("attn", "k_proj")),
-                 ("self_attn.v_proj", ("attn", "v_proj")),
-                 ("self_attn.out_proj", ("attn", "o_proj")),
-                 ("mlp.fc1", ("fc1",)), ("mlp.fc2", ("fc2",))]
+        parts = [
+            ("layer_norm1", ("norm1",)),
+            ("layer_norm2", ("norm2",)),
+            ("self_attn.q_proj", ("attn", "q_proj")),
+            ("self_attn.k_proj", ("attn", "k_proj")),
+            ("self_attn.v_proj", ("attn", "v_proj")),
+            ("self_attn.out_proj", ("attn", "o_proj")),
+            ("mlp.fc1", ("fc1",)),
+            ("mlp.fc2", ("fc2",)),
+        ]
         final = "post_layernorm"
         for n in canon:
             if n.startswith("head."):
@@ -188,8 +229,12 @@ def tower_mapping(ckpt: HFCheckpoint, cfg: VisionTowerConfig, index: int,
         hf, b = blk.format(i), ("block_" + str(i),)
         for h, o in parts:
             is_norm = o[0].startswith("norm")
-            rules.append(Rule((f"{hf}{h}.weight",), put(b + o + ("scale" if is_norm else
-                                                                     "kernel",), not is_norm)))
+            rules.append(
+                Rule(
+                    (f"{hf}{h}.weight",),
+                    put(b + o + ("scale" if is_norm else "kernel",), not is_norm),
+                )
+            )
             rules.append(Rule((f"{hf}{h}.bias",), put(b + o + ("bias",))))
         if dino:
             rules.append(Rule((f"{hf}layer_scale1.lambda1",), put(b + ("ls1",))))
@@ -197,13 +242,16 @@ def tower_mapping(ckpt: HFCheckpoint, cfg: VisionTowerConfig, index: int,
     for n in canon:
         m = re.match(blk.replace(".", r"\.").replace("{}", r"(\d+)"), n)
         if m and int(m.group(1)) >= cfg.used_layers:
-            skipped[n] = (f"block after the feature layer (features = output of block "
-                          f"{cfg.used_layers - 1}, Prismatic's second-to-last layer)")
+            skipped[n] = (
+                f"block after the feature layer (features = output of block "
+                f"{cfg.used_layers - 1}, Prismatic's second-to-last layer)"
+            )
     if cfg.final_norm:
         rules.append(Rule((f"{final}.weight",), put(("final_norm", "scale"))))
         rules.append(Rule((f"{final}.bias",), put(("final_norm", "bias"))))
     else:
         for n in (f"{final}.weight", f"{final}.bias"):
             skipped[n] = "final norm (features are taken before it)"
-    return Mapping(ckpt.directory, f"{mt} tower {index}", tuple(rules), skipped,
-                   covers=(ours,), rename=rename)
+    return Mapping(
+        ckpt.directory, f"{mt} tower {index}", tuple(rules), skipped, covers=(ours,), rename=rename
+    )

@@ -16,10 +16,11 @@ _A = -0.75
 
 def _cubic_weights(t: np.ndarray) -> np.ndarray:
     """t: [n] fractional offsets -> [n, 4] weights of taps at offsets -1, 0, 1, 2."""
+
     def near(x):  # |x| <= 1
         return ((_A + 2) * x - (_A + 3)) * x * x + 1
 
-    def far(x):   # 1 < |x| < 2
+    def far(x):  # 1 < |x| < 2
         return ((_A * x - 5 * _A) * x + 8 * _A) * x - 4 * _A
 
     return np.stack([far(t + 1), near(t), near(1 - t), far(2 - t)], axis=-1)

@@ -35,11 +35,11 @@ class Mapping:
     completely (every leaf below it must come from a rule)."""
 
     directory: str
-    kind: str              # e.g. "qwen2 backbone", "dinov2 tower 0"
+    kind: str  # e.g. "qwen2 backbone", "dinov2 tower 0"
     rules: tuple[Rule, ...]
-    skipped: dict          # HF name -> reason
+    skipped: dict  # HF name -> reason
     covers: tuple[Path, ...]
-    rename: dict           # actual file name -> the name the rules use (legacy / prefix forms)
+    rename: dict  # actual file name -> the name the rules use (legacy / prefix forms)
 
 
 def path_str(path: Path) -> str:
@@ -60,15 +60,22 @@ class LoadReport:
     def count(self, params) -> dict:
         """Parameter counts of loaded vs new leaves of the tree `params`."""
         import jax
-        flat = {path_str(tuple(getattr(k, "key", str(k)) for k in p)): int(np.prod(v.shape))
-                for p, v in jax.tree_util.tree_leaves_with_path(params)}
-        return {"loaded": sum(flat[k] for k in self.loaded if k in flat),
-                "new": sum(flat[k] for k in self.new if k in flat)}
+
+        flat = {
+            path_str(tuple(getattr(k, "key", str(k)) for k in p)): int(np.prod(v.shape))
+            for p, v in jax.tree_util.tree_leaves_with_path(params)
+        }
+        return {
+            "loaded": sum(flat[k] for k in self.loaded if k in flat),
+            "new": sum(flat[k] for k in self.new if k in flat),
+        }
 
     def summary(self) -> str:
         tops_new = sorted({k.split("/")[0] for k in self.new})
-        lines = [f"loaded {len(self.loaded)} parameter arrays, {len(self.new)} newly initialized "
-                 f"(in {tops_new}), {len(self.skipped)} checkpoint tensors not used"]
+        lines = [
+            f"loaded {len(self.loaded)} parameter arrays, {len(self.new)} newly initialized "
+            f"(in {tops_new}), {len(self.skipped)} checkpoint tensors not used"
+        ]
         lines += [f"  note: {n}" for n in self.notes]
         reasons: dict[str, int] = {}
         for r in self.skipped.values():
@@ -77,8 +84,12 @@ class LoadReport:
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
-        return {"loaded": self.loaded, "new": sorted(self.new), "skipped": self.skipped,
-                "notes": self.notes}
+        return {
+            "loaded": self.loaded,
+            "new": sorted(self.new),
+            "skipped": self.skipped,
+            "notes": self.notes,
+        }
 
     def save(self, path: str) -> None:
         fileio.write_json(path, self.to_dict())

@@ -19,11 +19,14 @@ from leevla_jax.model.pretrained.hf_dir import TOKENIZER
 class HFTokenizer:
     def __init__(self, path: str, vocab_limit: int | None = None):
         from tokenizers import Tokenizer
+
         path = os.fspath(path)
         file = os.path.join(path, TOKENIZER) if os.path.isdir(path) else path
         if not os.path.isfile(file):
-            raise FileNotFoundError(f"{path}: no {TOKENIZER} (the backbone's tokenizer is "
-                                    "needed to embed instructions with its vocabulary)")
+            raise FileNotFoundError(
+                f"{path}: no {TOKENIZER} (the backbone's tokenizer is "
+                "needed to embed instructions with its vocabulary)"
+            )
         try:
             self.tok = Tokenizer.from_file(file)
         except Exception as e:  # tokenizers raises its own Exception type
@@ -31,8 +34,10 @@ class HFTokenizer:
         self.file = file
         self.vocab_size = self.tok.get_vocab_size(with_added_tokens=True)
         if vocab_limit is not None and self.vocab_size > vocab_limit:
-            raise ValueError(f"{file}: {self.vocab_size} token ids but the backbone's embedding "
-                             f"table has {vocab_limit} rows")
+            raise ValueError(
+                f"{file}: {self.vocab_size} token ids but the backbone's embedding "
+                f"table has {vocab_limit} rows"
+            )
 
     def ids(self, text: str) -> list[int]:
         if not isinstance(text, str):
