@@ -182,8 +182,9 @@ def episode_queue(
     """The episode table of a scene, (task, seed index, episode) for each of its tasks, and how
     many of its first rows the queue films. The video episodes (the first `videos_per_task` of
     each task, first seed) go first when they fit in the `slots` (0: not filmed by the queue):
-    they start at step 0 in slots 0.. (rollout_queue's `record`); the order changes no episode's
-    outcome, only its slot."""
+    they start at step 0 in slots 0.. (rollout_queue's `record`). An episode's outcome does not
+    depend on its slot, up to the last-bit rounding of another compiled program, which contact-rich
+    physics can amplify (docs/EVALUATION.md, "Slot recycling")."""
     table = [(i, s, e) for i in task_ids for s in range(n_seeds) for e in range(n_eps)]
     videos = [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
     if not 0 < len(videos) <= slots:
