@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 from mujoco import mjx, rollout  # noqa: E402
 
 import envs  # noqa: E402
-from envs import batching, tasks  # noqa: E402
+from envs import batching  # noqa: E402
 from leevla_jax import fileio  # noqa: E402
 
 try:
@@ -136,7 +136,7 @@ def bench_experts(episodes: int = 100, seed: int = 0, horizon: int = 300, chunk:
     rows = [(i, k) for i in range(len(names)) for k in range(episodes)]
     pad = (-len(rows)) % chunk
     rows += [rows[-1]] * pad
-    params = tasks.stack_params([env_list[i].params for i, _ in rows])
+    params = batching.stack_trees([env_list[i].params for i, _ in rows])
     base = jax.random.split(jax.random.PRNGKey(seed), episodes)
     keys = jnp.stack([base[k] for _, k in rows])
     f = expert_rollout_fn(env, horizon, chunk)

@@ -31,7 +31,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import envs  # noqa: E402
-from envs import tasks  # noqa: E402
+from envs import batching, tasks  # noqa: E402
 from leevla_jax import fileio  # noqa: E402
 
 try:
@@ -79,7 +79,7 @@ def run_episodes(
     for lo in range(0, len(table), batch):
         rows = table[lo : lo + batch]
         padded = rows + [rows[-1]] * (batch - len(rows))
-        p = tasks.stack_params([params[n] for n, _ in padded])
+        p = batching.stack_trees([params[n] for n, _ in padded])
         ks = jnp.stack([episode_key(seed, k) for _, k in padded])
         state = reset(p, ks)
         hist = []

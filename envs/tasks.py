@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs import batching, scene, skills
+from envs import scene, skills
 from envs.skills import Waypoint
 
 # Default initial-state ranges: name -> ((x_lo, x_hi), (y_lo, y_hi)) for objects, (lo, hi) joints.
@@ -674,10 +674,6 @@ def success(params: TaskParams, d) -> jax.Array:
         True,
     )
     return jnp.all(ok)
-
-
-# TaskParams along a new leading axis (to vmap over the tasks of a suite): the one stacker.
-stack_params = batching.stack_trees
 
 
 def task_key_id(task: str) -> int:

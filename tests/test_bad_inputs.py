@@ -49,7 +49,9 @@ def write_cache(root, demos=2):
         env_args={"image_size": SIZE, "collection_version": collection.COLLECTION_VERSION},
         chunk_frames=4,
     )
-    assert collection.is_complete(path, demos, SIZE, env_tasks.TASKS[TASK].instruction)
+    assert (
+        collection.incomplete_reason(path, demos, SIZE, env_tasks.TASKS[TASK].instruction) is None
+    )
     return path
 
 

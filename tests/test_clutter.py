@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs import robot, scene, tasks
+from envs import batching, robot, scene, tasks
 
 NEW_SUITES = ("spatial", "object", "long")
 CLUTTER_TASKS = [t for s in NEW_SUITES for t in envs.SUITES[s]]
@@ -53,7 +53,7 @@ def clutter_q0(cenv, clutter_params):
     f = jax.jit(jax.vmap(cenv.init_qpos))
     return np.asarray(
         f(
-            tasks.stack_params(clutter_params),
+            batching.stack_trees(clutter_params),
             jnp.stack([jax.random.PRNGKey(0)] * len(CLUTTER_TASKS)),
         )
     )
@@ -80,7 +80,7 @@ def clutter_run(cenv, clutter_params):
 
         return jax.lax.scan(body, s, jax.random.split(key, SEG))
 
-    p = tasks.stack_params([clutter_params[r] for r in ROLLOUT_ROWS])
+    p = batching.stack_trees([clutter_params[r] for r in ROLLOUT_ROWS])
     keys = jnp.stack([jax.random.PRNGKey(0)] * len(ROLLOUT_TASKS))
     state = jax.jit(jax.vmap(e.reset_with))(p, keys)
     qpos0 = np.asarray(state.data.qpos)
@@ -291,7 +291,7 @@ def test_clutter_predicates_on_constructed_states(cenv, clutter_q0, clutter_para
     spatial suite's identical distractor: placing it instead of the target bowl fails."""
     cases = _clutter_states(cenv, clutter_q0)
     qs = np.stack([q for q, _, _ in cases]).astype(np.float32)
-    p = tasks.stack_params([clutter_params[r] for _, r, _ in cases])
+    p = batching.stack_trees([clutter_params[r] for _, r, _ in cases])
     f = jax.jit(jax.vmap(lambda p, q: tasks.success(p, cenv.data_from_qpos(q))))
     got = np.asarray(f(p, jnp.asarray(qs))).tolist()
     want = [w for _, _, w in cases]

@@ -286,12 +286,18 @@ def test_rerun_skips_complete_tasks(collected):
     assert not more.tasks[0].skipped and len(inspect_task_file(more.tasks[0].path).demos) == 6
     # A file of an older collection (other noise / proprio semantics) is not reused.
     path = more.tasks[0].path
-    assert collection.is_complete(path, 6, 6, inspect_task_file(path).language_instruction)
+    assert (
+        collection.incomplete_reason(path, 6, 6, inspect_task_file(path).language_instruction)
+        is None
+    )
     with h5py.File(path, "r+") as f:
         args = json.loads(f["data"].attrs["env_args"])
         args["env_kwargs"]["collection_version"] = collection.COLLECTION_VERSION - 1
         f["data"].attrs["env_args"] = json.dumps(args)
-    assert not collection.is_complete(path, 6, 6, inspect_task_file(path).language_instruction)
+    assert (
+        collection.incomplete_reason(path, 6, 6, inspect_task_file(path).language_instruction)
+        is not None
+    )
 
 
 def test_bounded_attempts_and_errors(tmp_path):

@@ -78,7 +78,7 @@ def _keys():
 def batch_a(rollout_fn, all_params):
     rows = [(i, k) for i in range(len(TASKS)) for k in range(N_KEYS)]
     keys = _keys()
-    p = tasks.stack_params([all_params[i] for i, _ in rows])
+    p = batching.stack_trees([all_params[i] for i, _ in rows])
     kk = jnp.stack([keys[k] for _, k in rows])
     b = len(rows)
     act = jnp.zeros((b, T, 7))
@@ -110,7 +110,7 @@ def batch_b(rollout_fn, all_params):
     mask[16, 10:14] = mask[17, 10:14] = True
     # row 18: poisoned (NaN) state at step 30.
     poison[18, 30] = True
-    p = tasks.stack_params([all_params[i] for i, _ in rows])
+    p = batching.stack_trees([all_params[i] for i, _ in rows])
     kk = jnp.stack([keys[k] for _, k in rows])
     out = rollout_fn(p, kk, jnp.asarray(act), jnp.asarray(mask), jnp.asarray(poison))
     return rows, jax.tree_util.tree_map(np.asarray, out)
@@ -333,7 +333,7 @@ def test_predicates_on_constructed_states(env, all_params):
         want += [True, False]
     # plus every task's own initial state (none of them starts solved)
     init = jax.jit(jax.vmap(env.init_qpos))(
-        tasks.stack_params(all_params), jax.random.split(jax.random.PRNGKey(1), len(TASKS))
+        batching.stack_trees(all_params), jax.random.split(jax.random.PRNGKey(1), len(TASKS))
     )
     qs += list(np.asarray(init))
     ps += all_params
@@ -346,7 +346,7 @@ def test_predicates_on_constructed_states(env, all_params):
             )
         )
     )
-    got, pr = f(tasks.stack_params(ps), jnp.asarray(np.stack(qs), jnp.float32))
+    got, pr = f(batching.stack_trees(ps), jnp.asarray(np.stack(qs), jnp.float32))
     assert np.asarray(got).tolist() == want
     # proprio at the home pose: tool position, axis-angle of R_down (|.| = pi), open fingers
     pr = np.asarray(pr)

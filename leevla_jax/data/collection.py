@@ -116,10 +116,6 @@ def _collection_version(info) -> int | None:
         return None
 
 
-def is_complete(path: str, episodes: int, image_size: int, instruction: str) -> bool:
-    return incomplete_reason(path, episodes, image_size, instruction) is None
-
-
 def incomplete_reason(path: str, episodes: int, image_size: int, instruction: str) -> str | None:
     """Why the cached file at `path` is not reused (None: it is complete)."""
     if not os.path.exists(path):

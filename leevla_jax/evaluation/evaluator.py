@@ -152,7 +152,7 @@ def evaluate_suite(
                 diverged[i, s, e] = out["diverged"][j]
                 final_qpos[i, s, e] = out["final_qpos"][j]
             bar.update(len(rows))
-        video_rows = [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
+        video_rows = video_episodes(task_ids, n_eps, videos_per_task)
         if video_rows and not filmed:  # a separate recording rollout (the horizon's frames)
             for lo in range(0, len(video_rows), protocol.batch_size):
                 part = video_rows[lo : lo + protocol.batch_size]
@@ -176,17 +176,22 @@ def evaluate_suite(
     )
 
 
+def video_episodes(task_ids: list[int], n_eps: int, videos_per_task: int) -> list[tuple]:
+    """The filmed episodes: the first `videos_per_task` of each task, first seed."""
+    return [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
+
+
 def episode_queue(
     task_ids: list[int], n_seeds: int, n_eps: int, videos_per_task: int, slots: int
 ) -> tuple[list[tuple[int, int, int]], int]:
     """The episode table of a scene, (task, seed index, episode) for each of its tasks, and how
-    many of its first rows the queue films. The video episodes (the first `videos_per_task` of
-    each task, first seed) go first when they fit in the `slots` (0: not filmed by the queue):
+    many of its first rows the queue films. The video episodes (`video_episodes`) go first when
+    they fit in the `slots` (0: not filmed by the queue):
     they start at step 0 in slots 0.. (rollout_queue's `record`). An episode's outcome does not
     depend on its slot, up to the last-bit rounding of another compiled program, which contact-rich
     physics can amplify (docs/EVALUATION.md, "Slot recycling")."""
     table = [(i, s, e) for i in task_ids for s in range(n_seeds) for e in range(n_eps)]
-    videos = [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
+    videos = video_episodes(task_ids, n_eps, videos_per_task)
     if not 0 < len(videos) <= slots:
         return table, 0
     first = set(videos)
