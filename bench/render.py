@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from envs import render as R  # noqa: E402
+from envs.render import native  # noqa: E402
 from envs.batching import stack_trees  # noqa: E402
 
 
@@ -140,7 +141,7 @@ def bench_render(
         same = gid == gid_n
         tie = np.zeros_like(same)
         for i in range(b):  # mismatches that are ties between coincident surfaces (float32)
-            tie[i] = R.native_tie(
+            tie[i] = native.native_tie(
                 mj_model, mj_datas[i], origins[i], dirs[i], np.where(same[i], -1, gid[i]), dist_n[i]
             )
         hit = same & (gid >= 0)

@@ -1,4 +1,4 @@
-"""Tests of the jitted ray-cast renderer (envs/render.py, issue 3) against native MuJoCo + NumPy.
+"""Tests of the jitted ray-cast renderer (envs/render/) against native MuJoCo + NumPy.
 
 Own small scene (plane floor, box table, boxes, capsules, a sphere, an ellipsoid, materials, a
 fixed camera and a camera on a moving body). Shapes are small; jitted functions are shared through
@@ -13,6 +13,7 @@ import pytest
 from mujoco import mjx
 
 from envs import render as R
+from envs.render import intersect, native
 
 SCENE_XML = """
 <mujoco model="render_test">
@@ -98,12 +99,12 @@ def _numpy_rays(d, m, cam, h, w):
 
 
 def _check_vs_native(m, d, o, dirs, dep, gid, geomgroup=None):
-    nd, ng = R.native_cast(m, d, o, dirs, geomgroup)
+    nd, ng = native.native_cast(m, d, o, dirs, geomgroup)
     dep, gid = np.asarray(dep), np.asarray(gid)
     same = gid == ng
     assert same.mean() >= 0.999, f"geom ids agree on {same.mean():.4f} of pixels"
     # any disagreement must be a tie (coincident surfaces at the same distance)
-    assert np.all(R.native_tie(m, d, o, dirs, np.where(same, -1, gid), nd)[~same])
+    assert np.all(native.native_tie(m, d, o, dirs, np.where(same, -1, gid), nd)[~same])
     hit = ng >= 0
     np.testing.assert_array_equal(dep[~hit], -1.0)
     np.testing.assert_allclose(dep[hit], nd[hit], rtol=1e-4)
@@ -170,13 +171,13 @@ def test_soa_routines_equal_mjx_routines():
     vec[80:100, :2] = 0.0
     vec = (vec / np.linalg.norm(vec, axis=1, keepdims=True)).astype(np.float32)
     lvec = np.broadcast_to(vec, (n_geom, n_ray, 3))
-    for gtype in R._HIT_FUNC:
-        ref = R._type_dist_mjx(
-            R._RAY_FUNC[gtype], jnp.asarray(size), jnp.asarray(pnt), jnp.asarray(lvec)
+    for gtype in intersect._HIT_FUNC:
+        ref = intersect._type_dist_mjx(
+            intersect._RAY_FUNC[gtype], jnp.asarray(size), jnp.asarray(pnt), jnp.asarray(lvec)
         )
         sz = [jnp.asarray(size[:, i, None]) for i in range(3)]
         p = [jnp.asarray(pnt[:, i, None]) for i in range(3)]
-        got = R._HIT_FUNC[gtype](sz, p, [jnp.asarray(lvec[..., i]) for i in range(3)])
+        got = intersect._HIT_FUNC[gtype](sz, p, [jnp.asarray(lvec[..., i]) for i in range(3)])
         ref, got = np.asarray(ref), np.asarray(got)
         np.testing.assert_array_equal(np.isinf(got), np.isinf(ref), err_msg=str(gtype))
         fin = np.isfinite(ref)
