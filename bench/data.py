@@ -25,9 +25,8 @@ import time
 
 import numpy as np
 
-from leevla_jax import fileio
-
 from envs.xla import set_mjx_flag  # noqa: E402
+from leevla_jax import fileio
 
 set_mjx_flag()  # same flag as the tests (SPEC §9), before JAX initializes (collect section)
 

@@ -51,9 +51,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from envs.batching import stack_trees  # noqa: E402
-from leevla_jax.evaluation import evaluator, rollout  # noqa: E402
 from leevla_jax import fileio  # noqa: E402
-from leevla_jax.evaluation.protocol import EvalProtocol, MAX_BATCH, initial_state_keys  # noqa: E402
+from leevla_jax.evaluation import evaluator, rollout  # noqa: E402
+from leevla_jax.evaluation.protocol import MAX_BATCH, EvalProtocol, initial_state_keys  # noqa: E402
 
 
 def fresh_policy(scale: str = "mini", seed: int = 0):

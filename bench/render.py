@@ -32,8 +32,8 @@ import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from envs import render as R  # noqa: E402
-from envs.render import native  # noqa: E402
 from envs.batching import stack_trees  # noqa: E402
+from envs.render import native  # noqa: E402
 
 
 def _median_time(fn, arg, repeats, compile_times=None):

@@ -86,14 +86,14 @@ def test_document_has_tables_and_machine(quick_run):
 
 def test_bad_metrics_path_is_reported(tmp_path):
     sys.path.insert(0, ROOT)
-    from bench import run_all
+    from bench import sections
 
     with pytest.raises(FileNotFoundError, match="--metrics"):
-        run_all.find_metrics(str(tmp_path / "missing.jsonl"))
+        sections.find_metrics(str(tmp_path / "missing.jsonl"))
     bad = tmp_path / "m.jsonl"
     bad.write_text('{"step": 0}\nnot json\n')
     with pytest.raises(ValueError, match="m.jsonl:2"):
-        run_all.read_metrics(str(bad))
+        sections.read_metrics(str(bad))
 
 
 def test_expert_bench_merge(tmp_path):
