@@ -12,6 +12,7 @@ leevla_jax.data.collect`, `eval.py`) with the flag, and this process trains with
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -19,7 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Annotated
+from typing import Annotated, Any
 
 import tyro
 
@@ -46,6 +47,14 @@ class TrainArgs:
     coordinator: str | None = None  # multi-host: coordinator HOST:PORT
     num_processes: int = 1  # multi-host: number of processes
     process_id: int = 0  # multi-host: this process's index
+
+
+class PhaseError(Exception):
+    """A phase cannot go on: train.py prints `train.py: <message>` and exits with `code`."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message)
+        self.code = code
 
 
 def _flag(argv: list[str], name: str) -> str | None:
@@ -301,27 +310,16 @@ def cached_data(run: RunConfig, image_size: int):
 
     folder = os.path.join(run.data.root, f"{image_size}px")
     suites = list(envs.SUITES) if run.data.suite == "all" else [run.data.suite]
-    paths = [
-        os.path.join(folder, s, task_file_name(t))
+    chosen = [  # (suite, task) pairs
+        (s, t)
         for s in suites
         for t in envs.SUITES[s]
         if run.data.tasks is None or t in run.data.tasks
     ]
-    for path, task in zip(
-        paths,
-        [
-            t
-            for s in suites
-            for t in envs.SUITES[s]
-            if run.data.tasks is None or t in run.data.tasks
-        ],
-    ):
-        if (
-            incomplete_reason(
-                path, run.data.demos_per_task, image_size, env_tasks.TASKS[task].instruction
-            )
-            is not None
-        ):
+    paths = [os.path.join(folder, s, task_file_name(t)) for s, t in chosen]
+    for path, (_, task) in zip(paths, chosen):
+        instruction = env_tasks.TASKS[task].instruction
+        if incomplete_reason(path, run.data.demos_per_task, image_size, instruction) is not None:
             return None
     print(f"data: all {len(paths)} task files complete in {folder}", flush=True)
     if run.data.tasks:
@@ -358,13 +356,14 @@ def collect_data(run: RunConfig, image_size: int):
         ] + (["--tasks", *tasks] if tasks else [])
         rc = run_mjx_subprocess(cmd)
         if not os.path.isfile(summary_path):
-            raise SystemExit(f"train.py: collection failed (exit code {rc}); see its output above")
+            raise PhaseError(f"collection failed (exit code {rc}); see its output above", 1)
         with open(summary_path) as f:
             summary = json.load(f)
     if summary["incomplete"]:
-        raise SystemExit(
-            f"train.py: collection fell short of {demos} successful demos for "
-            f"{summary['incomplete']}; not training on a partial suite"
+        raise PhaseError(
+            f"collection fell short of {demos} successful demos for "
+            f"{summary['incomplete']}; not training on a partial suite",
+            1,
         )
     if tasks:
         return [t["path"] for t in summary["tasks"]]
@@ -433,8 +432,32 @@ def _latest_step(out: str):
     return latest_complete_step(os.path.join(out, run_dir.CHECKPOINTS))
 
 
-def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """What the phases share: the parsed flags, the run config, its folder and mesh; for a
+    resumed run its recorded config.json (`raw`) and the accepted flag changes; the loaded
+    pretrained weights (`pre`, model/pretrained) or None."""
+
+    args: TrainArgs
+    run: RunConfig
+    out: str
+    resume: bool
+    raw: dict | None
+    changes: dict
+    mesh: Any
+    pre: Any = None
+
+
+@contextlib.contextmanager
+def _timed(phases: dict, name: str):
+    t0 = time.perf_counter()
+    yield
+    phases[name] = time.perf_counter() - t0
+
+
+def setup_run(argv: list[str]) -> Setup:
+    """Parse the flags (or the resumed run's config.json), check them against the devices and the
+    data folder, and prepare the run folder."""
     from leevla_jax.training import run_dir
 
     changes: dict = {}
@@ -475,117 +498,122 @@ def main(argv=None) -> int:
         if not resume:
             run_dir.prepare(out, resume=False)
     except (run_dir.RunDirError, UsageError) as e:
-        print(f"train.py: {e}", file=sys.stderr)
-        return 2
-    from tqdm.auto import tqdm
+        raise PhaseError(str(e)) from e
+    return Setup(args, run, out, resume, raw, changes, mesh)
 
-    from leevla_jax.data import DatasetError, LiberoDataset, LoaderConfig
-    from leevla_jax.training.checkpoint import Checkpointer
-    from leevla_jax.training.loop import NonFiniteLossError, train
 
-    model_cfg, train_cfg = run.model, run.train
-    pre = None
-    if run.pretrained.used:
-        from leevla_jax.model.pretrained import PretrainedRun
-
-        try:
-            pre = PretrainedRun(
-                model_cfg,
-                train_cfg,
-                backbone=run.pretrained.backbone,
-                lora_rank=run.pretrained.lora_rank,
-                vision=run.pretrained.vision,
-            )
-        except (OSError, ValueError) as e:  # PretrainedLoadError lists every problem
-            print(f"train.py: {e}", file=sys.stderr)
-            return 2
-        if raw is not None and pre.model_cfg != model_cfg:
-            print(
-                f"train.py: --resume {out}: the pretrained folders no longer give the model of "
-                f"{run_dir.CONFIG}",
-                file=sys.stderr,
-            )
-            return 2
-        model_cfg, train_cfg = pre.model_cfg, pre.train_cfg
-        run = dataclasses.replace(run, model=model_cfg, train=train_cfg)  # what config.json records
-        print(pre.describe(), flush=True)
-    phases = {}
-    t0 = time.perf_counter()
-    data_dir = cached_data(run, model_cfg.image_size) or collect_data(run, model_cfg.image_size)
-    phases["collect_s"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    stats_path = os.path.join(out, run_dir.NORM_STATS)
-    from leevla_jax.data import NormStats
+def load_pretrained(s: Setup) -> Setup:
+    """With --backbone / --vision / --lora-rank: load the weights; the run's model and train
+    config become the loaded ones (what config.json records)."""
+    if not s.run.pretrained.used:
+        return s
+    from leevla_jax.model.pretrained import PretrainedRun
+    from leevla_jax.training import run_dir
 
     try:
-        stats = NormStats.load(stats_path) if resume and os.path.isfile(stats_path) else None
+        pre = PretrainedRun(
+            s.run.model,
+            s.run.train,
+            backbone=s.run.pretrained.backbone,
+            lora_rank=s.run.pretrained.lora_rank,
+            vision=s.run.pretrained.vision,
+        )
+    except (OSError, ValueError) as e:  # PretrainedLoadError lists every problem
+        raise PhaseError(str(e)) from e
+    if s.raw is not None and pre.model_cfg != s.run.model:
+        raise PhaseError(
+            f"--resume {s.out}: the pretrained folders no longer give the model of {run_dir.CONFIG}"
+        )
+    print(pre.describe(), flush=True)
+    run = dataclasses.replace(s.run, model=pre.model_cfg, train=pre.train_cfg)
+    return dataclasses.replace(s, run=run, pre=pre)
+
+
+def load_dataset(s: Setup, data_dir):
+    """The demonstrations with their normalization statistics (a resumed run keeps its own), and
+    the run folder's files. -> (dataset, resume_step: the checkpoint training restores, or None)."""
+    import jax
+
+    from leevla_jax.data import LiberoDataset, LoaderConfig, NormStats
+    from leevla_jax.training import run_dir
+    from leevla_jax.training.checkpoint import Checkpointer
+
+    model_cfg, out = s.run.model, s.out
+    stats_path = os.path.join(out, run_dir.NORM_STATS)
+    try:
+        stats = NormStats.load(stats_path) if s.resume and os.path.isfile(stats_path) else None
         dataset = LiberoDataset(
             data_dir,
             LoaderConfig(
-                batch_size=train_cfg.batch_size,
                 chunk=model_cfg.chunk,
                 image_size=model_cfg.image_size,
-                prefetch=0,
             ),
             stats=stats,
         )
     except (ValueError, OSError) as e:  # DatasetError names file / demo / key
-        print(f"train.py: {e}", file=sys.stderr)
-        return 2
-    if pre is not None:
-        pre.tokenize_dataset(dataset)  # the backbone's tokenizer.json instead of bytes
-    dataset_info = {"dir": data_dir, "frames": dataset.num_frames, "max_tokens": dataset.max_tokens}
-    if raw is not None and any(
-        raw["data"].get(k) != v for k, v in dataset_info.items() if k in ("frames", "max_tokens")
+        raise PhaseError(str(e)) from e
+    if s.pre is not None:
+        s.pre.tokenize_dataset(dataset)  # the backbone's tokenizer.json instead of bytes
+    info = {"dir": data_dir, "frames": dataset.num_frames, "max_tokens": dataset.max_tokens}
+    if s.raw is not None and any(
+        s.raw["data"].get(k) != v for k, v in info.items() if k in ("frames", "max_tokens")
     ):
-        print(
-            f"train.py: --resume {out}: the demonstrations changed since the run started "
+        raise PhaseError(
+            f"--resume {out}: the demonstrations changed since the run started "
             f"({dataset.num_frames} frames, {dataset.max_tokens} tokens now; {run_dir.CONFIG} "
-            f"has {raw['data'].get('frames')}, {raw['data'].get('max_tokens')})",
-            file=sys.stderr,
+            f"has {s.raw['data'].get('frames')}, {s.raw['data'].get('max_tokens')})"
         )
-        return 2
     resume_step = None
-    if resume:  # the checkpoint train() will restore; later metrics rows are dropped
+    if s.resume:  # the checkpoint train() will restore; later metrics rows are dropped
         ckpt = Checkpointer(os.path.join(out, run_dir.CHECKPOINTS))
         resume_step = ckpt.latest_step() or 0
         ckpt.close()
     try:
         if jax.process_index() == 0:
-            write_run_files(out, run, dataset, pre, raw, changes, resume_step, dataset_info)
+            write_run_files(out, s.run, dataset, s.pre, s.raw, s.changes, resume_step, info)
     except OSError as e:
-        print(f"train.py: writing the run folder failed: {_oserror_line(e)}", file=sys.stderr)
-        return 2
-    phases["dataset_s"] = time.perf_counter() - t0
+        raise PhaseError(f"writing the run folder failed: {_oserror_line(e)}") from e
     print(
         f"dataset: {dataset.num_frames} frames from {len(dataset.files)} tasks ({dataset.mode})",
         flush=True,
     )
-    if resume:
+    if s.resume:
         print(
             f"resuming {out} from step {resume_step}"
-            + (f"; changed: {changes}" if changes else ""),
+            + (f"; changed: {s.changes}" if s.changes else ""),
             flush=True,
         )
+    return dataset, resume_step
 
-    train_kwargs = {"resume": bool(resume)}
-    if pre is not None:  # loaded weights -> the run's step-0 checkpoint (model/pretrained)
-        train_kwargs = pre.prepare(
-            os.path.join(out, run_dir.CHECKPOINTS),
-            resume=bool(resume),
+
+def train_phase(s: Setup, dataset, resume_step):
+    """The training loop (training/loop.py) with the progress bar and the metrics log.
+    -> (final TrainState, last step's metrics)."""
+    import jax
+    from tqdm.auto import tqdm
+
+    from leevla_jax.data import DatasetError
+    from leevla_jax.training import run_dir
+    from leevla_jax.training.loop import NonFiniteLossError, train
+
+    model_cfg, train_cfg, out = s.run.model, s.run.train, s.out
+    checkpoints = os.path.join(out, run_dir.CHECKPOINTS)
+    train_kwargs = {"resume": s.resume}
+    if s.pre is not None:  # loaded weights -> the run's step-0 checkpoint (model/pretrained)
+        train_kwargs = s.pre.prepare(
+            checkpoints,
+            resume=s.resume,
             num_tokens=dataset.max_tokens,
-            mesh=mesh,
+            mesh=s.mesh,
             report_path=os.path.join(out, "pretrained_load.json"),
         )
     log = run_dir.MetricsLog(out, resume_step=resume_step) if jax.process_index() == 0 else None
     bar = tqdm(
         total=train_cfg.steps,
-        desc=f"train {run.scale}",
+        desc=f"train {s.run.scale}",
         unit="step",
-        disable=not args.progress or jax.process_index() != 0,
+        disable=not s.args.progress or jax.process_index() != 0,
     )
-    t_train = time.perf_counter()
 
     def on_metrics(step, metrics):
         if bar.n == 0 and step > 0:
@@ -595,80 +623,93 @@ def main(argv=None) -> int:
         if log is not None and (step % train_cfg.log_every == 0 or step + 1 == train_cfg.steps):
             log.log(step, metrics)
 
+    batches = make_batches(
+        dataset, train_cfg.batch_size, train_cfg.seed, jax.process_index(), jax.process_count()
+    )
     try:
-        state, metrics = train(
+        return train(
             model_cfg,
             train_cfg,
-            make_batches(
-                dataset,
-                train_cfg.batch_size,
-                train_cfg.seed,
-                jax.process_index(),
-                jax.process_count(),
-            ),
-            checkpoint_dir=os.path.join(out, run_dir.CHECKPOINTS),
+            batches,
+            checkpoint_dir=checkpoints,
             **train_kwargs,
             num_tokens=dataset.max_tokens,
-            mesh=mesh,
+            mesh=s.mesh,
             on_metrics=on_metrics,
         )
     except NonFiniteLossError as e:
-        print(f"train.py: {e}", file=sys.stderr)
-        return 3
+        raise PhaseError(str(e), code=3) from e
     except DatasetError as e:  # stream mode reads images during training
-        print(f"train.py: {e}", file=sys.stderr)
-        return 2
+        raise PhaseError(str(e)) from e
     except OSError as e:  # read-only or full output: the last complete checkpoint is intact
-        print(
-            f"train.py: writing the run folder failed: {_oserror_line(e)}; the last complete "
-            f"checkpoint is step {_latest_step(out)}",
-            file=sys.stderr,
-        )
-        return 2
+        raise PhaseError(
+            f"writing the run folder failed: {_oserror_line(e)}; the last complete "
+            f"checkpoint is step {_latest_step(out)}"
+        ) from e
     finally:
         bar.close()
         if log is not None:
             log.close()
-    phases["train_s"] = time.perf_counter() - t_train
-    print(
-        f"trained {int(state.step)} steps in {phases['train_s']:.0f} s; final loss "
-        f"{metrics.get('loss', float('nan')):.4f}, action L1 {metrics.get('action', float('nan')):.4f}",
-        flush=True,
-    )
 
-    if run.eval.episodes > 0 and jax.process_index() == 0:
-        t0 = time.perf_counter()
-        eval_dir = os.path.join(out, "eval")
-        suite = ["--suite", run.data.suite] + (
-            ["--tasks", *run.data.tasks] if run.data.tasks else []
+
+def evaluate_phase(s: Setup) -> None:
+    """The short closed-loop evaluation of the trained run: eval.py in its own process (the MJX
+    flag), one seed, one video per task, into RUN/eval."""
+    run = s.run
+    suite = ["--suite", run.data.suite] + (["--tasks", *run.data.tasks] if run.data.tasks else [])
+    rc = run_mjx_subprocess(
+        [
+            os.path.join(HERE, "eval.py"),
+            "--checkpoint",
+            s.out,
+            *suite,
+            "--episodes",
+            str(run.eval.episodes),
+            "--seeds",
+            "1",
+            "--videos",
+            "1",
+            "--out",
+            os.path.join(s.out, "eval"),
+        ]
+        + (["--no-progress"] if not s.args.progress else [])
+    )
+    if rc != 0:
+        raise PhaseError(
+            f"the final evaluation failed (exit code {rc}); the trained run is in {s.out}", rc
         )
-        rc = run_mjx_subprocess(
-            [
-                os.path.join(HERE, "eval.py"),
-                "--checkpoint",
-                out,
-                *suite,
-                "--episodes",
-                str(run.eval.episodes),
-                "--seeds",
-                "1",
-                "--videos",
-                "1",
-                "--out",
-                eval_dir,
-            ]
-            + (["--no-progress"] if not args.progress else [])
+
+
+def main(argv=None) -> int:
+    """collect -> dataset -> train -> evaluate; 0 on success, 2 for bad input or an unwritable
+    run folder, 3 for a non-finite loss, the evaluation's exit code if it fails."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    phases: dict[str, float] = {}
+    try:
+        s = load_pretrained(setup_run(argv))
+        size = s.run.model.image_size
+        with _timed(phases, "collect_s"):
+            data_dir = cached_data(s.run, size) or collect_data(s.run, size)
+        with _timed(phases, "dataset_s"):
+            dataset, resume_step = load_dataset(s, data_dir)
+        with _timed(phases, "train_s"):
+            state, metrics = train_phase(s, dataset, resume_step)
+        print(
+            f"trained {int(state.step)} steps in {phases['train_s']:.0f} s; final loss "
+            f"{metrics.get('loss', float('nan')):.4f}, action L1 "
+            f"{metrics.get('action', float('nan')):.4f}",
+            flush=True,
         )
-        if rc != 0:
-            print(
-                f"train.py: the final evaluation failed (exit code {rc}); the trained run is in "
-                f"{out}",
-                file=sys.stderr,
-            )
-            return rc
-        phases["eval_s"] = time.perf_counter() - t0
+        import jax
+
+        if s.run.eval.episodes > 0 and jax.process_index() == 0:
+            with _timed(phases, "eval_s"):
+                evaluate_phase(s)
+    except PhaseError as e:
+        print(f"train.py: {e}", file=sys.stderr)
+        return e.code
     print("phases: " + ", ".join(f"{k} {v:.0f}" for k, v in phases.items()), flush=True)
-    print(f"run folder: {out}")
+    print(f"run folder: {s.out}")
     return 0
 
 
