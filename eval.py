@@ -90,8 +90,8 @@ def main(argv=None) -> int:
         return 2
 
     import envs
-    from leevla_jax.evaluation.checkpoint import load_run
-    from leevla_jax.evaluation.cli import run_evaluation
+    from leevla_jax.evaluation.trained_run import load_run
+    from leevla_jax.evaluation.run_eval import run_evaluation
     from leevla_jax.training.run_dir import RunDirError
 
     suites = list(envs.SUITES) if args.suite == "all" else [args.suite]

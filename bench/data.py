@@ -3,9 +3,9 @@
     python -m bench.data loader  [--tasks 10 --demos 10 --frames 120 --size 64 --batch 32]
     python -m bench.data collect [--suite goal --tasks-n 2 --episodes 4 --image-size 64]
 
-loader: batches/s of `LiberoDataset.batches` at the mini shape (batch 32, 64x64, T = 8) on a
-synthetic dataset written in our layout (gzip-1 images like collection writes), in "memory"
-mode and in "stream" mode (cache budget forced small), with and without the prefetch thread;
+loader: batches/s of `LiberoDataset.get_batch` on random frames (as train.py draws them) at the
+mini shape (batch 32, 64x64, T = 8) on a synthetic dataset written in our layout (gzip-1 images
+like collection writes), in "memory" mode and in "stream" mode (cache budget forced small);
 median over repeats. The train step's time is measured elsewhere (SPEC §9: ~400 ms per step for a
 d=128 4-layer transformer at batch 32, i.e. ~2.5 steps/s): the loader must deliver more
 batches/s than that.
@@ -83,44 +83,26 @@ def bench_loader(args) -> dict:
     }
     frame_bytes = 2 * args.size * args.size * 3
     for mode, cache in (("memory", 8 << 30), ("stream", args.stream_cache_mb << 20)):
-        for prefetch in (0, 2):
-            cfg = LoaderConfig(
-                batch_size=args.batch, image_size=args.size, cache_bytes=cache, prefetch=prefetch
-            )
+        t0 = time.perf_counter()
+        ds = LiberoDataset(root, LoaderConfig(image_size=args.size, cache_bytes=cache))
+        init_s = time.perf_counter() - t0
+        assert ds.mode == mode, (ds.mode, mode)
+        rates = []  # random frames per batch, as train.py's step-seeded draw (make_batches)
+        for rep in range(args.repeats):
+            r = np.random.default_rng(rep)
+            ds.get_batch(np.sort(r.choice(ds.num_frames, args.batch)))  # warm caches
             t0 = time.perf_counter()
-            ds = LiberoDataset(root, cfg)
-            init_s = time.perf_counter() - t0
-            assert ds.mode == mode, (ds.mode, mode)
-            rates = []
-            for rep in range(args.repeats):
-                it = ds.batches(seed=rep)
-                next(it)  # first window / thread start-up is not steady state
-                t0 = time.perf_counter()
-                for _ in range(args.steps):
-                    next(it)
-                rates.append(args.steps / (time.perf_counter() - t0))
-                it.close()
-            if prefetch == 0:  # random access, as train.py's step-seeded draw uses it
-                g = []
-                for rep in range(args.repeats):
-                    r = np.random.default_rng(rep)
-                    t0 = time.perf_counter()
-                    n = max(args.steps // 4, 5)
-                    for _ in range(n):
-                        ds.get_batch(np.sort(r.choice(ds.num_frames, args.batch)))
-                    g.append(n / (time.perf_counter() - t0))
-                out["results"][f"{mode}/get_batch(random frames)"] = {
-                    "batches_per_s": round(statistics.median(g), 1),
-                    "all": [round(x, 1) for x in g],
-                }
-            out["dataset"]["frames"] = ds.num_frames
-            out["dataset"]["image_MB_in_memory"] = round(ds.num_frames * frame_bytes / 2**20, 1)
-            out["results"][f"{mode}/prefetch={prefetch}"] = {
-                "batches_per_s": round(statistics.median(rates), 1),
-                "all": [round(r, 1) for r in rates],
-                "init_s": round(init_s, 2),
-                "cache_MB": cache >> 20,
-            }
+            for _ in range(args.steps):
+                ds.get_batch(np.sort(r.choice(ds.num_frames, args.batch)))
+            rates.append(args.steps / (time.perf_counter() - t0))
+        out["dataset"]["frames"] = ds.num_frames
+        out["dataset"]["image_MB_in_memory"] = round(ds.num_frames * frame_bytes / 2**20, 1)
+        out["results"][mode] = {
+            "batches_per_s": round(statistics.median(rates), 1),
+            "all": [round(r, 1) for r in rates],
+            "init_s": round(init_s, 2),
+            "cache_MB": cache >> 20,
+        }
     return out
 
 

@@ -77,7 +77,7 @@ def fresh_policy(scale: str = "mini", seed: int = 0):
 
 def checkpoint_policy(path: str):
     """(make_controller, image_size, description) of a trained run folder."""
-    from leevla_jax.evaluation.checkpoint import load_run
+    from leevla_jax.evaluation.trained_run import load_run
 
     run = load_run(path)
     return (

@@ -162,7 +162,7 @@ def bench_throughput(
     controllers = [("expert", rollout.expert_controller, None)]
     image_size = 64  # the expert does not render; a policy needs its own resolution
     if checkpoint:
-        from leevla_jax.evaluation.checkpoint import load_run
+        from leevla_jax.evaluation.trained_run import load_run
 
         run = load_run(checkpoint)
         image_size = run.model_cfg.image_size

@@ -223,7 +223,7 @@ def main(argv=None) -> int:
 
         ds = LiberoDataset(
             args.data,
-            LoaderConfig(batch_size=b, chunk=mc.chunk, image_size=mc.image_size, prefetch=0),
+            LoaderConfig(chunk=mc.chunk, image_size=mc.image_size),
         )
         rng = np.random.default_rng(0)
         ts = []

@@ -133,9 +133,9 @@ def md_loader(res, train):
         lines.append(f"| {k} | {_rate_range(r['all'])} |")
     if train and "full" in train and train["full"]["batch_size"] == res["batch"]:
         step_ms = train["full"]["jax"]["median_ms"]
-        best = res["results"].get("memory/prefetch=2", next(iter(res["results"].values())))
+        best = res["results"].get("memory", next(iter(res["results"].values())))
         lines.append(
-            f"\nLoader (memory, prefetch 2) / JAX train step (full loss, batch "
+            f"\nLoader (memory mode, random frames) / JAX train step (full loss, batch "
             f"{res['batch']}, {step_ms:.0f} ms) = **{best['batches_per_s'] * step_ms / 1e3:,.0f}×** "
             "(batches delivered per train step; target ≫ 1)."
         )
@@ -316,7 +316,7 @@ def headline(res) -> list[str]:
             f"{rate / 60 if rate else float('nan'):.1f} min from the rates | ≤ 10 min |"
         )
     if section_ok(res, "loader") and section_ok(res, "train") and "full" in res["train"]:
-        lr = res["loader"]["results"].get("memory/prefetch=2")
+        lr = res["loader"]["results"].get("memory")
         if lr and res["train"]["full"]["batch_size"] == res["loader"]["batch"]:
             rows.append(
                 f"| loader batches per train step (batch {res['loader']['batch']}) | "

@@ -305,7 +305,7 @@ def test_corrupted_cache_rows(row, tmp_path, capsys):
     assert snapshot(root) == before
     assert not (out / "checkpoints").exists()
     with pytest.raises(DatasetError, match="demo_"):  # the library raises the same
-        LiberoDataset(path, LoaderConfig(batch_size=2, chunk=2, image_size=SIZE, prefetch=0))
+        LiberoDataset(path, LoaderConfig(chunk=2, image_size=SIZE))
 
 
 def test_old_cache_without_checksums_loads(tmp_path):
@@ -326,10 +326,8 @@ def test_old_cache_without_checksums_loads(tmp_path):
             if k != VALUE_RANGE_ATTR:
                 dst["data"].attrs[k] = v
         assert not dst["data/demo_0/actions"].fletcher32
-    new = LiberoDataset(path, LoaderConfig(batch_size=2, chunk=2, image_size=SIZE, prefetch=0))
-    old = LiberoDataset(
-        str(tmp_path / "old.hdf5"), LoaderConfig(batch_size=2, chunk=2, image_size=SIZE, prefetch=0)
-    )
+    new = LiberoDataset(path, LoaderConfig(chunk=2, image_size=SIZE))
+    old = LiberoDataset(str(tmp_path / "old.hdf5"), LoaderConfig(chunk=2, image_size=SIZE))
     np.testing.assert_array_equal(new.raw_actions, old.raw_actions)
     np.testing.assert_array_equal(
         new.get_batch([3, 5])["agentview_rgb"], old.get_batch([3, 5])["agentview_rgb"]
@@ -698,7 +696,7 @@ def test_full_disk_during_training(cache, tmp_path, capsys, monkeypatch):
         lines = (out / "metrics.jsonl").read_text().splitlines(keepends=True)
         assert [json.loads(x)["step"] for x in lines] == list(range(rows))
         assert all(x.endswith("\n") for x in lines)
-    from leevla_jax.evaluation.checkpoint import load_run
+    from leevla_jax.evaluation.trained_run import load_run
 
     assert load_run(str(out)).step == 2
 

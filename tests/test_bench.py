@@ -74,7 +74,7 @@ def test_document_has_tables_and_machine(quick_run):
     _, text, raw, out = quick_run
     assert "python -m bench --quick --only loader,curves" in text
     assert f"{os.cpu_count()} CPUs" in text and "Load average" in text
-    assert "## Data loader vs train step" in text and "| memory/prefetch=2 |" in text
+    assert "## Data loader vs train step" in text and "| memory |" in text
     assert "## Loss curves of a mini run" in text and "| action | 3.000 |" in text
     assert "Quick mode" in text and "**Failed**" not in text
     loader = raw["results"]["loader"]["results"]

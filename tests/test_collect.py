@@ -247,9 +247,9 @@ def test_collect_round_trip_equals_plain_loop(collected):
 
 def test_collected_files_feed_the_loader(collected):
     out, _, _ = collected
-    ds = LiberoDataset(os.path.join(out, "toy"), LoaderConfig(batch_size=4, image_size=6, chunk=3))
+    ds = LiberoDataset(os.path.join(out, "toy"), LoaderConfig(image_size=6, chunk=3))
     assert ds.num_frames > 0 and len(ds.files) == 2
-    b = next(iter(ds.batches(seed=0)))
+    b = ds.get_batch([0, 1, 2, ds.num_frames - 1])
     assert b["agentview_rgb"].shape == (4, 6, 6, 3) and b["actions"].shape == (4, 3, 7)
 
 

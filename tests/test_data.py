@@ -3,7 +3,6 @@ broken files, atomic writes and the batch iterator (SPEC §5). Synthetic, tiny f
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -106,7 +105,7 @@ def test_demo_order_is_numeric(tmp_path):
     p = write_task_file(tmp_path / "t.hdf5", ds, language_instruction="x", env_name="t")
     names = [x.name for x in inspect_task_file(p).demos]
     assert names == [f"demo_{i}" for i in range(12)]  # demo_10 after demo_9, not after demo_1
-    ds_ = LiberoDataset(p, LoaderConfig(image_size=None, batch_size=2))
+    ds_ = LiberoDataset(p, LoaderConfig(image_size=None))
     np.testing.assert_array_equal(
         ds_.raw_proprio[:, 0], np.concatenate([d["obs/ee_pos"][:, 0] for d in ds])
     )
@@ -176,7 +175,7 @@ def _write_real_libero(path, rng, T=6, n_demos=2):
 def test_real_libero_layout_flip_and_resize(tmp_path):
     rng = np.random.default_rng(2)
     upright = _write_real_libero(tmp_path / "open_the_top_drawer_of_the_cabinet_demo.hdf5", rng)
-    ds = LiberoDataset(tmp_path, LoaderConfig(image_size=64, batch_size=4, chunk=8))  # flip="auto"
+    ds = LiberoDataset(tmp_path, LoaderConfig(image_size=64, chunk=8))  # flip="auto"
     assert ds.mode == "memory" and ds.num_frames == 12
     b = ds.get_batch(np.arange(12))
     # Independent expectation: 2x2 block means of the upright image (INTER_AREA at 2x = box filter).
@@ -196,7 +195,7 @@ def test_real_libero_layout_flip_and_resize(tmp_path):
 def test_chunks_and_future_frames_match_plain_loop(small_dir):
     d, demos = small_dir
     T = 8
-    ds = LiberoDataset(d, LoaderConfig(image_size=None, chunk=T, batch_size=4))
+    ds = LiberoDataset(d, LoaderConfig(image_size=None, chunk=T))
     b = ds.get_batch(np.arange(ds.num_frames))
     g = 0
     for name in ("task_a", "task_b"):
@@ -521,76 +520,14 @@ def _wide_stats():
     return NormStats(np.full(7, -1e3), np.full(7, 1e3), np.full(8, -1e3), np.full(8, 1e3))
 
 
-@pytest.mark.parametrize("cache", ["memory", "stream"])
-def test_iterator_deterministic_and_covers_each_frame_once(iter_dir, cache):
-    cfg = LoaderConfig(
-        image_size=None,
-        batch_size=5,
-        drop_last=False,
-        cache_bytes=(1 << 30) if cache == "memory" else 8 * 8 * 6 * 20,
-    )
-    ds = LiberoDataset(iter_dir, cfg, stats=_wide_stats())
-    assert ds.mode == cache
-    if cache == "stream":
-        assert len(ds.epoch_windows(0, 0)) > 2
-    # Frame ids: proprio[:, 0] is increasing in the global frame index by construction.
-    assert np.all(np.diff(ds.proprio[:, 0]) > 0)
-    runs = [list(ds.batches(seed=3, epochs=2)) for _ in range(2)]
-    sync = list(
-        LiberoDataset(iter_dir, dataclasses.replace(cfg, prefetch=0), stats=ds.stats).batches(
-            seed=3, epochs=2
-        )
-    )
-    for a, b in zip(runs[0], runs[1]):
-        for k in BATCH_KEYS:
-            np.testing.assert_array_equal(a[k], b[k])
-    assert len(runs[0]) == len(sync) == 2 * ds.steps_per_epoch()
-    for a, b in zip(runs[0], sync):
-        np.testing.assert_array_equal(a["agentview_rgb"], b["agentview_rgb"])
-    per_epoch = ds.steps_per_epoch()
-    ids = [
-        np.searchsorted(
-            ds.proprio[:, 0],
-            np.concatenate(
-                [b["proprio"][:, 0] for b in runs[0][e * per_epoch : (e + 1) * per_epoch]]
-            ),
-        )
-        for e in range(2)
-    ]
-    for e in range(2):
-        np.testing.assert_array_equal(np.sort(ids[e]), np.arange(ds.num_frames))  # each frame once
-        # and the batches are exactly the planned frames' samples
-        plan = np.concatenate([f for _, f in ds.epoch_windows(3, e)])
-        np.testing.assert_array_equal(ids[e], plan)
-    assert not np.array_equal(ids[0], ids[1])  # reshuffled per epoch
-    other = np.concatenate([b["proprio"][:, 0] for b in list(ds.batches(seed=4, epochs=1))])
-    assert not np.array_equal(np.searchsorted(ds.proprio[:, 0], other), ids[0])
-    # Samples from the stream are the same samples as get_batch gives.
-    b0 = runs[0][0]
-    ref = ds.get_batch(ids[0][: len(b0["proprio"])])
-    for k in BATCH_KEYS:
-        np.testing.assert_array_equal(b0[k], ref[k])
-
-
-def test_drop_last_and_fixed_shapes(iter_dir):
-    ds = LiberoDataset(iter_dir, LoaderConfig(image_size=4, batch_size=7))
-    bs = list(ds.batches(seed=0, epochs=1))
-    assert len(bs) == ds.num_frames // 7
-    assert all(b["agentview_rgb"].shape == (7, 4, 4, 3) for b in bs)
-    it = ds.batches(seed=0)  # infinite; closing it stops the prefetch thread
-    for _ in range(3 * len(bs) + 1):
-        next(it)
-    it.close()
-
-
 def test_loader_config_errors(small_dir):
     d, _ = small_dir
     for bad in (
         dict(image_size=0),
         dict(image_size=(4,)),
-        dict(batch_size=0),
+        dict(chunk=0),
         dict(flip="yes"),
-        dict(prefetch=-1),
+        dict(cache_bytes=-1),
     ):
         with pytest.raises(ValueError):
             LiberoDataset(d, LoaderConfig(**bad))
@@ -602,9 +539,9 @@ def test_loader_config_errors(small_dir):
 
 
 def test_get_batch_stream_equals_memory(iter_dir):
-    mem = LiberoDataset(iter_dir, LoaderConfig(image_size=None, batch_size=4), stats=_wide_stats())
+    mem = LiberoDataset(iter_dir, LoaderConfig(image_size=None), stats=_wide_stats())
     st = LiberoDataset(
-        iter_dir, LoaderConfig(image_size=None, batch_size=4, cache_bytes=1000), stats=_wide_stats()
+        iter_dir, LoaderConfig(image_size=None, cache_bytes=1000), stats=_wide_stats()
     )
     assert (mem.mode, st.mode) == ("memory", "stream")
     frames = np.random.default_rng(0).choice(mem.num_frames, 23, replace=True)

@@ -24,7 +24,7 @@ _SCRIPT = textwrap.dedent("""
     assert jax.device_count() == 4, jax.devices()
     import train
     from test_bad_inputs import write_cache, TASK
-    from leevla_jax.evaluation.checkpoint import load_run
+    from leevla_jax.evaluation.trained_run import load_run
     root, tmp = sys.argv[1], sys.argv[2]
     write_cache(root)
     out = {{}}

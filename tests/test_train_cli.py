@@ -65,7 +65,7 @@ def test_run_folder_contents(tiny_run):
 
 
 def test_reload_gives_same_actions(tiny_run):
-    from leevla_jax.evaluation.checkpoint import load_run
+    from leevla_jax.evaluation.trained_run import load_run
 
     out, _ = tiny_run
     a, b = load_run(str(out)), load_run(str(out))
@@ -84,7 +84,7 @@ def test_reload_gives_same_actions(tiny_run):
 
 
 def test_load_run_by_step(tiny_run):
-    from leevla_jax.evaluation.checkpoint import load_run
+    from leevla_jax.evaluation.trained_run import load_run
     from leevla_jax.training.run_dir import RunDirError
 
     out, _ = tiny_run
@@ -104,7 +104,7 @@ def test_existing_out_refused_then_resumed(tiny_run, capsys):
 
 
 def _final_params(out):
-    from leevla_jax.evaluation.checkpoint import load_run
+    from leevla_jax.evaluation.trained_run import load_run
 
     run = load_run(str(out))
     return run.step, run.params
@@ -229,7 +229,7 @@ def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):
 
     from leevla_jax.data import LiberoDataset, LoaderConfig
     from leevla_jax.evaluation import heldout
-    from leevla_jax.evaluation.checkpoint import load_run
+    from leevla_jax.evaluation.trained_run import load_run
 
     out, data = tiny_run
     (task_file,) = glob.glob(str(data / "**" / "*.hdf5"), recursive=True)
@@ -242,7 +242,7 @@ def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):
     chunk = run.model_cfg.chunk
     ds = LiberoDataset(
         task_file,
-        LoaderConfig(chunk=chunk, image_size=run.model_cfg.image_size, prefetch=0),
+        LoaderConfig(chunk=chunk, image_size=run.model_cfg.image_size),
         stats=run.stats,
     )
     instruction = ds.instructions[0]

@@ -11,23 +11,18 @@ A sample is one frame t of one demo. Its batch entries (shared interface (C)):
 
 What is cached. Low-dimensional arrays (proprio, actions: 60 bytes a frame) of every demo are always
 held in memory, normalized once. Images: if all frames of both views (after flip/resize) fit in
-`cache_bytes`, they are read once into memory ("memory" mode) and every epoch is a full
-permutation of all frames. Otherwise ("stream" mode) each epoch permutes the demos, groups them
-into windows of at most `cache_bytes // 2` image bytes (two windows live at once: the one being
-served and the one a background thread reads ahead), and serves a permutation of the frames of
-each window in turn — a shuffle buffer at demo granularity, the same trade-off as tf.data's. In
-both modes the order is a pure function of (seed, epoch), every frame is served exactly once per
-epoch (the last partial batch is dropped when drop_last), and `prefetch` batches are assembled
-ahead of the consumer by one background thread, so thread timing never changes the result.
+`cache_bytes`, they are read once into memory ("memory" mode); otherwise ("stream" mode)
+`get_batch` reads from the files only the rows a batch needs (frames t and t+T of each demo).
+Which frames make a batch is the caller's choice: train.py draws them per step from a seeded
+generator (`make_batches`), so a resumed run sees the same batches; the samples themselves do
+not depend on the mode (a test).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import queue
-import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -59,20 +54,17 @@ BATCH_KEYS = (
 
 @dataclasses.dataclass(frozen=True)
 class LoaderConfig:
-    """batch_size B, chunk T, image_size (int square / (h, w) / None = as stored), flip ("auto":
+    """chunk T, image_size (int square / (h, w) / None = as stored), flip ("auto":
     rotate 180° when the file says macros_image_convention == "opengl", i.e. real LIBERO, or has
     no such attribute and 7-D (Panda) joint states; our files always say "opencv"),
     max_tokens M (None = the longest instruction's byte length), cache_bytes (image budget, see
-    module docstring), prefetch (batches assembled ahead; 0 = synchronous)."""
+    module docstring)."""
 
-    batch_size: int = 32
     chunk: int = 8
     image_size: int | tuple[int, int] | None = 64
     flip: bool | str = "auto"
     max_tokens: int | None = None
     cache_bytes: int = 2 << 30
-    drop_last: bool = True
-    prefetch: int = 2
 
 
 def _resolve_paths(paths) -> list[str]:
@@ -100,8 +92,8 @@ class LiberoDataset:
         config: LoaderConfig = LoaderConfig(),
         stats: NormStats | None = None,
     ):
-        if config.batch_size < 1 or config.chunk < 1:
-            raise ValueError(f"batch_size and chunk must be >= 1, got {config}")
+        if config.chunk < 1:
+            raise ValueError(f"chunk must be >= 1, got {config}")
         if config.image_size is not None:
             hw = (
                 (config.image_size,) * 2
@@ -112,8 +104,8 @@ class LiberoDataset:
                 raise ValueError(
                     f"image_size must be a positive int, (h, w) or None, got {config.image_size!r}"
                 )
-        if config.cache_bytes < 0 or config.prefetch < 0:
-            raise ValueError(f"cache_bytes and prefetch must be >= 0, got {config}")
+        if config.cache_bytes < 0:
+            raise ValueError(f"cache_bytes must be >= 0, got {config}")
         if config.flip not in (True, False, "auto"):
             raise ValueError(f"flip must be True, False or 'auto', got {config.flip!r}")
         self.config = config
@@ -221,31 +213,21 @@ class LiberoDataset:
         }
         return batch, d, t, fut
 
-    def _assemble(
-        self, frames: np.ndarray, images: dict[str, np.ndarray], local: np.ndarray
-    ) -> dict:
-        """frames: i[N] global frame ids; images + local: the image store and each DEMO's first
-        row in it (local[d] = row of frame 0 of demo d, -1 if absent)."""
-        low, d, t, fut = self._lowdim(frames)
-        row = local[d]
-        if np.any(row < 0):
-            raise RuntimeError("internal: frame outside the loaded image window")
-        batch = {}
-        for k in IMAGE_KEYS:
-            batch[k] = images[k][row + t]
-            batch["future_" + k] = images[k][row + fut]
-        batch.update(low)
-        return {k: batch[k] for k in BATCH_KEYS}
-
     def get_batch(self, frames: Sequence[int] | np.ndarray) -> dict[str, np.ndarray]:
         """The batch dict (module docstring) of the given global frame indices (any mode)."""
         frames = np.asarray(frames, np.int64)
         if frames.ndim != 1 or np.any(frames < 0) or np.any(frames >= self.num_frames):
             raise ValueError(f"frame indices must be a 1-D array in [0, {self.num_frames})")
-        if self._images is not None:
-            return self._assemble(frames, self._images, self.demo_start)
-        # Stream mode: read only the frames needed (t and the clamped t+T) of each demo.
         low, d, t, fut = self._lowdim(frames)
+        if self._images is not None:  # memory mode: rows of the image store
+            row = self.demo_start[d]
+            batch = {}
+            for k in IMAGE_KEYS:
+                batch[k] = self._images[k][row + t]
+                batch["future_" + k] = self._images[k][row + fut]
+            batch.update(low)
+            return {k: batch[k] for k in BATCH_KEYS}
+        # Stream mode: read only the frames needed (t and the clamped t+T) of each demo.
         n = len(frames)
         h, w = self.image_hw
         batch = {}
@@ -268,186 +250,3 @@ class LiberoDataset:
                 batch["future_" + k][sel] = imgs[k][inv[len(sel) :]]
         batch.update(low)
         return {k: batch[k] for k in BATCH_KEYS}
-
-    # ---------------------------------------------------------------------------------------
-    def epoch_windows(
-        self, seed: int, epoch: int, *, shuffle: bool = True
-    ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The epoch's serving plan: a list of (demos i[K], frames i[N]); pure function of (seed, epoch).
-
-        memory mode: one window of all demos, frames a permutation of all frames.
-        stream mode: demos permuted and cut into windows of <= cache_bytes // 2 image bytes.
-        """
-        rng = np.random.default_rng([int(seed), int(epoch)])
-        if self.mode == "memory":
-            frames = rng.permutation(self.num_frames) if shuffle else np.arange(self.num_frames)
-            return [(np.arange(len(self.demo_len)), frames)]
-        order = rng.permutation(len(self.demo_len)) if shuffle else np.arange(len(self.demo_len))
-        budget = max(self.config.cache_bytes // 2, 1)
-        windows, cur, cur_bytes = [], [], 0
-        for d in order:
-            b = int(self.demo_len[d]) * self.frame_bytes
-            if cur and cur_bytes + b > budget:
-                windows.append(np.asarray(cur))
-                cur, cur_bytes = [], 0
-            cur.append(d)
-            cur_bytes += b
-        if cur:
-            windows.append(np.asarray(cur))
-        out = []
-        for w in windows:
-            frames = np.concatenate([self.demo_start[d] + np.arange(self.demo_len[d]) for d in w])
-            out.append((w, rng.permutation(frames) if shuffle else frames))
-        return out
-
-    def _batches_sync(
-        self, seed: int, epochs: int | None, shuffle: bool, stop: threading.Event
-    ) -> Iterator[dict]:
-        B = self.config.batch_size
-        epoch = 0
-        while epochs is None or epoch < epochs:
-            plan = self.epoch_windows(seed, epoch, shuffle=shuffle)
-            pending: list[dict] = []
-            npending = 0
-            loader = _WindowReader(self, plan, stop) if self.mode == "stream" else None
-            try:
-                for wi, (demos, frames) in enumerate(plan):
-                    if loader is None:
-                        images, local = self._images, self.demo_start
-                    else:
-                        images, local = loader.get(wi)
-                    pos = 0
-                    while pos < len(frames):
-                        take = min(B - npending, len(frames) - pos)
-                        pending.append(self._assemble(frames[pos : pos + take], images, local))
-                        npending += take
-                        pos += take
-                        if npending == B:
-                            yield _concat(pending)
-                            pending, npending = [], 0
-                        if stop.is_set():
-                            return
-                if npending and not self.config.drop_last:
-                    yield _concat(pending)
-            finally:
-                if loader is not None:
-                    loader.close()
-            epoch += 1
-
-    def batches(
-        self, seed: int, *, epochs: int | None = None, shuffle: bool = True
-    ) -> Iterator[dict]:
-        """Seeded batch iterator (module docstring): `epochs` passes (None = forever).
-
-        With config.prefetch > 0 one background thread assembles batches ahead; the sequence of
-        batches is identical either way. Close the iterator (or let it finish) to stop the thread.
-        """
-        stop = threading.Event()
-        gen = self._batches_sync(seed, epochs, shuffle, stop)
-        if self.config.prefetch <= 0:
-            return gen
-        return _prefetch(gen, self.config.prefetch, stop)
-
-    def steps_per_epoch(self) -> int:
-        B = self.config.batch_size
-        return self.num_frames // B if self.config.drop_last else -(-self.num_frames // B)
-
-
-def _concat(parts: list[dict]) -> dict:
-    if len(parts) == 1:
-        return parts[0]
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-
-
-class _WindowReader:
-    """Reads the stream-mode windows of one epoch in a background thread, one window ahead."""
-
-    def __init__(self, ds: LiberoDataset, plan, stop: threading.Event):
-        self._q: queue.Queue = queue.Queue(maxsize=1)
-        self._stop = stop
-        self._closed = threading.Event()
-        self._plan = plan
-        self._ds = ds
-        self._thread = threading.Thread(target=self._run, daemon=True, name="leevla-window-reader")
-        self._thread.start()
-
-    def _run(self):
-        try:
-            for wi, (demos, _) in enumerate(self._plan):
-                images = self._ds._load_images(demos)
-                local = np.full(len(self._ds.demo_len), -1, np.int64)
-                local[demos] = np.concatenate([[0], np.cumsum(self._ds.demo_len[demos])[:-1]])
-                while not (self._closed.is_set() or self._stop.is_set()):
-                    try:
-                        self._q.put((wi, images, local, None), timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if self._closed.is_set() or self._stop.is_set():
-                    return
-        except BaseException as e:  # surfaced to the consumer, never swallowed
-            self._q.put((-1, None, None, e))
-
-    def get(self, wi: int):
-        item = self._q.get()
-        if item[3] is not None:
-            raise item[3]
-        assert item[0] == wi, (item[0], wi)
-        return item[1], item[2]
-
-    def close(self):
-        self._closed.set()
-        try:
-            while True:
-                self._q.get_nowait()
-        except queue.Empty:
-            pass
-        self._thread.join(timeout=5)
-
-
-_END = object()
-
-
-def _prefetch(gen: Iterator[dict], size: int, stop: threading.Event) -> Iterator[dict]:
-    """Runs `gen` in one background thread, `size` items ahead; re-raises its exceptions."""
-    q: queue.Queue = queue.Queue(maxsize=size)
-
-    def run():
-        try:
-            for item in gen:
-                while not stop.is_set():
-                    try:
-                        q.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    break
-            q.put(_END)
-        except BaseException as e:
-            q.put(e)
-        finally:
-            gen.close()
-
-    thread = threading.Thread(target=run, daemon=True, name="leevla-batch-prefetch")
-    thread.start()
-
-    def consume():
-        try:
-            while True:
-                item = q.get()
-                if item is _END:
-                    return
-                if isinstance(item, BaseException):
-                    raise item
-                yield item
-        finally:
-            stop.set()
-            try:
-                while True:
-                    q.get_nowait()
-            except queue.Empty:
-                pass
-            thread.join(timeout=5)
-
-    return consume()

@@ -47,7 +47,7 @@ def _frame_errors_fn(policy):
 
 
 def heldout_errors(run, dataset, batch_size: int = BATCH) -> np.ndarray:
-    """f32[num_frames]: the action L1 of `run` (evaluation.checkpoint.LoadedRun) on every frame
+    """f32[num_frames]: the action L1 of `run` (evaluation.trained_run.LoadedRun) on every frame
     of `dataset` (a LiberoDataset built with the run's stats and chunk). The dataset's
     instruction tokens are replaced in place by the run's tokenizer's."""
     if dataset.config.chunk != run.model_cfg.chunk:
@@ -107,16 +107,14 @@ def summarize(errors: np.ndarray, dataset) -> dict:
 
 def evaluate_heldout(checkpoint: str, data: str, step: int | None = None) -> dict:
     from leevla_jax.data import LiberoDataset, LoaderConfig
-    from leevla_jax.evaluation.checkpoint import load_run
+    from leevla_jax.evaluation.trained_run import load_run
 
     run = load_run(checkpoint, step)
     dataset = LiberoDataset(
         data,
         LoaderConfig(
-            batch_size=BATCH,
             chunk=run.model_cfg.chunk,
             image_size=run.model_cfg.image_size,
-            prefetch=0,
         ),
         stats=run.stats,
     )

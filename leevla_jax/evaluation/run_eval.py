@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 
 from leevla_jax.evaluation import evaluator, report
-from leevla_jax.evaluation.checkpoint import LoadedRun
+from leevla_jax.evaluation.trained_run import LoadedRun
 from leevla_jax.evaluation.protocol import EvalProtocol
 
 
@@ -81,10 +81,8 @@ def write_run_heatmaps(run: LoadedRun, out_dir: str, frames: int) -> list[str]:
     dataset = LiberoDataset(
         data_dir,
         LoaderConfig(
-            batch_size=frames,
             chunk=run.model_cfg.chunk,
             image_size=run.model_cfg.image_size,
-            prefetch=0,
         ),
         stats=run.stats,
     )
