@@ -604,7 +604,6 @@ def train_phase(s: Setup, dataset, resume_step):
             checkpoints,
             resume=s.resume,
             num_tokens=dataset.max_tokens,
-            mesh=s.mesh,
             report_path=os.path.join(out, "pretrained_load.json"),
         )
     log = run_dir.MetricsLog(out, resume_step=resume_step) if jax.process_index() == 0 else None

@@ -707,13 +707,9 @@ def test_lora_finetune_steps(dirs, tmp_path):
     assert ds.max_tokens == 4 and ds.task_tokens[1].tolist() == [5, 3, 19, 6]
     ck = str(tmp_path / "ckpt")
     kw = run.prepare(
-        ck,
-        resume=False,
-        num_tokens=ds.max_tokens,
-        compiler_options=FAST,
-        report_path=str(tmp_path / "load.json"),
+        ck, resume=False, num_tokens=ds.max_tokens, report_path=str(tmp_path / "load.json")
     )
-    assert kw["resume"] is True and "train_step" in kw
+    assert kw == {"resume": True, "trainable": lora_trainable_mask}
     new = json.load(open(tmp_path / "load.json"))["new"]
     assert (
         {p for p in new if p.startswith(("backbone", "embed", "vision"))}
@@ -721,8 +717,18 @@ def test_lora_finetune_steps(dirs, tmp_path):
         != set()
     )  # only adapters are new
     c = Checkpointer(ck)
-    start, _ = c.restore(abstract_train_state(cfg, run.train_cfg, ds.max_tokens))
+    start, _ = c.restore(abstract_train_state(cfg, run.train_cfg, ds.max_tokens, run.trainable))
     c.close()
+    # AdamW keeps moments for the trainable leaves only (optax.multi_transform / set_to_zero).
+    mask = lora_trainable_mask(start.params)
+    size = lambda tree: sum(np.size(x) for x in jax.tree_util.tree_leaves(tree))
+    trainable_size = sum(
+        np.size(p)
+        for p, t in zip(jax.tree_util.tree_leaves(start.params), jax.tree_util.tree_leaves(mask))
+        if t
+    )
+    assert trainable_size < size(start.params)
+    assert size(start.opt_state) == 2 * trainable_size + 2  # mu, nu; two step counts
     # The step-0 checkpoint holds the HF weights.
     hf_q = HFCheckpoint(dirs["qwen"])
     qk = [n for n in hf_q.names() if n.endswith("layers.1.self_attn.q_proj.weight")][0]
@@ -749,11 +755,17 @@ def test_lora_finetune_steps(dirs, tmp_path):
         }
 
     state, metrics = train(
-        cfg, run.train_cfg, batch, checkpoint_dir=ck, num_steps=2, num_tokens=ds.max_tokens, **kw
+        cfg,
+        run.train_cfg,
+        batch,
+        checkpoint_dir=ck,
+        num_steps=2,
+        num_tokens=ds.max_tokens,
+        compiler_options=FAST,
+        **kw,
     )
     assert int(state.step) == 2 and all(np.isfinite(v) for v in metrics.values())
     assert {"action", "p2p", "mc"} <= set(metrics)
-    mask = lora_trainable_mask(start.params)
     moved = jax.tree_util.tree_map(
         lambda a, b_: bool(np.any(np.asarray(a) != np.asarray(b_))), start.params, state.params
     )

@@ -57,6 +57,7 @@ def train(
     num_tokens: int = 8,
     mesh=None,
     train_step=None,
+    trainable=None,
     on_metrics: Callable[[int, dict], None] | None = None,
     compiler_options: dict | None = None,
 ):
@@ -71,6 +72,8 @@ def train(
       replicated), or 2-D ("data", "fsdp") from sharding.make_fsdp_mesh for FSDP (large
       parameters and their optimizer state split over "fsdp", batch over both axes).
     train_step: a prebuilt step (e.g. shared between tests); default make_train_step(...).
+    trainable: params -> bool pytree, False for frozen leaves (LoRA: model.lora.lora_trainable_mask);
+      the state, its checkpoints and the step follow `state.make_optimizer(train_cfg, trainable)`.
     on_metrics(step, metrics): called after each step with host floats (step = index of the
       step just taken, 0-based).
     Returns (state, last_metrics). Raises NonFiniteLossError on a NaN/inf loss (the state of
@@ -88,24 +91,30 @@ def train(
                 f"{ckpt.latest_step()}); pass resume=True to continue"
             )
         if resume and ckpt.latest_step() is not None:
-            state, _ = ckpt.restore(abstract_train_state(model_cfg, train_cfg, num_tokens))
+            state, _ = ckpt.restore(
+                abstract_train_state(model_cfg, train_cfg, num_tokens, trainable)
+            )
     if state is None:
-        state = create_train_state(model_cfg, train_cfg, jax.random.key(train_cfg.seed), num_tokens)
+        key = jax.random.key(train_cfg.seed)
+        state = create_train_state(model_cfg, train_cfg, key, num_tokens, trainable)
     fsdp = mesh is not None and shd.FSDP_AXIS in mesh.axis_names
     if train_step is None:
+        unjitted = lambda: make_train_step(  # noqa: E731
+            model_cfg, train_cfg, trainable=trainable, jit=False
+        )
         if fsdp:
             train_step = shd.shard_train_step_fsdp(
-                make_train_step(model_cfg, train_cfg, jit=False),
+                unjitted(),
                 mesh,
-                abstract_train_state(model_cfg, train_cfg, num_tokens),
+                abstract_train_state(model_cfg, train_cfg, num_tokens, trainable),
                 compiler_options=compiler_options,
             )
         elif mesh is not None:
-            train_step = shd.shard_train_step(
-                make_train_step(model_cfg, train_cfg, jit=False), mesh, compiler_options
-            )
+            train_step = shd.shard_train_step(unjitted(), mesh, compiler_options)
         else:
-            train_step = make_train_step(model_cfg, train_cfg, compiler_options=compiler_options)
+            train_step = make_train_step(
+                model_cfg, train_cfg, trainable=trainable, compiler_options=compiler_options
+            )
     if fsdp:
         state = shd.shard_state_fsdp(state, mesh)
     elif mesh is not None:

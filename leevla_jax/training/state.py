@@ -4,7 +4,7 @@ global-norm gradient clipping; an EMA copy of the vision encoder as the target e
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -41,32 +41,49 @@ def _decay_mask(params):
     return jax.tree_util.tree_map(lambda x: x.ndim >= 2, params)
 
 
-def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
-    return optax.chain(
+def make_optimizer(
+    cfg: TrainConfig, trainable: Callable[[Any], Any] | None = None
+) -> optax.GradientTransformation:
+    """Global-norm clipping, then AdamW with the warmup-cosine schedule.
+
+    trainable: params -> bool pytree, False for frozen leaves (e.g. model.lora.lora_trainable_mask:
+    the pretrained backbone under LoRA). optax.multi_transform sends the frozen leaves to
+    set_to_zero: their updates are exactly zero (no weight decay either) and AdamW keeps no
+    moments for them; clipping sees the trainable gradients only.
+    """
+    tx = optax.chain(
         optax.clip_by_global_norm(cfg.grad_clip),
         optax.adamw(
             lr_schedule(cfg), b1=cfg.b1, b2=cfg.b2, weight_decay=cfg.weight_decay, mask=_decay_mask
         ),
     )
+    if trainable is None:
+        return tx
+    labels = lambda params: jax.tree_util.tree_map(  # noqa: E731
+        lambda t: "train" if t else "frozen", trainable(params)
+    )
+    return optax.multi_transform({"train": tx, "frozen": optax.set_to_zero()}, labels)
 
 
 def create_train_state(
-    model_cfg: ModelConfig, train_cfg: TrainConfig, key, num_tokens: int = 8
+    model_cfg: ModelConfig, train_cfg: TrainConfig, key, num_tokens: int = 8, trainable=None
 ) -> TrainState:
-    """Fresh state: params from `key`, target encoder = a copy of params["vision"]."""
-    return _create_jit(model_cfg, train_cfg, num_tokens)(key)
+    """Fresh state: params from `key`, target encoder = a copy of params["vision"]; the
+    optimizer state of `make_optimizer(train_cfg, trainable)`."""
+    return _create_jit(model_cfg, train_cfg, num_tokens, trainable)(key)
 
 
 @functools.lru_cache(maxsize=None)
-def _create_jit(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int):
+def _create_jit(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int, trainable):
     return jax.jit(
-        _create_fn(model_cfg, train_cfg, num_tokens), compiler_options=INIT_COMPILER_OPTIONS
+        _create_fn(model_cfg, train_cfg, num_tokens, trainable),
+        compiler_options=INIT_COMPILER_OPTIONS,
     )
 
 
-def _create_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int):
+def _create_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int, trainable=None):
     model = LEEVLA(model_cfg)
-    tx = make_optimizer(train_cfg)
+    tx = make_optimizer(train_cfg, trainable)
 
     def create(key):
         params = model.init(key, *dummy_inputs(model_cfg, 1, num_tokens), method=LEEVLA.init_all)[
@@ -84,10 +101,11 @@ def _create_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int):
 
 
 def abstract_train_state(
-    model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int = 8
+    model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int = 8, trainable=None
 ) -> TrainState:
     """Shapes/dtypes of a train state (for checkpoint restore), nothing allocated."""
-    return jax.eval_shape(_create_fn(model_cfg, train_cfg, num_tokens), jax.random.key(0))
+    fn = _create_fn(model_cfg, train_cfg, num_tokens, trainable)
+    return jax.eval_shape(fn, jax.random.key(0))
 
 
 def ema_update(target, online, decay: float):

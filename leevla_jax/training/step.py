@@ -159,14 +159,28 @@ def make_train_step(
     model_cfg: ModelConfig,
     train_cfg: TrainConfig,
     *,
+    trainable=None,
     jit: bool = True,
     compiler_options: dict | None = None,
 ):
     """-> train_step(state, batch, key) -> (state, metrics). Pure; jitted unless jit=False
     (the sharded variant jits it with shardings, see training.sharding). compiler_options go
-    to jax.jit (tests use {"xla_backend_optimization_level": 0} to compile faster)."""
+    to jax.jit (tests use {"xla_backend_optimization_level": 0} to compile faster).
+
+    trainable: params -> bool pytree (False = frozen, e.g. the backbone under LoRA): frozen
+    leaves get no update (`make_optimizer`) and are stop-gradient in the loss, so XLA drops
+    their weight-gradient matmuls."""
     loss_fn = make_loss_fn(model_cfg, train_cfg)
-    tx = make_optimizer(train_cfg)
+    if trainable is not None:
+        unfrozen_loss = loss_fn
+
+        def loss_fn(params, *args):
+            params = jax.tree_util.tree_map(
+                lambda p, t: p if t else jax.lax.stop_gradient(p), params, trainable(params)
+            )
+            return unfrozen_loss(params, *args)
+
+    tx = make_optimizer(train_cfg, trainable)
     schedule = lr_schedule(train_cfg)
 
     def train_step(state: TrainState, batch, key):

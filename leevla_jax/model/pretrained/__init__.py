@@ -11,7 +11,7 @@ from leevla_jax.model.pretrained.assemble import (
     mappings,
     pretrained_config,
 )
-from leevla_jax.model.pretrained.finetune import PretrainedRun, initial_state, make_finetune_step
+from leevla_jax.model.pretrained.finetune import PretrainedRun, initial_state
 from leevla_jax.model.pretrained.hf_dir import HFCheckpoint, HFDirError
 from leevla_jax.model.pretrained.report import LoadReport, PretrainedLoadError
 from leevla_jax.model.pretrained.tokenizer import HFTokenizer
@@ -28,7 +28,6 @@ __all__ = [
     "initial_state",
     "load_params",
     "load_pretrained",
-    "make_finetune_step",
     "mappings",
     "pretrained_config",
 ]

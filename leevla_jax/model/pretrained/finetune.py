@@ -23,7 +23,6 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from leevla_jax.config import ModelConfig, TrainConfig
 from leevla_jax.model.lora import lora_trainable_mask
@@ -34,60 +33,20 @@ from leevla_jax.model.pretrained.tokenizer import HFTokenizer
 LOAD_REPORT = "pretrained_load.json"
 
 
-def make_finetune_step(
+def initial_state(
     model_cfg: ModelConfig,
     train_cfg: TrainConfig,
+    ckpts: Checkpoints,
+    key,
+    num_tokens: int = 8,
     trainable=None,
-    *,
-    jit: bool = True,
-    compiler_options: dict | None = None,
-):
-    """train_step(state, batch, key) -> (state, metrics) like training.make_train_step, with the
-    leaves where `trainable` (a bool pytree like params) is False frozen. trainable=None: the
-    plain training step."""
-    from leevla_jax.training.state import TrainState, ema_update, lr_schedule, make_optimizer
-    from leevla_jax.training.step import make_loss_fn, make_train_step
-
-    if trainable is None:
-        return make_train_step(model_cfg, train_cfg, jit=jit, compiler_options=compiler_options)
-    loss_fn = make_loss_fn(model_cfg, train_cfg)
-    tx = make_optimizer(train_cfg)
-    schedule = lr_schedule(train_cfg)
-    keep = lambda tree: jax.tree_util.tree_map(
-        lambda x, t: x if t else jnp.zeros_like(x), tree, trainable
-    )
-
-    def frozen_loss(params, *args):
-        # stop_gradient: XLA drops the weight-gradient matmuls of the frozen leaves.
-        params = jax.tree_util.tree_map(
-            lambda p, t: p if t else jax.lax.stop_gradient(p), params, trainable
-        )
-        return loss_fn(params, *args)
-
-    def train_step(state, batch, key):
-        (_, metrics), grads = jax.value_and_grad(frozen_loss, has_aux=True)(
-            state.params, state.target_params, batch, key
-        )
-        grads = keep(grads)
-        updates, opt_state = tx.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, keep(updates))
-        target = ema_update(state.target_params, params["vision"], train_cfg.ema_decay)
-        metrics = dict(metrics, grad_norm=optax.tree.norm(grads), lr=schedule(state.step))
-        return TrainState(
-            step=state.step + 1, params=params, target_params=target, opt_state=opt_state
-        ), metrics
-
-    return jax.jit(train_step, compiler_options=compiler_options) if jit else train_step
-
-
-def initial_state(
-    model_cfg: ModelConfig, train_cfg: TrainConfig, ckpts: Checkpoints, key, num_tokens: int = 8
 ):
     """A fresh TrainState with the pretrained parts loaded and the target encoder = the loaded
-    towers. -> (state, LoadReport)."""
+    towers; its optimizer state that of `make_optimizer(train_cfg, trainable)`.
+    -> (state, LoadReport)."""
     from leevla_jax.training.state import TrainState, create_train_state
 
-    state = create_train_state(model_cfg, train_cfg, key, num_tokens)
+    state = create_train_state(model_cfg, train_cfg, key, num_tokens, trainable)
     params, report = load_params(model_cfg, ckpts, key, params=state.params)
     target = jax.tree_util.tree_map(jnp.copy, params["vision"])
     # AdamW's state is zeros of the parameter shapes: independent of the values, reused.
@@ -132,8 +91,11 @@ class PretrainedRun:
         ]
         return "\n".join(lines + [f"  note: {n}" for n in self.ckpts.notes])
 
-    def trainable(self, params):
-        return lora_trainable_mask(params) if self.lora_rank else None
+    @property
+    def trainable(self):
+        """params -> bool pytree of the leaves that train (LoRA: all but the backbone's own
+        weights and the token table), or None: everything trains."""
+        return lora_trainable_mask if self.lora_rank else None
 
     def tokenize_dataset(self, dataset) -> None:
         """Re-tokenize a LiberoDataset's instructions with the backbone's tokenizer (it holds
@@ -153,17 +115,13 @@ class PretrainedRun:
         *,
         resume: bool,
         num_tokens: int,
-        mesh=None,
         report_path: str | None = None,
-        compiler_options: dict | None = None,
         seed: int | None = None,
     ) -> dict:
         """Unless an existing run is resumed: load the weights and save them as the step-0
         checkpoint in `checkpoint_dir`. -> keyword arguments for `training.train` (resume=True
-        and, with LoRA, the frozen-leaf train step)."""
-        from leevla_jax.training import sharding as shd
+        and the frozen leaves, `trainable`)."""
         from leevla_jax.training.checkpoint import Checkpointer
-        from leevla_jax.training.state import abstract_train_state
 
         ckpt = Checkpointer(checkpoint_dir, keep=self.train_cfg.keep_checkpoints)
         try:
@@ -175,7 +133,7 @@ class PretrainedRun:
                     )
                 key = jax.random.key(self.train_cfg.seed if seed is None else seed)
                 state, self.report = initial_state(
-                    self.model_cfg, self.train_cfg, self.ckpts, key, num_tokens
+                    self.model_cfg, self.train_cfg, self.ckpts, key, num_tokens, self.trainable
                 )
                 print(self.report.summary(), flush=True)
                 if report_path:
@@ -184,17 +142,4 @@ class PretrainedRun:
                 del state
         finally:
             ckpt.close()
-        kwargs: dict = {"resume": True}
-        if self.lora_rank:
-            abstract = abstract_train_state(self.model_cfg, self.train_cfg, num_tokens).params
-            step = make_finetune_step(
-                self.model_cfg,
-                self.train_cfg,
-                self.trainable(abstract),
-                jit=mesh is None,
-                compiler_options=compiler_options,
-            )
-            kwargs["train_step"] = (
-                shd.shard_train_step(step, mesh, compiler_options) if mesh is not None else step
-            )
-        return kwargs
+        return {"resume": True, "trainable": self.trainable}
