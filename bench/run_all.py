@@ -197,8 +197,8 @@ def write_outputs(report, args, final: bool, stamp: bool = True):
             raw["results"],
             curves={k: v for k, v in raw["results"]["curves"].items() if k != "rows"},
         )
-    with open(os.path.join(args.out_dir, "results.json"), "w") as fh:
-        json.dump(raw, fh, indent=1, default=str)
+    results = json.dumps(raw, indent=1, default=str)  # default=str: paths, numpy scalars
+    fileio.write_text(os.path.join(args.out_dir, "results.json"), results)
     if final:
         print(f"[bench] wrote {args.doc} and {os.path.join(args.out_dir, 'results.json')}")
 
