@@ -189,3 +189,28 @@ def test_merge_remeasures_only_the_named_sections(quick_run, tmp_path):
         timeout=120,
     )
     assert proc.returncode != 0 and "quick run" in proc.stderr
+
+
+def test_compare_arms_matches_welch_and_binomial():
+    """bench/compare_arms: arm means, seed std, Welch t / p equal scipy's ttest_ind on the per-seed
+    rates; the binomial s.e. and the paired counts equal a plain recount."""
+    from scipy import stats
+
+    from bench.compare_arms import compare
+
+    rng = np.random.default_rng(0)
+    tasks = ("a", "b")
+    arm = lambda p, k: [{t: (rng.random(20) < p).astype(int) for t in tasks} for _ in range(k)]
+    arms = {"L": arm(0.7, 3), "O": arm(0.4, 2)}
+    out = compare(arms)
+    rates = {n: [np.mean(np.concatenate([o[t] for t in tasks])) for o in arms[n]] for n in arms}
+    ref = stats.ttest_ind(rates["L"], rates["O"], equal_var=False)
+    c = out["comparison"]
+    assert c["difference"] == pytest.approx(np.mean(rates["L"]) - np.mean(rates["O"]))
+    assert c["t"] == pytest.approx(ref.statistic) and c["p_two_sided"] == pytest.approx(ref.pvalue)
+    assert out["arms"]["O"]["seed_std"] == pytest.approx(np.std(rates["O"], ddof=1))
+    binom = sum(np.mean([p * (1 - p) for p in rates[n]]) / 40 / len(rates[n]) for n in arms)
+    assert c["binomial_se"] == pytest.approx(np.sqrt(binom))
+    flat = {n: np.array([np.concatenate([o[t] for t in tasks]) for o in arms[n]]) for n in arms}
+    always_l = sum(flat["L"][:, i].all() and not flat["O"][:, i].any() for i in range(40))
+    assert c["paired"]["L always, O never"] == always_l
