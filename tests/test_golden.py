@@ -43,11 +43,19 @@ def test_manifest_lists_every_public_loss_function():
 
 
 def test_inputs_are_regenerated_identically():
+    """The generator and the files agree: NumPy-drawn inputs and integers exactly; float inputs
+    derived by JAX (the k-means centroids of the p2p_order cases) to a few float32 ulps, since
+    XLA:CPU's rounding depends on the CPU's instruction set (1 ulp between an AMD EPYC and the
+    Intel Xeon that wrote them)."""
     fresh = {case.name: case for case in golden_losses.build_cases()}
     assert set(fresh) == {case.name for case, _ in CASES}
     for case, _ in CASES:
         for name, value in case.inputs.items():
-            np.testing.assert_array_equal(fresh[case.name].inputs[name], value, err_msg=case.name)
+            got = fresh[case.name].inputs[name]
+            if value.dtype.kind == "f":
+                np.testing.assert_allclose(got, value, rtol=1e-6, atol=1e-6, err_msg=case.name)
+            else:
+                np.testing.assert_array_equal(got, value, err_msg=case.name)
 
 
 @pytest.mark.parametrize("case,expected", CASES, ids=[c.name for c, _ in CASES])
