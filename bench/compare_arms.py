@@ -3,8 +3,9 @@
     python -m bench.compare_arms --arm LEEVLA RUN_A/eval RUN_B/eval --arm OFT RUN_C/eval RUN_D/eval \
         [--suite goal] [--json OUT.json]
 
-Each folder is an `eval.py --out` folder (its results.json) of one training seed, all evaluated
-on the same initial states (same `--first-seed`, `--episodes`). Printed and written:
+Each folder is an `eval.py --out` folder (or its results.json) of one training seed, all evaluated
+on the same initial states (same `--first-seed`, `--episodes`); FOLDER@K takes only the K-th
+evaluation seed of a multi-seed evaluation. Printed and written:
 
 - per run: success and its binomial standard error sqrt(p(1-p)/n);
 - per arm: the mean over its training seeds and their sample std (which contains the binomial
@@ -32,16 +33,19 @@ from leevla_jax import fileio  # noqa: E402
 
 
 def load_outcomes(folder: str, suite: str) -> dict[str, np.ndarray]:
-    """{task: i[episodes]} of one eval folder's results.json (all seeds concatenated)."""
+    """{task: i[episodes]} of one eval folder's results.json: all its evaluation seeds
+    concatenated, or with FOLDER@K only the K-th."""
+    folder, _, k = folder.partition("@")
     path = os.path.join(folder, "results.json") if os.path.isdir(folder) else folder
     with open(path) as fh:
         res = json.load(fh)["suites"]
     if suite not in res:
         raise SystemExit(f"{path}: no suite {suite!r} (has {sorted(res)})")
-    return {
-        task: np.concatenate([np.asarray(o, np.int64) for o in r["outcomes"]])
-        for task, r in res[suite]["tasks"].items()
-    }
+    out = {}
+    for task, r in res[suite]["tasks"].items():
+        seeds = r["outcomes"] if not k else [r["outcomes"][int(k)]]
+        out[task] = np.concatenate([np.asarray(o, np.int64) for o in seeds])
+    return out
 
 
 def compare(arms: dict[str, list[dict[str, np.ndarray]]]) -> dict:
@@ -113,7 +117,22 @@ def main(argv=None) -> int:
             raise SystemExit(f"--arm {name}: give at least one eval folder")
         arms[name] = [load_outcomes(f, args.suite) for f in folders]
     out = compare(arms)
-    print(json.dumps(out, indent=1))
+    for name, arm in out["arms"].items():
+        runs = ", ".join(
+            f"{100 * p:.1f} ± {100 * se:.1f}" for p, se in zip(arm["success"], arm["binomial_se"])
+        )
+        std = "" if arm["seed_std"] is None else f", seed std {100 * arm['seed_std']:.1f}"
+        print(f"{name}: mean {100 * arm['mean']:.1f} % ({runs} binomial s.e.{std})")
+    c = out["comparison"]
+    line = f"difference {100 * c['difference']:+.1f} points, binomial s.e. {100 * c['binomial_se']:.1f}"
+    if "t" in c:
+        line += (
+            f", seed s.e. {100 * c['seed_se']:.1f} (Welch t = {c['t']:.2f}, dof {c['welch_dof']:.1f},"
+            f" p = {c['p_two_sided']:.3f}, 95 % half-width {100 * c['t95_halfwidth']:.1f})"
+        )
+    print(line)
+    print("per task: " + ", ".join(f"{t} {100 * d:+.0f}" for t, d in c["per_task"].items()))
+    print("paired initial states: " + ", ".join(f"{k}: {v}" for k, v in c["paired"].items()))
     if args.json:
         fileio.write_json(args.json, out)
     return 0
