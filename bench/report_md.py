@@ -69,6 +69,37 @@ def md_render(res):
     return "\n".join(lines)
 
 
+def md_peer(res):
+    def rate(r):
+        if "steps_per_s" in r:
+            return f"{r['steps_per_s']:,.1f} ({min(r['all']):,.1f}–{max(r['all']):,.1f})"
+        return f"skipped: {r['skipped']}"
+
+    rs, ours = res["robosuite"], res["ours"]
+    lines = [
+        "| simulator | environments | cameras (2 × 64×64) | control steps/s, summed, median (min–max) |",
+        "|---|---|---|---|",
+        f"| robosuite Lift | 1 | yes | {rate(rs['cameras'])} |",
+        f"| robosuite Lift | 1 | no | {rate(rs['no_cameras'])} |",
+    ]
+    for r in ours.values():
+        cams = "yes" if r["cameras"] else "no (physics only)"
+        lines.append(f"| ours, goal scene | {r['batch']} (vmap) | {cams} | {rate(r)} |")
+    for key, what, target in (
+        ("ratio_cameras", "with cameras", 20),
+        ("ratio_no_cameras", "without rendering", 2),
+    ):
+        if key in res:
+            lines.append(
+                f"\nOurs at the largest batch / robosuite, {what}: **{res[key]:.1f}×** (target ≥ {target}×)."
+            )
+    lines.append(
+        f"\n{res['steps']} control steps × {res['repeats']} repeats per row; load average "
+        f"{res['load_avg_1m_before']:.2f} before, {res['load_avg_1m_after']:.2f} after."
+    )
+    return "\n".join(lines)
+
+
 def collect_rate_estimate(res) -> float | None:
     """Seconds for the target collection from the measured rates: compile + the env steps it
     needs (target demos × measured frames per demo × attempts per demo, over the batch's slots)
@@ -216,6 +247,7 @@ def markdown(report) -> str:
         "losses": "Loss library (bench/losses.py)",
         "physics": "Physics: MJX vs native MuJoCo (bench/envs.py)",
         "render": "Renderer vs native ray casting (bench/render.py)",
+        "peer": "Our scene vs robosuite, LIBERO's simulator (bench/robosuite_peer.py)",
         "collect": "Data collection (bench/data.py collect)",
         "loader": "Data loader vs train step (bench/data.py loader)",
         "train": "Train step: JAX vs PyTorch eager (bench/torch_train_step.py)",
@@ -267,6 +299,7 @@ def markdown(report) -> str:
                 {
                     "losses": md_losses,
                     "render": md_render,
+                    "peer": md_peer,
                     "collect": md_collect,
                     "train": md_train,
                     "eval": md_eval,

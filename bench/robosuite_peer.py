@@ -123,6 +123,32 @@ def ours(batch: int, render: bool, steps: int, repeats: int) -> dict:
     return {"steps_per_s": statistics.median(rates), "all": rates, "first_call_s": compile_s}
 
 
+def measure(python: str, steps: int, repeats: int, batches) -> dict:
+    """Both sides in one run (module docstring) -> JSON-able dict with the two ratios."""
+    out = {"load_avg_1m_before": os.getloadavg()[0], "steps": steps, "repeats": repeats}
+    out["robosuite"] = {
+        "cameras": peer(python, True, steps, repeats),
+        "no_cameras": peer(python, False, steps, repeats),
+    }
+    out["ours"] = {
+        f"batch{b}_{'cameras' if render else 'no_render'}": dict(
+            ours(b, render, steps, repeats), batch=b, cameras=render
+        )
+        for b in batches
+        for render in (True, False)
+    }
+    big = max(batches)
+    for ours_key, peer_key in (
+        (f"batch{big}_cameras", "cameras"),
+        (f"batch{big}_no_render", "no_cameras"),
+    ):
+        rs = out["robosuite"][peer_key]
+        if "steps_per_s" in rs:
+            out[f"ratio_{peer_key}"] = out["ours"][ours_key]["steps_per_s"] / rs["steps_per_s"]
+    out["load_avg_1m_after"] = os.getloadavg()[0]
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -133,38 +159,13 @@ def main(argv=None) -> int:
     p.add_argument("--batches", type=int, nargs="+", default=[1, 128])
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    load = os.getloadavg()[0]
-    out = {"load_avg_1m_before": load, "steps": args.steps, "repeats": args.repeats}
-    out["robosuite"] = {
-        "cameras": peer(args.robosuite_python, True, args.steps, args.repeats),
-        "no_cameras": peer(args.robosuite_python, False, args.steps, args.repeats),
-    }
-    out["ours"] = {
-        f"batch{b}_{'cameras' if render else 'no_render'}": dict(
-            ours(b, render, args.steps, args.repeats), batch=b
-        )
-        for b in args.batches
-        for render in (True, False)
-    }
-    big = max(args.batches)
-    for ours_key, peer_key, name in (
-        (f"batch{big}_cameras", "cameras", "cameras"),
-        (f"batch{big}_no_render", "no_cameras", "no_cameras"),
-    ):
-        rs = out["robosuite"][peer_key]
-        if "steps_per_s" in rs:
-            out[f"ratio_{name}"] = out["ours"][ours_key]["steps_per_s"] / rs["steps_per_s"]
-    out["load_avg_1m_after"] = os.getloadavg()[0]
+    out = measure(args.robosuite_python, args.steps, args.repeats, args.batches)
     for side in ("robosuite", "ours"):
         for k, v in out[side].items():
-            print(
-                f"{side:9s} {k:22s} "
-                + (
-                    f"{v['steps_per_s']:8.1f} control steps/s"
-                    if "steps_per_s" in v
-                    else v["skipped"]
-                )
+            rate = (
+                f"{v['steps_per_s']:8.1f} control steps/s" if "steps_per_s" in v else v["skipped"]
             )
+            print(f"{side:9s} {k:22s} {rate}")
     for k in ("ratio_cameras", "ratio_no_cameras"):
         if k in out:
             print(f"{k}: {out[k]:.1f}x")

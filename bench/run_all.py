@@ -56,10 +56,10 @@ from bench.plots import plot_curves, plot_physics  # noqa: E402
 from bench.report_md import markdown, section_ok  # noqa: E402
 from bench.sections import RUNNERS, machine_facts  # noqa: E402
 
-SECTIONS = ("losses", "physics", "render", "collect", "loader", "train", "eval", "curves")
+SECTIONS = ("losses", "physics", "render", "peer", "collect", "loader", "train", "eval", "curves")
 # Run order: the headline comparisons first, so that an interrupted run still has them (the
 # document is rewritten after every section); the document keeps the SECTIONS order.
-RUN_ORDER = ("curves", "train", "eval", "physics", "render", "loader", "losses", "collect")
+RUN_ORDER = ("curves", "train", "eval", "physics", "render", "peer", "loader", "losses", "collect")
 
 # Sizes per mode. quick: smoke test; full: the recorded figures (~30 min on the shared 2-core
 # machine at load average ~8; sized down so that it fits next to the other engineers' jobs).
@@ -68,6 +68,7 @@ PLANS = {
         "losses": dict(shapes=("mini",), repeats=2),
         "physics": dict(batches=(8, 16), control_steps=2, repeats=2),
         "render": dict(batch=8, size=64, repeats=2),
+        "peer": dict(steps=3, repeats=1, batches=(2,)),
         "collect": dict(tasks_n=1, episodes=2),
         "loader": dict(tasks=2, demos=2, frames=60, steps=10, repeats=1, stream_cache_mb=1),
         "train": dict(batch_size=2, repeats=2, scale="tiny", tokens=16),
@@ -77,6 +78,7 @@ PLANS = {
         "losses": dict(shapes=("mini", "paper"), repeats=5),
         "physics": dict(batches=(16, 64, 128), control_steps=5, repeats=2),
         "render": dict(batch=64, size=64, repeats=3),
+        "peer": dict(steps=40, repeats=3, batches=(1, 128)),
         "collect": dict(tasks_n=0, episodes=2),  # all 10 tasks (their lengths differ 2x)
         "loader": dict(tasks=10, demos=10, frames=120, steps=50, repeats=3, stream_cache_mb=64),
         "train": dict(batch_size=16, repeats=3, scale="mini", tokens=48),
@@ -213,6 +215,11 @@ def main(argv=None):
         default=None,
         help="run folder for the eval benchmark "
         "(default: a fresh mini policy; the speed does not depend on the weights)",
+    )
+    ap.add_argument(
+        "--robosuite-python",
+        default=None,
+        help="peer: the interpreter of robosuite's own venv (default .venv-robosuite/bin/python)",
     )
     ap.add_argument("--full-suite", action="store_true", help="eval: run the whole goal suite")
     ap.add_argument("--metrics", default=None, help="metrics.jsonl of a mini run (loss curves)")

@@ -106,6 +106,13 @@ def run_render(plan, args):
     )
 
 
+def run_peer(plan, args):
+    from bench import robosuite_peer as rp
+
+    python = args.robosuite_python or rp.DEFAULT_PEER_PYTHON
+    return rp.measure(python, plan["steps"], plan["repeats"], plan["batches"])
+
+
 def run_collect(plan, args):
     from bench import data as bd
 
@@ -219,6 +226,7 @@ RUNNERS = {
     "losses": run_losses,
     "physics": run_physics,
     "render": run_render,
+    "peer": run_peer,
     "collect": run_collect,
     "loader": run_loader,
     "train": run_train,

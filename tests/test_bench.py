@@ -214,3 +214,28 @@ def test_compare_arms_matches_welch_and_binomial():
     flat = {n: np.array([np.concatenate([o[t] for t in tasks]) for o in arms[n]]) for n in arms}
     always_l = sum(flat["L"][:, i].all() and not flat["O"][:, i].any() for i in range(40))
     assert c["paired"]["L always, O never"] == always_l
+
+
+def test_peer_section_markdown():
+    """The robosuite peer section renders both sides, the ratios with their targets, and a
+    skipped peer as its message (bench/report_md.py)."""
+    from bench.report_md import md_peer
+
+    row = lambda v, b, c: {"steps_per_s": v, "all": [v - 1, v, v + 1], "batch": b, "cameras": c}
+    res = {
+        "robosuite": {"cameras": row(5.0, 1, True), "no_cameras": {"skipped": "no venv"}},
+        "ours": {
+            "batch128_cameras": row(120.0, 128, True),
+            "batch128_no_render": row(150.0, 128, False),
+        },
+        "ratio_cameras": 24.0,
+        "steps": 40,
+        "repeats": 3,
+        "load_avg_1m_before": 1.0,
+        "load_avg_1m_after": 1.5,
+    }
+    text = md_peer(res)
+    assert "| robosuite Lift | 1 | yes | 5.0 (4.0–6.0) |" in text
+    assert "| robosuite Lift | 1 | no | skipped: no venv |" in text
+    assert "| ours, goal scene | 128 (vmap) | no (physics only) | 150.0 (149.0–151.0) |" in text
+    assert "**24.0×** (target ≥ 20×)" in text and "without rendering" not in text
