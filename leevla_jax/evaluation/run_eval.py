@@ -61,10 +61,22 @@ def run_evaluation(
         protocol.to_json(chunk),
         {"checkpoint": {"path": os.path.abspath(run.path), "scale": run.scale, "step": run.step}},
     )
-    report.write_results(out_dir, results, f"LEEVLA-JAX {run.scale} (step {run.step})")
+    report.write_results(out_dir, results, method_label(run))
     if heatmap_frames:
         write_run_heatmaps(run, os.path.join(out_dir, "heatmaps"), heatmap_frames)
     return results
+
+
+def method_label(run: LoadedRun) -> str:
+    """The results table's row name: the run, and which DGDP / SFFG terms its training left out
+    (all four: the OFT baseline)."""
+    aux = run.train_cfg.aux
+    terms = (("P2P", aux.use_p2p), ("MC", aux.use_mc), ("DPP", aux.use_dpp), ("SDG", aux.use_sdg))
+    off = [name for name, on in terms if not on]
+    label = f"LEEVLA-JAX {run.scale} (step {run.step})"
+    if len(off) == len(terms):
+        return f"OFT baseline: {label} with P2P, MC, DPP, SDG off"
+    return label + (f" without {', '.join(off)}" if off else "")
 
 
 def write_run_heatmaps(run: LoadedRun, out_dir: str, frames: int) -> list[str]:
