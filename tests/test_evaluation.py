@@ -500,3 +500,17 @@ def test_buffer_rings_are_per_episode():
                 if ok[b]:
                     want = np.asarray(rollout.buffer_action(alone[b], s[b] + off, m))[0]
                     np.testing.assert_allclose(got[b], want, rtol=1e-6, err_msg=f"{q=} {b=}")
+
+
+def test_method_label_names_the_ablation():
+    import types
+
+    from leevla_jax.config import TRAIN_DEFAULTS, with_ablations
+    from leevla_jax.evaluation.run_eval import method_label
+
+    run = lambda tc: types.SimpleNamespace(train_cfg=tc, scale="mini", step=7)
+    tc = TRAIN_DEFAULTS["mini"]
+    assert method_label(run(tc)) == "LEEVLA-JAX mini (step 7)"
+    assert method_label(run(with_ablations(tc, ["mc"]))) == "LEEVLA-JAX mini (step 7) without MC"
+    oft = with_ablations(tc, ["p2p", "mc", "dpp"])
+    assert method_label(run(oft)).startswith("OFT baseline: LEEVLA-JAX mini (step 7) with")
