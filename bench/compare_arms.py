@@ -60,9 +60,11 @@ def compare(arms: dict[str, list[dict[str, np.ndarray]]]) -> dict:
                 len(outcomes[t]) != len(arms[names[0]][0][t]) for t in tasks
             ):
                 raise SystemExit(f"arm {name}: the runs were not evaluated on the same episodes")
+    # {arm: i[runs, episodes]}: every run's outcomes, tasks in order, paired by initial state
+    flat = {n: np.array([np.concatenate([o[t] for t in tasks]) for o in arms[n]]) for n in names}
     out: dict = {"tasks": tasks, "arms": {}}
     for name in names:
-        runs = [np.concatenate([o[t] for t in tasks]) for o in arms[name]]
+        runs = flat[name]
         rates = np.array([r.mean() for r in runs])
         out["arms"][name] = {
             "seeds": len(runs),
@@ -91,10 +93,8 @@ def compare(arms: dict[str, list[dict[str, np.ndarray]]]) -> dict:
                 t95_halfwidth=float(stats.t.ppf(0.975, dof) * se),
             )
     res["per_task"] = {t: a["per_task"][t] - b["per_task"][t] for t in tasks}
-    solved = {n: np.all([np.concatenate([o[t] for t in tasks]) for o in arms[n]], 0) for n in names}
-    failed = {
-        n: ~np.any([np.concatenate([o[t] for t in tasks]) for o in arms[n]], 0) for n in names
-    }
+    solved = {n: flat[n].all(axis=0) for n in names}
+    failed = {n: ~flat[n].any(axis=0) for n in names}
     res["paired"] = {
         f"{names[0]} always, {names[1]} never": int(np.sum(solved[names[0]] & failed[names[1]])),
         f"{names[1]} always, {names[0]} never": int(np.sum(solved[names[1]] & failed[names[0]])),
