@@ -16,6 +16,8 @@ from envs.xla import set_mjx_flag
 
 set_mjx_flag()  # SPEC §9: MJX on CPU; before anything initializes JAX
 
+from leevla_jax.data.workers import default_workers  # noqa: E402  (imports jax: after the flag)
+
 
 @dataclasses.dataclass(frozen=True)
 class EvalArgs:
@@ -38,6 +40,10 @@ class EvalArgs:
     temporal_ensemble: float | None = (
         None  # ACT temporal ensembling of overlapping chunks, weights exp(-M*i), i = 0 the oldest prediction (M >= 0; default: off)
     )
+    # One MJX rollout keeps ~1 core busy: the episodes run in this many processes.
+    workers: int = (
+        default_workers()
+    )  # evaluation processes, episode e in process e % N (1: this one)
 
 
 def parse_args(argv=None) -> EvalArgs:
@@ -58,6 +64,7 @@ def check_args(args: EvalArgs) -> str | None:
         ("--episodes", args.episodes, args.episodes >= 1, ">= 1"),
         ("--seeds", args.seeds, args.seeds >= 1, ">= 1"),
         ("--videos", args.videos, args.videos >= 0, ">= 0"),
+        ("--workers", args.workers, args.workers >= 1, ">= 1"),
         (
             "--replan-every",
             args.replan_every,
@@ -122,6 +129,7 @@ def main(argv=None) -> int:
         progress=args.progress,
         replan_every=args.replan_every,
         temporal_ensemble=args.temporal_ensemble,
+        workers=args.workers,
     )
     print(open(os.path.join(out, "results.md")).read())
     print(f"results: {out}/results.json")

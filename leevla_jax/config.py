@@ -433,6 +433,9 @@ class TrainConfig:
     # OFT-style augmentation (random_resized_crop scale 0.9 ratio 1, colour jitter).
     augment: bool = True  # augmentation on (evaluation then centre-crops)
     crop_area: float = 0.9  # random_resized_crop area fraction
+    # > 0: DrQ's random shift instead of the resized crop (edge-pad by this many pixels, crop
+    # back to H x W at a random integer offset); evaluation then sees the whole image.
+    shift_pixels: int = 0
     brightness: float = 0.2  # colour jitter ranges
     contrast: float = 0.2
     saturation: float = 0.2
@@ -446,6 +449,12 @@ class TrainConfig:
     def use_decoder(self) -> bool:
         """The Future Feature Decoder is only run when one of its losses is on."""
         return self.aux.use_p2p or self.aux.use_mc
+
+    @property
+    def inference_crop_area(self) -> float | None:
+        """The centre crop evaluation applies: the training crop's area after the resized-crop
+        augmentation (OFT), none after the random shift or without augmentation."""
+        return self.crop_area if self.augment and self.shift_pixels == 0 else None
 
     def aux_loss_config(self) -> AuxLossConfig:
         """`self.aux` (interface (D)'s `losses.AuxLossConfig`)."""

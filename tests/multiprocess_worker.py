@@ -16,6 +16,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 STEPS, GLOBAL_BATCH, TOKENS = 2, 4, 8
+# XLA -O0, as the model tests use: the three processes' compiles are most of the test's time.
+FAST = {"xla_backend_optimization_level": 0}
 
 
 def synthetic_batch(cfg, step: int) -> dict:
@@ -61,6 +63,7 @@ def main(coordinator: str, num_processes: int, process_id: int, out: str) -> Non
         num_tokens=TOKENS,
         mesh=mesh,
         on_metrics=lambda step, m: losses.append(m["loss"]),
+        compiler_options=FAST,
     )
     leaves = jax.tree_util.tree_leaves_with_path(state.params)
     arrays = {jax.tree_util.keystr(p): np.asarray(x.addressable_data(0)) for p, x in leaves}

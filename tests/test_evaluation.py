@@ -514,3 +514,46 @@ def test_method_label_names_the_ablation():
     assert method_label(run(with_ablations(tc, ["mc"]))) == "LEEVLA-JAX mini (step 7) without MC"
     oft = with_ablations(tc, ["p2p", "mc", "dpp"])
     assert method_label(run(oft)).startswith("OFT baseline: LEEVLA-JAX mini (step 7) with")
+
+
+def test_worker_outcomes_merge_to_the_suite_outcome(expert_outcome, goal_envs):
+    """eval.py --workers: worker w of n evaluates the episodes e % n == w of every task and seed
+    (its queue and videos), its outcome goes through its JSON file, and the merge gives back the
+    one-process table; shards that disagree on the table are refused."""
+    from leevla_jax.evaluation import workers
+
+    proto, outcome = expert_outcome
+    assert (
+        evaluator.shard_episodes(5, (1, 2)) == [1, 3] and evaluator.shard_episodes(1, (1, 2)) == []
+    )
+    assert workers.shards(50, 2) == 2 and workers.shards(1, 2) == 1 and workers.shards(3, 8) == 3
+    table, filmed = evaluator.episode_queue([3, 4], 2, 5, 3, 16, shard=(1, 2))
+    assert sorted(table) == [(i, s, e) for i in (3, 4) for s in (0, 1) for e in (1, 3)]
+    assert table[:filmed] == [(3, 0, 1), (4, 0, 1)]  # its videos: episodes 1 of the first 3
+    n = 2
+
+    def part(w):
+        mask = np.arange(outcome.success.shape[2]) % n == w
+        blank = lambda x, fill: np.where(mask.reshape((1, 1, -1) + (1,) * (x.ndim - 3)), x, fill)
+        sub = evaluator.SuiteOutcome(
+            outcome.suite,
+            list(outcome.tasks),
+            list(outcome.instructions),
+            blank(outcome.success, False),
+            blank(outcome.success_step, -1),
+            blank(outcome.diverged, False),
+            blank(outcome.final_qpos, 0.0).astype(np.float32),
+            1.0,
+        )
+        return workers.outcome_from_json(json.loads(json.dumps(workers.outcome_to_json(sub))))
+
+    merged = workers.merge_outcomes([part(w) for w in range(n)], 2.5)
+    assert merged.tasks == outcome.tasks and merged.instructions == outcome.instructions
+    for field in ("success", "success_step", "diverged", "final_qpos"):
+        got, want = getattr(merged, field), getattr(outcome, field)
+        assert got.dtype == want.dtype and np.array_equal(got, want), field
+    assert merged.seconds == 2.5
+    other = part(1)
+    other.tasks = other.tasks[::-1]
+    with pytest.raises(ValueError, match="shard 1 evaluated"):
+        workers.merge_outcomes([part(0), other], 1.0)

@@ -15,6 +15,7 @@ import pytest
 from leevla_jax.training.sharding import P, fsdp_spec
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SLOW = bool(os.environ.get("LEEVLA_SLOW_TESTS"))
 
 
 def test_rule_on_shapes():
@@ -66,7 +67,7 @@ _SCRIPT = textwrap.dedent("""
     diff = lambda a, b: max(float(jnp.abs(x - y).max()) for x, y in zip(
         jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
     for name, tc, steps in (("exact", with_ablations(TC, ["p2p", "mc"]), 2),
-                            ("full", TC, 1)):
+                            ("full", TC, 1))[:2 if {slow!r} else 1]:
         state = create_train_state(MC, tc, jax.random.key(0)).replace(step=jnp.int32(1))
         step = shd.shard_train_step_fsdp(make_train_step(MC, tc, jit=False), mesh,
                                          abstract_train_state(MC, tc), min_size=64,
@@ -132,7 +133,7 @@ def result():
     ).strip()
     env["PYTHONPATH"] = REPO + os.pathsep + env.get("PYTHONPATH", "")
     out = subprocess.run(
-        [sys.executable, "-c", _SCRIPT.format(tests=os.path.join(REPO, "tests"))],
+        [sys.executable, "-c", _SCRIPT.format(tests=os.path.join(REPO, "tests"), slow=SLOW)],
         env=env,
         cwd=REPO,
         capture_output=True,
@@ -188,6 +189,9 @@ def test_sharded_tiny_step_equals_unsharded(result):
     assert t["batch_devices"] == 8 and t["all_gather"] and t["reduce_scatter"]
 
 
+@pytest.mark.skipif(
+    not SLOW, reason="compiles the sharded full LEEVLA step (~30 s); set LEEVLA_SLOW_TESTS=1"
+)
 def test_sharded_full_leevla_step(result):
     """The whole loss (decoder, k-means, P2P, MC) partitions and runs; its action loss equals the
     one-device step's (see the script for why P2P / MC are not compared)."""

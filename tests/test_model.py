@@ -2,6 +2,7 @@
 causality, parameter counts of the paper scales, and the inference path's independence from the
 training-only decoder. Tiny scale; compiled functions shared through module fixtures."""
 
+import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -435,6 +436,44 @@ def test_policy_apply_string(params, inputs):
     )
     with pytest.raises(KeyError, match="proprio"):
         pol.apply(params, {"agentview_rgb": av[0], "eye_in_hand_rgb": wr[0]}, "x")
+
+
+def test_random_shift_vs_numpy_and_in_augmentation():
+    """DrQ's shift = np.pad(edge) + a window; in augment_batch one offset per sample and view,
+    shared by frames t and t+T (DPP compares their cells); evaluation then sees the whole image."""
+    from leevla_jax.config import TRAIN_DEFAULTS
+    from leevla_jax.training.augment import augment_batch
+
+    img = np.random.default_rng(3).uniform(0, 1, (8, 8, 3)).astype(np.float32)
+    for off in [(0, 0), (2, 5), (4, 4), (8, 8), (8, 0)]:
+        ref = np.pad(img, ((4, 4), (4, 4), (0, 0)), mode="edge")[off[0] : off[0] + 8, off[1] :]
+        got = image_ops.shift(jnp.asarray(img), 4, jnp.asarray(off))
+        np.testing.assert_array_equal(np.asarray(got), ref[:, :8])
+    cfg = dataclasses.replace(
+        TRAIN_DEFAULTS["mini"], shift_pixels=2, brightness=0, contrast=0, saturation=0, hue=0
+    )
+    u8 = np.random.default_rng(4).integers(0, 256, (6, 8, 8, 3), dtype=np.uint8)
+    batch = {k: u8 for k in ("agentview_rgb", "eye_in_hand_rgb")}
+    batch.update({"future_" + k: v[::-1].copy() for k, v in batch.items()})
+    out = jax.jit(lambda b, k: augment_batch(b, k, cfg))(batch, jax.random.key(0))
+    x = u8.astype(np.float32) / 255
+    shifts = set()
+    for name in ("agentview_rgb", "eye_in_hand_rgb"):
+        for i in range(6):
+            padded = [np.pad(v, ((2, 2), (2, 2), (0, 0)), mode="edge") for v in (x[i], x[::-1][i])]
+            hits = [
+                (a, b)
+                for a in range(5)
+                for b in range(5)
+                if np.allclose(out[name][i], padded[0][a : a + 8, b : b + 8], atol=1e-6)
+                and np.allclose(
+                    out["future_" + name][i], padded[1][a : a + 8, b : b + 8], atol=1e-6
+                )
+            ]
+            assert hits, (name, i)  # an integer window of the padded image, same for t and t+T
+            shifts.add(hits[0])
+    assert len(shifts) > 1  # offsets differ between samples
+    assert cfg.inference_crop_area is None and TRAIN_DEFAULTS["mini"].inference_crop_area == 0.9
 
 
 # ---- parameter counts --------------------------------------------------------------------------

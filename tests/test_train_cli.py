@@ -264,3 +264,44 @@ def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):
 
     assert heldout.main(["--checkpoint", str(tmp_path / "nope"), "--data", task_file]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(
+    not os.environ.get("LEEVLA_SLOW_TESTS"),
+    reason="compiles the goal rollout in 2 worker processes and again here; set LEEVLA_SLOW_TESTS=1",
+)
+def test_eval_workers_equal_their_parts_in_process(tiny_run, tmp_path):
+    """eval.py --workers 2 on a trained run: worker w's episodes (e % 2 == w) give the outcomes
+    its shard gives in this process (same batch shape, so bitwise: success, steps, final state),
+    merged into one table, with every filmed episode's video moved into the folder."""
+    from leevla_jax.evaluation import evaluator, workers
+    from leevla_jax.evaluation.protocol import EvalProtocol
+    from leevla_jax.evaluation.trained_run import load_run
+
+    run = load_run(str(tiny_run[0]))
+    size = run.model_cfg.image_size
+    tasks = ["open_the_drawer", "press_the_button", "put_the_bowl_on_the_plate"]
+    proto = EvalProtocol(episodes=3, seeds=(0,))
+    merged = workers.evaluate_suite_in_workers(
+        run.path, run.step, "goal", tasks, proto, 2, out_dir=str(tmp_path), videos_per_task=2
+    )
+    assert merged.tasks == tasks
+    envs_list = evaluator.make_suite_envs("goal", size, tasks)
+    for w in range(2):
+        ref = evaluator.evaluate_suite(
+            "goal",
+            run.controller_factory(),
+            proto,
+            image_size=size,
+            progress=False,
+            envs_list=envs_list,
+            shard=(w, 2),
+        )
+        eps = evaluator.shard_episodes(3, (w, 2))
+        for field in ("success", "success_step", "diverged", "final_qpos"):
+            np.testing.assert_array_equal(
+                getattr(merged, field)[:, :, eps], getattr(ref, field)[:, :, eps], err_msg=field
+            )
+    want = sorted(f"{t}_{e}.mp4" for t in tasks for e in range(2))
+    assert sorted(os.listdir(tmp_path / "videos" / "goal")) == want
+    assert not [n for n in os.listdir(tmp_path) if n.startswith(".eval_workers_")]

@@ -45,9 +45,9 @@ class SuiteOutcome:
     videos: dict[str, list[np.ndarray]] = dataclasses.field(default_factory=dict)
 
 
-def make_suite_envs(suite: str, image_size: int, tasks: list[str] | None = None):
-    """The envs of a suite (or of a subset of its tasks), without per-step rendering (the
-    evaluator renders at query time)."""
+def suite_tasks(suite: str, tasks: list[str] | None = None) -> list[str]:
+    """The suite's task names (or the given subset of them), in the suite's order; ValueError
+    naming an unknown suite or task."""
     import envs
 
     if suite not in envs.SUITES:
@@ -55,8 +55,17 @@ def make_suite_envs(suite: str, image_size: int, tasks: list[str] | None = None)
     unknown = sorted(set(tasks or []) - set(envs.SUITES[suite]))
     if unknown:
         raise ValueError(f"tasks {unknown} are not in suite {suite!r}: {envs.SUITES[suite]}")
-    names = [t for t in envs.SUITES[suite] if tasks is None or t in tasks]
-    return [envs.make(task, image_size=image_size, render=False) for task in names]
+    return [t for t in envs.SUITES[suite] if tasks is None or t in tasks]
+
+
+def make_suite_envs(suite: str, image_size: int, tasks: list[str] | None = None):
+    """The envs of a suite (or of a subset of its tasks), without per-step rendering (the
+    evaluator renders at query time)."""
+    import envs
+
+    return [
+        envs.make(task, image_size=image_size, render=False) for task in suite_tasks(suite, tasks)
+    ]
 
 
 def _scene_signature(env):
@@ -82,10 +91,15 @@ def evaluate_suite(
     progress: bool = True,
     envs_list=None,
     recycle: bool = True,
+    shard: tuple[int, int] = (0, 1),
 ) -> SuiteOutcome:
     """Evaluate every task × seed × episode of a suite with the jitted rollout (recycle: slot
     recycling, else fixed batches; module docstring). The progress bar advances per scene group
-    with recycling (one jitted call each), per batch without."""
+    with recycling (one jitted call each), per batch without.
+
+    shard = (w, n): only the episodes e with e % n == w, and of the videos those of such
+    episodes (eval.py's worker w of n, evaluation/workers.py); the other entries of the outcome
+    stay unset (success False, success_step -1) for `workers.merge_outcomes` to fill."""
     start = time.perf_counter()
     envs_list = envs_list or make_suite_envs(suite, image_size)
     tasks = [e.name for e in envs_list]
@@ -107,9 +121,9 @@ def evaluate_suite(
         protocol.query_interval(controller.chunk)  # replan_every <= the chunk, before any work
         tokens, token_mask = token_table(instructions, controller)
         horizon = protocol.wait_steps + max(envs_list[i].max_steps for i in task_ids)
-        size = min(protocol.batch_size, n_seeds * n_eps * len(task_ids))
+        size = min(protocol.batch_size, n_seeds * len(shard_episodes(n_eps, shard)) * len(task_ids))
         table, filmed = episode_queue(
-            task_ids, n_seeds, n_eps, videos_per_task, size if recycle else 0
+            task_ids, n_seeds, n_eps, videos_per_task, size if recycle else 0, shard
         )
         keys = {
             (i, s): initial_state_keys(tasks[i], protocol.seeds[s], n_eps)
@@ -152,7 +166,7 @@ def evaluate_suite(
                 diverged[i, s, e] = out["diverged"][j]
                 final_qpos[i, s, e] = out["final_qpos"][j]
             bar.update(len(rows))
-        video_rows = video_episodes(task_ids, n_eps, videos_per_task)
+        video_rows = video_episodes(task_ids, n_eps, videos_per_task, shard)
         if video_rows and not filmed:  # a separate recording rollout (the horizon's frames)
             for lo in range(0, len(video_rows), protocol.batch_size):
                 part = video_rows[lo : lo + protocol.batch_size]
@@ -176,13 +190,30 @@ def evaluate_suite(
     )
 
 
-def video_episodes(task_ids: list[int], n_eps: int, videos_per_task: int) -> list[tuple]:
-    """The filmed episodes: the first `videos_per_task` of each task, first seed."""
-    return [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps))]
+def shard_episodes(n_eps: int, shard: tuple[int, int] = (0, 1)) -> list[int]:
+    """Episode indices of shard (w, n): e in [0, n_eps) with e % n == w."""
+    w, n = shard
+    if not 0 <= w < n:
+        raise ValueError(f"shard {shard}: need 0 <= w < n")
+    return list(range(w, n_eps, n))
+
+
+def video_episodes(
+    task_ids: list[int], n_eps: int, videos_per_task: int, shard: tuple[int, int] = (0, 1)
+) -> list[tuple]:
+    """The filmed episodes: the first `videos_per_task` of each task, first seed (of those, the
+    shard's)."""
+    mine = set(shard_episodes(n_eps, shard))
+    return [(i, 0, e) for i in task_ids for e in range(min(videos_per_task, n_eps)) if e in mine]
 
 
 def episode_queue(
-    task_ids: list[int], n_seeds: int, n_eps: int, videos_per_task: int, slots: int
+    task_ids: list[int],
+    n_seeds: int,
+    n_eps: int,
+    videos_per_task: int,
+    slots: int,
+    shard: tuple[int, int] = (0, 1),
 ) -> tuple[list[tuple[int, int, int]], int]:
     """The episode table of a scene, (task, seed index, episode) for each of its tasks, and how
     many of its first rows the queue films. The video episodes (`video_episodes`) go first when
@@ -190,8 +221,9 @@ def episode_queue(
     they start at step 0 in slots 0.. (rollout_queue's `record`). An episode's outcome does not
     depend on its slot, up to the last-bit rounding of another compiled program, which contact-rich
     physics can amplify (docs/EVALUATION.md, "Slot recycling")."""
-    table = [(i, s, e) for i in task_ids for s in range(n_seeds) for e in range(n_eps)]
-    videos = video_episodes(task_ids, n_eps, videos_per_task)
+    eps = shard_episodes(n_eps, shard)
+    table = [(i, s, e) for i in task_ids for s in range(n_seeds) for e in eps]
+    videos = video_episodes(task_ids, n_eps, videos_per_task, shard)
     if not 0 < len(videos) <= slots:
         return table, 0
     first = set(videos)

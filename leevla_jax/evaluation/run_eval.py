@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 
 from leevla_jax.evaluation import evaluator, report
+from leevla_jax.evaluation import workers as eval_workers
 from leevla_jax.evaluation.trained_run import LoadedRun
 from leevla_jax.evaluation.protocol import EvalProtocol
 
@@ -23,9 +24,11 @@ def run_evaluation(
     tasks: list[str] | None = None,
     replan_every: int | None = None,
     temporal_ensemble: float | None = None,
+    workers: int = 1,
 ) -> dict:
     """replan_every / temporal_ensemble: the chunk execution (protocol.py; None, None = the
-    LIBERO default, the whole chunk executed); checked against the run's chunk up front."""
+    LIBERO default, the whole chunk executed); checked against the run's chunk up front.
+    workers > 1: each suite's episodes split over that many child processes (evaluation/workers.py)."""
     import envs
 
     suites = list(envs.SUITES) if suites is None else suites
@@ -40,6 +43,21 @@ def run_evaluation(
     make_controller = run.controller_factory()
     outcomes = []
     for suite in suites:
+        n = eval_workers.shards(episodes, workers)
+        if n > 1:
+            outcomes.append(
+                eval_workers.evaluate_suite_in_workers(
+                    run.path,
+                    run.step,
+                    suite,
+                    evaluator.suite_tasks(suite, tasks),
+                    protocol,
+                    n,
+                    out_dir=out_dir,
+                    videos_per_task=videos_per_task,
+                )
+            )
+            continue
         envs_list = evaluator.make_suite_envs(suite, run.model_cfg.image_size, tasks)
         outcome = evaluator.evaluate_suite(
             suite,

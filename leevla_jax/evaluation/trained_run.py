@@ -26,8 +26,7 @@ class LoadedRun:
     def policy(self):
         from leevla_jax.model.policy import policy_for
 
-        crop = self.train_cfg.crop_area if self.train_cfg.augment else None
-        return policy_for(self.model_cfg, crop, self.tokenizer_file)
+        return policy_for(self.model_cfg, self.train_cfg.inference_crop_area, self.tokenizer_file)
 
     def controller_factory(self):
         from leevla_jax.evaluation.rollout import policy_controller

@@ -38,6 +38,15 @@ def crop_resize(image, area: float, offset):
     return jnp.einsum("ih,hwc,jw->ijc", wy, image, wx)
 
 
+def shift(image, pad: int, offset):
+    """DrQ's random shift (Kostrikov et al. 2020): edge-pad by `pad` pixels and crop H x W back
+    with its top-left corner at the integer `offset` i32[2] in [0, 2 * pad].
+    image: f32[H, W, C] -> f32[H, W, C]"""
+    h, w, c = image.shape
+    padded = jnp.pad(image, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
+    return jax.lax.dynamic_slice(padded, (offset[0], offset[1], 0), (h, w, c))
+
+
 def center_crop_resize(image, area: float):
     side = jnp.sqrt(jnp.float32(area))
     return crop_resize(image, area, jnp.full((2,), (1.0 - side) / 2.0))

@@ -1,6 +1,7 @@
 """OFT-style image augmentation inside the jitted train step (SPEC §6).
 
-Per sample and per view one set of parameters is drawn (crop position, brightness, contrast,
+Per sample and per view one set of parameters is drawn (crop position or, with
+`shift_pixels`, DrQ's integer shift, brightness, contrast,
 saturation, hue) and applied to BOTH frames t and t+T of that view, so patch i of frame t and
 patch i of frame t+T still cover the same image region (DPP's θ compares them patch by patch).
 """
@@ -17,15 +18,21 @@ from leevla_jax.model import image_ops
 def _augment_pair(img_t, img_tT, key, cfg: TrainConfig):
     """img_*: f32[H, W, 3] in [0, 1] -> both augmented with the same parameters."""
     k = jax.random.split(key, 5)
-    side = jnp.sqrt(jnp.float32(cfg.crop_area))
-    offset = jax.random.uniform(k[0], (2,), minval=0.0, maxval=1.0 - side)
+    if cfg.shift_pixels > 0:
+        pad = cfg.shift_pixels
+        offset = jax.random.randint(k[0], (2,), 0, 2 * pad + 1)
+        crop = lambda img: image_ops.shift(img, pad, offset)
+    else:
+        side = jnp.sqrt(jnp.float32(cfg.crop_area))
+        offset = jax.random.uniform(k[0], (2,), minval=0.0, maxval=1.0 - side)
+        crop = lambda img: image_ops.crop_resize(img, cfg.crop_area, offset)
     bright = jax.random.uniform(k[1], (), minval=-cfg.brightness, maxval=cfg.brightness)
     contrast = jax.random.uniform(k[2], (), minval=1 - cfg.contrast, maxval=1 + cfg.contrast)
     sat = jax.random.uniform(k[3], (), minval=1 - cfg.saturation, maxval=1 + cfg.saturation)
     hue = jax.random.uniform(k[4], (), minval=-cfg.hue, maxval=cfg.hue)
 
     def one(img):
-        x = image_ops.crop_resize(img, cfg.crop_area, offset)
+        x = crop(img)
         x = image_ops.adjust_brightness(x, bright)
         x = image_ops.adjust_contrast(x, contrast)
         x = image_ops.adjust_saturation(x, sat)
