@@ -113,7 +113,7 @@ def evaluate_suite(
     groups: dict[tuple, list[int]] = {}
     for i, env in enumerate(envs_list):
         groups.setdefault(_scene_signature(env), []).append(i)
-    total = len(tasks) * n_seeds * n_eps
+    total = len(tasks) * n_seeds * len(shard_episodes(n_eps, shard))
     bar = tqdm(total=total, desc=f"eval {suite}", unit="ep", disable=not progress)
     for task_ids in groups.values():
         env = envs_list[task_ids[0]]
