@@ -1,4 +1,6 @@
-"""Process-level parallelism of collection (`python -m leevla_jax.data.collect --workers N`).
+"""Process-level parallelism of collection (`python -m leevla_jax.data.collect --workers N`);
+evaluation's worker processes (`leevla_jax/evaluation/workers.py`) run through the same
+`run_workers`, `worker_environ` and `terminate_on_sigterm`.
 
 One MJX rollout under XLA CPU keeps ~1.07 of this machine's 2 cores busy (docs/DATA.md §5), so
 the CLI splits the tasks over N child processes (`python -m leevla_jax.data.collect --tasks
