@@ -40,10 +40,8 @@ class EvalArgs:
     temporal_ensemble: float | None = (
         None  # ACT temporal ensembling of overlapping chunks, weights exp(-M*i), i = 0 the oldest prediction (M >= 0; default: off)
     )
-    # One MJX rollout keeps ~1 core busy: the episodes run in this many processes.
-    workers: int = (
-        default_workers()
-    )  # evaluation processes, episode e in process e % N (1: this one)
+    # One MJX rollout keeps ~1 core busy, so the episodes are split over processes.
+    workers: int = default_workers()  # processes; episode e runs in process e % N (1: this one)
 
 
 def parse_args(argv=None) -> EvalArgs:

@@ -1,9 +1,9 @@
 """OFT-style image augmentation inside the jitted train step (SPEC §6).
 
-Per sample and per view one set of parameters is drawn (crop position or, with
-`shift_pixels`, DrQ's integer shift, brightness, contrast,
-saturation, hue) and applied to BOTH frames t and t+T of that view, so patch i of frame t and
-patch i of frame t+T still cover the same image region (DPP's θ compares them patch by patch).
+Per sample and per view one set of parameters is drawn (the crop position, or DrQ's integer
+shift with `shift_pixels`; brightness, contrast, saturation, hue) and applied to BOTH frames t
+and t+T of that view, so patch i of frame t and patch i of frame t+T still cover the same image
+region (DPP's θ compares them patch by patch).
 """
 
 from __future__ import annotations
