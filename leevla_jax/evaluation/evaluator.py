@@ -113,7 +113,8 @@ def evaluate_suite(
     groups: dict[tuple, list[int]] = {}
     for i, env in enumerate(envs_list):
         groups.setdefault(_scene_signature(env), []).append(i)
-    total = len(tasks) * n_seeds * len(shard_episodes(n_eps, shard))
+    n_mine = len(shard_episodes(n_eps, shard))  # episodes per task and seed in this shard
+    total = len(tasks) * n_seeds * n_mine
     bar = tqdm(total=total, desc=f"eval {suite}", unit="ep", disable=not progress)
     for task_ids in groups.values():
         env = envs_list[task_ids[0]]
@@ -121,7 +122,7 @@ def evaluate_suite(
         protocol.query_interval(controller.chunk)  # replan_every <= the chunk, before any work
         tokens, token_mask = token_table(instructions, controller)
         horizon = protocol.wait_steps + max(envs_list[i].max_steps for i in task_ids)
-        size = min(protocol.batch_size, n_seeds * len(shard_episodes(n_eps, shard)) * len(task_ids))
+        size = min(protocol.batch_size, n_seeds * n_mine * len(task_ids))
         table, filmed = episode_queue(
             task_ids, n_seeds, n_eps, videos_per_task, size if recycle else 0, shard
         )

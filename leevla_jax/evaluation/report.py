@@ -89,6 +89,14 @@ def write_results(out_dir: str, results: dict, title: str = "LEEVLA-JAX") -> Non
     fileio.write_text(os.path.join(out_dir, "results.md"), results_markdown(results, title))
 
 
+def write_suite_videos(out_dir: str, suite: str, videos: dict, episodes) -> None:
+    """videos {task: [u8[T, H, W, 3] clip of each filmed episode]}, the filmed episodes'
+    indices `episodes` in the same order -> OUT_DIR/videos/SUITE/<task>_<episode>.mp4."""
+    for task, clips in videos.items():
+        for e, frames in zip(episodes, clips):
+            write_video(os.path.join(out_dir, "videos", suite, f"{task}_{e}.mp4"), frames)
+
+
 def write_video(path: str, frames: np.ndarray, fps: int = 20) -> None:
     """frames: u8[T, H, W, 3] RGB -> mp4 (opencv, mp4v), written atomically (fileio)."""
     import cv2

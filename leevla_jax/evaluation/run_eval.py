@@ -69,11 +69,7 @@ def run_evaluation(
             envs_list=envs_list,
         )
         outcomes.append(outcome)
-        for task, clips in outcome.videos.items():
-            for j, frames in enumerate(clips):
-                report.write_video(
-                    os.path.join(out_dir, "videos", suite, f"{task}_{j}.mp4"), frames
-                )
+        report.write_suite_videos(out_dir, suite, outcome.videos, range(videos_per_task))
     results = report.results_json(
         outcomes,
         protocol.to_json(chunk),

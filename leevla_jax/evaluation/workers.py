@@ -15,6 +15,7 @@ one up to the last-bit rounding of another compiled batch composition (docs/EVAL
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -123,12 +124,7 @@ def evaluate_suite_in_workers(
                 "suite": suite,
                 "tasks": tasks,
                 "shard": [w, workers],
-                "protocol": {
-                    "episodes": protocol.episodes,
-                    "seeds": list(protocol.seeds),
-                    "replan_every": protocol.replan_every,
-                    "temporal_ensemble": protocol.temporal_ensemble,
-                },
+                "protocol": dataclasses.asdict(protocol),  # every field; seeds as a list
                 "videos_per_task": videos_per_task,
                 "out": folder,
             }
@@ -174,13 +170,7 @@ def run_worker(spec_path: str) -> None:
     with open(spec_path) as f:
         spec = json.load(f)
     run = load_run(spec["checkpoint"], spec["step"])
-    p = spec["protocol"]
-    protocol = EvalProtocol(
-        episodes=p["episodes"],
-        seeds=tuple(p["seeds"]),
-        replan_every=p["replan_every"],
-        temporal_ensemble=p["temporal_ensemble"],
-    )
+    protocol = EvalProtocol(**{**spec["protocol"], "seeds": tuple(spec["protocol"]["seeds"])})
     size, shard = run.model_cfg.image_size, tuple(spec["shard"])
     outcome = evaluator.evaluate_suite(
         spec["suite"],
@@ -195,11 +185,7 @@ def run_worker(spec_path: str) -> None:
     filmed = [
         e for e in evaluator.shard_episodes(protocol.episodes, shard) if e < spec["videos_per_task"]
     ]
-    for task, clips in outcome.videos.items():
-        for e, frames in zip(filmed, clips):
-            report.write_video(
-                os.path.join(spec["out"], "videos", spec["suite"], f"{task}_{e}.mp4"), frames
-            )
+    report.write_suite_videos(spec["out"], spec["suite"], outcome.videos, filmed)
     fileio.write_json(os.path.join(spec["out"], OUTCOME_FILE), outcome_to_json(outcome))
 
 
