@@ -33,6 +33,9 @@ class EvalArgs:
     videos: int = 2  # videos per task
     out: str | None = None  # output folder (default RUN/eval-<suite>[-step<S>])
     step: int | None = None  # evaluate this checkpoint step of the run (default: the latest)
+    weights: Literal["auto", "ema", "online"] = (
+        "auto"  # the policy EMA (train.policy_ema > 0) or the online parameters; auto: the EMA where kept
+    )
     progress: bool = True  # progress bar
     replan_every: int | None = (
         None  # re-query the policy every K steps, 1 <= K <= chunk T (default: the whole chunk, the LIBERO protocol; 1 with --temporal-ensemble)
@@ -108,7 +111,7 @@ def main(argv=None) -> int:
         )
         return 2
     try:
-        run = load_run(args.checkpoint, args.step)
+        run = load_run(args.checkpoint, args.step, args.weights)
     except RunDirError as e:
         print(f"eval.py: {e}", file=sys.stderr)
         return 2

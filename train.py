@@ -180,6 +180,7 @@ CHECKS = (
     ("train.lr", "--lr", lambda v: v > 0, "> 0"),
     ("train.warmup_steps", "--train.warmup-steps", lambda v: v >= 0, ">= 0"),
     ("train.shift_pixels", "--train.shift-pixels", lambda v: 0 <= v <= 16, "in [0, 16] (0 = off)"),
+    ("train.policy_ema", "--train.policy-ema", lambda v: 0 <= v < 1, "in [0, 1) (0 = off)"),
     ("data.demos_per_task", "--demos", lambda v: v >= 1, ">= 1"),
     ("eval.episodes", "--eval-episodes", lambda v: v >= 0, ">= 0 (0 skips the evaluation)"),
     ("pretrained.lora_rank", "--lora-rank", lambda v: v >= 0, ">= 0 (0 = off)"),

@@ -425,6 +425,9 @@ class TrainConfig:
     b2: float = 0.95  # AdamW β2
     grad_clip: float = 1.0  # global gradient-norm clip
     ema_decay: float = 0.99  # target encoder; 1.0 = frozen (pretrained E_v)
+    # > 0: also keep an EMA of all parameters with this decay (Polyak averaging, as Diffusion
+    # Policy evaluates); evaluation then uses it (eval.py --weights). 0 = off.
+    policy_ema: float = 0.0
     lambda_action: float = 1.0  # λ1
     lambda_p2p: float = 1.0  # λ2
     lambda_mc: float = 0.1  # λ3

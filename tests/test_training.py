@@ -118,6 +118,31 @@ def test_step_metrics_total_and_ema(state0, step_fn, batch):
     assert max(moved) > 0
 
 
+def test_policy_ema_tracks_params_and_leaves_training_unchanged(tmp_path, state0, step_fn, batch):
+    """TrainConfig.policy_ema: ema' = d * ema + (1 - d) * params' after every step (NumPy), the
+    online trajectory bitwise that of the run without it, and the EMA through a checkpoint."""
+    tc = dataclasses.replace(TC, policy_ema=0.5)
+    s, ema_step = (
+        create_train_state(MC, tc, jax.random.key(0)),
+        make_train_step(MC, tc, compiler_options=FAST),
+    )
+    plain = state0
+    _leaves_close(s.ema_params, s.params, rtol=0, atol=0)
+    ref = jax.tree_util.tree_map(np.asarray, s.params)
+    for i in range(2):
+        s, _ = ema_step(s, batch, jax.random.key(1 + i))
+        plain, _ = step_fn(plain, batch, jax.random.key(1 + i))
+        ref = jax.tree_util.tree_map(lambda e, p: 0.5 * e + 0.5 * np.asarray(p), ref, s.params)
+        _leaves_close(s.ema_params, ref, rtol=1e-6, atol=1e-7)
+    _leaves_close(s.params, plain.params, rtol=0, atol=0)
+    assert plain.ema_params is None
+    c = Checkpointer(str(tmp_path / "ck"))
+    c.save(s)
+    restored, _ = c.restore(abstract_train_state(MC, tc))
+    c.close()
+    _leaves_close(restored.ema_params, s.ema_params, rtol=0, atol=0)
+
+
 def test_deterministic(state0, step_fn, batch):
     runs = []
     for _ in range(2):

@@ -105,11 +105,13 @@ def summarize(errors: np.ndarray, dataset) -> dict:
     }
 
 
-def evaluate_heldout(checkpoint: str, data: str, step: int | None = None) -> dict:
+def evaluate_heldout(
+    checkpoint: str, data: str, step: int | None = None, weights: str = "auto"
+) -> dict:
     from leevla_jax.data import LiberoDataset, LoaderConfig
     from leevla_jax.evaluation.trained_run import load_run
 
-    run = load_run(checkpoint, step)
+    run = load_run(checkpoint, step, weights)
     dataset = LiberoDataset(
         data,
         LoaderConfig(
@@ -119,7 +121,7 @@ def evaluate_heldout(checkpoint: str, data: str, step: int | None = None) -> dic
         stats=run.stats,
     )
     result = summarize(heldout_errors(run, dataset), dataset)
-    result.update(checkpoint=checkpoint, step=run.step, data=data)
+    result.update(checkpoint=checkpoint, step=run.step, weights=run.weights, data=data)
     return result
 
 
@@ -131,16 +133,23 @@ def main(argv=None) -> int:
     p.add_argument("--data", required=True, help="held-out demos: a task file or a folder of them")
     p.add_argument("--step", type=int, default=None, help="checkpoint step (default: latest)")
     p.add_argument("--out", default=None, help="write the result as JSON here")
+    p.add_argument(
+        "--weights",
+        choices=("auto", "ema", "online"),
+        default="auto",
+        help="the policy EMA or the online parameters (auto: the EMA where the run kept one)",
+    )
     args = p.parse_args(argv)
     from leevla_jax.training.run_dir import RunDirError
 
     try:
-        result = evaluate_heldout(args.checkpoint, args.data, args.step)
+        result = evaluate_heldout(args.checkpoint, args.data, args.step, args.weights)
     except (RunDirError, ValueError, OSError) as e:
         print(f"heldout: {e}", file=sys.stderr)
         return 2
     print(
-        f"held-out action L1 of {args.checkpoint} (step {result['step']}): {result['l1']:.4f} "
+        f"held-out action L1 of {args.checkpoint} (step {result['step']}, "
+        f"{result['weights']} weights): {result['l1']:.4f} "
         f"± {result['l1_se']:.4f} over {result['demos']} demos ({result['frames']} frames)"
     )
     if args.out:

@@ -49,6 +49,7 @@ def run_evaluation(
                 eval_workers.evaluate_suite_in_workers(
                     run.path,
                     run.step,
+                    run.weights,
                     suite,
                     evaluator.suite_tasks(suite, tasks),
                     protocol,
@@ -73,7 +74,14 @@ def run_evaluation(
     results = report.results_json(
         outcomes,
         protocol.to_json(chunk),
-        {"checkpoint": {"path": os.path.abspath(run.path), "scale": run.scale, "step": run.step}},
+        {
+            "checkpoint": {
+                "path": os.path.abspath(run.path),
+                "scale": run.scale,
+                "step": run.step,
+                "weights": run.weights,
+            }
+        },
     )
     report.write_results(out_dir, results, method_label(run))
     if heatmap_frames:
@@ -87,7 +95,8 @@ def method_label(run: LoadedRun) -> str:
     aux = run.train_cfg.aux
     terms = (("P2P", aux.use_p2p), ("MC", aux.use_mc), ("DPP", aux.use_dpp), ("SDG", aux.use_sdg))
     off = [name for name, on in terms if not on]
-    label = f"LEEVLA-JAX {run.scale} (step {run.step})"
+    ema = ", policy EMA" if run.weights == "ema" else ""
+    label = f"LEEVLA-JAX {run.scale} (step {run.step}{ema})"
     if len(off) == len(terms):
         return f"OFT baseline: {label} with P2P, MC, DPP, SDG off"
     return label + (f" without {', '.join(off)}" if off else "")

@@ -17,11 +17,12 @@ class LoadedRun:
     model_cfg: ModelConfig
     train_cfg: TrainConfig
     stats: NormStats
-    params: dict
+    params: dict  # the weights evaluated: the policy EMA or the online params (`weights`)
     target_params: dict  # EMA target encoder (DGDP diagnostics)
     step: int
     data: dict  # config.json's "data" entry (where the demonstrations are)
     tokenizer_file: str | None = None  # the run's tokenizer.json (pretrained backbone) or None
+    weights: str = "online"  # which parameters `params` holds: "ema" or "online"
 
     def policy(self):
         from leevla_jax.model.policy import policy_for
@@ -35,11 +36,18 @@ class LoadedRun:
         return lambda env: policy_controller(env, policy, self.params, self.stats)
 
 
-def load_run(path: str, step: int | None = None) -> LoadedRun:
+WEIGHTS = ("auto", "ema", "online")
+
+
+def load_run(path: str, step: int | None = None, weights: str = "auto") -> LoadedRun:
     """config.json + norm_stats.json + the latest (or given) complete checkpoint of a run.
 
+    weights: "ema" the policy EMA (runs trained with --train.policy-ema), "online" the
+    optimizer's parameters, "auto" the EMA where the run kept one.
     Raises run_dir.RunDirError naming the missing or incompatible piece.
     """
+    if weights not in WEIGHTS:
+        raise ValueError(f"weights {weights!r}: must be one of {', '.join(WEIGHTS)}")
     if not os.path.isdir(path):
         raise run_dir.RunDirError(f"--checkpoint {path}: no such run folder")
     raw, model_cfg, train_cfg = run_dir.load_config(path)
@@ -73,6 +81,11 @@ def load_run(path: str, step: int | None = None) -> LoadedRun:
             ) from e
     finally:
         ckpt.close()
+    if weights == "ema" and state.ema_params is None:
+        raise run_dir.RunDirError(
+            f"{path}: --weights ema, but the run kept no policy EMA (train.policy_ema is 0)"
+        )
+    use_ema = weights != "online" and state.ema_params is not None
     tok = os.path.join(path, run_dir.TOKENIZER)
     return LoadedRun(
         path,
@@ -80,9 +93,10 @@ def load_run(path: str, step: int | None = None) -> LoadedRun:
         model_cfg,
         train_cfg,
         stats,
-        state.params,
+        state.ema_params if use_ema else state.params,
         state.target_params,
         int(state.step),
         raw.get("data", {}),
         tok if os.path.isfile(tok) else None,
+        "ema" if use_ema else "online",
     )

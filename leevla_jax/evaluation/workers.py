@@ -99,6 +99,7 @@ def shards(episodes: int, workers: int) -> int:
 def evaluate_suite_in_workers(
     run_path: str,
     step: int,
+    weights: str,
     suite: str,
     tasks: list[str],
     protocol: EvalProtocol,
@@ -108,7 +109,8 @@ def evaluate_suite_in_workers(
     videos_per_task: int,
 ) -> SuiteOutcome:
     """Evaluates `suite`'s `tasks` in `workers` child processes, shard (w, workers) each
-    (module docstring), from checkpoint `step` of the run at `run_path`; moves their videos to
+    (module docstring), from checkpoint `step` of the run at `run_path` (its `weights`,
+    trained_run.load_run); moves their videos to
     OUT_DIR/videos/SUITE/ and returns the merged outcome. A failed worker raises RuntimeError
     with its stderr's tail; nothing is moved then."""
     start = time.perf_counter()
@@ -121,6 +123,7 @@ def evaluate_suite_in_workers(
             spec = {
                 "checkpoint": run_path,
                 "step": step,
+                "weights": weights,
                 "suite": suite,
                 "tasks": tasks,
                 "shard": [w, workers],
@@ -169,7 +172,7 @@ def run_worker(spec_path: str) -> None:
 
     with open(spec_path) as f:
         spec = json.load(f)
-    run = load_run(spec["checkpoint"], spec["step"])
+    run = load_run(spec["checkpoint"], spec["step"], spec["weights"])
     protocol = EvalProtocol(**{**spec["protocol"], "seeds": tuple(spec["protocol"]["seeds"])})
     size, shard = run.model_cfg.image_size, tuple(spec["shard"])
     outcome = evaluator.evaluate_suite(

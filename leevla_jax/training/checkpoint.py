@@ -1,7 +1,7 @@
 """Orbax checkpoints of the train state (SPEC §6; no pickle).
 
 Layout: <dir>/<step>/{state, meta}: `state` is the TrainState pytree (params, EMA target
-encoder, optimizer state, step) via orbax StandardSave; `meta` a small JSON dict (e.g. the
+encoder, optimizer state, step, the policy EMA when kept) via orbax StandardSave; `meta` a small JSON dict (e.g. the
 last metrics). Orbax writes each step to a temporary folder and renames it when complete, so
 `latest_step()` only ever sees complete checkpoints (a process killed mid-save leaves none
 half-written behind for restore). The newest `keep` checkpoints are kept.
@@ -24,12 +24,15 @@ from leevla_jax.training.state import TrainState
 
 
 def _as_dict(state: TrainState) -> dict:
-    return {
+    d = {
         "step": state.step,
         "params": state.params,
         "target_params": state.target_params,
         "opt_state": state.opt_state,
     }
+    if state.ema_params is not None:  # absent, not None, so runs without it keep their layout
+        d["ema_params"] = state.ema_params
+    return d
 
 
 TMP_SUFFIX = ".orbax-checkpoint-tmp"
@@ -110,6 +113,7 @@ class Checkpointer:
             params=d["params"],
             target_params=d["target_params"],
             opt_state=d["opt_state"],
+            ema_params=d.get("ema_params"),
         )
         return state, dict(out["meta"] or {})
 

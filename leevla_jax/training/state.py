@@ -1,5 +1,6 @@
 """Train state and optimizer (SPEC §6): AdamW (optax) with linear warmup + cosine decay and
-global-norm gradient clipping; an EMA copy of the vision encoder as the target encoder."""
+global-norm gradient clipping; an EMA copy of the vision encoder as the target encoder, and
+optionally an EMA of all parameters for evaluation (TrainConfig.policy_ema)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,8 @@ class TrainState:
     params: Any  # all LEEVLA parameters (see leevla_jax.model.leevla)
     target_params: Any  # EMA target encoder: same tree as params["vision"]
     opt_state: Any
+    # EMA of all params (TrainConfig.policy_ema > 0) for evaluation; None when off.
+    ema_params: Any = None
 
 
 def lr_schedule(cfg: TrainConfig):
@@ -95,6 +98,7 @@ def _create_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int, 
             params=params,
             target_params=target,
             opt_state=tx.init(params),
+            ema_params=jax.tree_util.tree_map(jnp.copy, params) if train_cfg.policy_ema else None,
         )
 
     return create

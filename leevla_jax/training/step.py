@@ -8,7 +8,8 @@
     pred = D(action hidden, vision hidden gathered by perm) scattered back to raster
     x_t, x_tT = P(v_t), P(v_tT); lang = embed(tokens)  (stop-gradient inside the losses)
     L_P2P, L_MC, β = losses.auxiliary_losses(...)
-    total = λ1 L_action + λ2 L_P2P + λ3 L_MC ; AdamW ; EMA update of the target encoder.
+    total = λ1 L_action + λ2 L_P2P + λ3 L_MC ; AdamW ; EMA update of the target encoder
+    (and of the policy's EMA copy when TrainConfig.policy_ema > 0).
 
 When P2P and MC are both off the decoder, the target encoder and k-means are not run at all.
 A switched-off term is absent from the metrics.
@@ -190,8 +191,15 @@ def make_train_step(
         params = optax.apply_updates(state.params, updates)
         target = ema_update(state.target_params, params["vision"], train_cfg.ema_decay)
         metrics = dict(metrics, grad_norm=optax.tree.norm(grads), lr=schedule(state.step))
+        ema = state.ema_params
+        if train_cfg.policy_ema:
+            ema = ema_update(ema, params, train_cfg.policy_ema)
         new = TrainState(
-            step=state.step + 1, params=params, target_params=target, opt_state=opt_state
+            step=state.step + 1,
+            params=params,
+            target_params=target,
+            opt_state=opt_state,
+            ema_params=ema,
         )
         return new, metrics
 

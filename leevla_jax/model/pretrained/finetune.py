@@ -50,8 +50,13 @@ def initial_state(
     params, report = load_params(model_cfg, ckpts, key, params=state.params)
     target = jax.tree_util.tree_map(jnp.copy, params["vision"])
     # AdamW's state is zeros of the parameter shapes: independent of the values, reused.
+    ema = jax.tree_util.tree_map(jnp.copy, params) if train_cfg.policy_ema else None
     return TrainState(
-        step=state.step, params=params, target_params=target, opt_state=state.opt_state
+        step=state.step,
+        params=params,
+        target_params=target,
+        opt_state=state.opt_state,
+        ema_params=ema,
     ), report
 
 
