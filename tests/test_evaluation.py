@@ -508,9 +508,12 @@ def test_method_label_names_the_ablation():
     from leevla_jax.config import TRAIN_DEFAULTS, with_ablations
     from leevla_jax.evaluation.run_eval import method_label
 
-    run = lambda tc: types.SimpleNamespace(train_cfg=tc, scale="mini", step=7)
+    run = lambda tc, w="online": types.SimpleNamespace(
+        train_cfg=tc, scale="mini", step=7, weights=w
+    )
     tc = TRAIN_DEFAULTS["mini"]
     assert method_label(run(tc)) == "LEEVLA-JAX mini (step 7)"
+    assert method_label(run(tc, "ema")) == "LEEVLA-JAX mini (step 7, policy EMA)"
     assert method_label(run(with_ablations(tc, ["mc"]))) == "LEEVLA-JAX mini (step 7) without MC"
     oft = with_ablations(tc, ["p2p", "mc", "dpp"])
     assert method_label(run(oft)).startswith("OFT baseline: LEEVLA-JAX mini (step 7) with")

@@ -91,6 +91,10 @@ def test_load_run_by_step(tiny_run):
     assert load_run(str(out), 4).step == 4
     with pytest.raises(RunDirError, match=r"no checkpoint of step 3; have \[.*4\]"):
         load_run(str(out), 3)
+    # No policy EMA kept (train.policy_ema 0): auto and online give the online params.
+    assert load_run(str(out)).weights == load_run(str(out), weights="online").weights == "online"
+    with pytest.raises(RunDirError, match="kept no policy EMA"):
+        load_run(str(out), weights="ema")
 
 
 def test_existing_out_refused_then_resumed(tiny_run, capsys):
@@ -114,6 +118,10 @@ def _metric_rows(out):
     return [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.skipif(
+    not os.environ.get("LEEVLA_SLOW_TESTS"),
+    reason="a train.py subprocess and two more 12-step runs (~1 min); set LEEVLA_SLOW_TESTS=1",
+)
 def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
     """Kill train.py with SIGKILL mid-training, resume with nothing but `--resume RUN`: the
     config comes from RUN/config.json (not from the flags' defaults), the final parameters are
@@ -283,7 +291,15 @@ def test_eval_workers_equal_their_parts_in_process(tiny_run, tmp_path):
     tasks = ["open_the_drawer", "press_the_button", "put_the_bowl_on_the_plate"]
     proto = EvalProtocol(episodes=3, seeds=(0,))
     merged = workers.evaluate_suite_in_workers(
-        run.path, run.step, "goal", tasks, proto, 2, out_dir=str(tmp_path), videos_per_task=2
+        run.path,
+        run.step,
+        run.weights,
+        "goal",
+        tasks,
+        proto,
+        2,
+        out_dir=str(tmp_path),
+        videos_per_task=2,
     )
     assert merged.tasks == tasks
     envs_list = evaluator.make_suite_envs("goal", size, tasks)

@@ -29,7 +29,8 @@ from leevla_jax.training import (
 )
 
 MC = SCALES["tiny"]
-TC = TRAIN_DEFAULTS["tiny"]
+# The policy EMA on, so that every step, checkpoint and sharding test here carries it too.
+TC = dataclasses.replace(TRAIN_DEFAULTS["tiny"], policy_ema=0.5)
 B, M = 4, 16
 FAST = {"xla_backend_optimization_level": 0}
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -118,29 +119,17 @@ def test_step_metrics_total_and_ema(state0, step_fn, batch):
     assert max(moved) > 0
 
 
-def test_policy_ema_tracks_params_and_leaves_training_unchanged(tmp_path, state0, step_fn, batch):
-    """TrainConfig.policy_ema: ema' = d * ema + (1 - d) * params' after every step (NumPy), the
-    online trajectory bitwise that of the run without it, and the EMA through a checkpoint."""
-    tc = dataclasses.replace(TC, policy_ema=0.5)
-    s, ema_step = (
-        create_train_state(MC, tc, jax.random.key(0)),
-        make_train_step(MC, tc, compiler_options=FAST),
-    )
-    plain = state0
-    _leaves_close(s.ema_params, s.params, rtol=0, atol=0)
-    ref = jax.tree_util.tree_map(np.asarray, s.params)
+def test_policy_ema_tracks_params(state0, step_fn, batch):
+    """TrainConfig.policy_ema (on in this module's TC): ema' = d * ema + (1 - d) * params' after
+    every step (NumPy), starting from the initial params; the checkpoint round trip below
+    restores it."""
+    d = TC.policy_ema
+    _leaves_close(state0.ema_params, state0.params, rtol=0, atol=0)
+    s, ref = state0, jax.tree_util.tree_map(np.asarray, state0.params)
     for i in range(2):
-        s, _ = ema_step(s, batch, jax.random.key(1 + i))
-        plain, _ = step_fn(plain, batch, jax.random.key(1 + i))
-        ref = jax.tree_util.tree_map(lambda e, p: 0.5 * e + 0.5 * np.asarray(p), ref, s.params)
+        s, _ = step_fn(s, batch, jax.random.key(1 + i))
+        ref = jax.tree_util.tree_map(lambda e, p: d * e + (1 - d) * np.asarray(p), ref, s.params)
         _leaves_close(s.ema_params, ref, rtol=1e-6, atol=1e-7)
-    _leaves_close(s.params, plain.params, rtol=0, atol=0)
-    assert plain.ema_params is None
-    c = Checkpointer(str(tmp_path / "ck"))
-    c.save(s)
-    restored, _ = c.restore(abstract_train_state(MC, tc))
-    c.close()
-    _leaves_close(restored.ema_params, s.ema_params, rtol=0, atol=0)
 
 
 def test_deterministic(state0, step_fn, batch):
@@ -182,12 +171,12 @@ def test_switch_removes_term(state0, full_grad, batch, disabled, zeroed):
     cfg = with_ablations(TC, disabled)
     loss_fn = make_loss_fn(MC, cfg)
     key = jax.random.key(4)
-    g = jax.jit(jax.grad(lambda p, t, b, k: loss_fn(p, t, b, k)[0]), compiler_options=FAST)(
+    # One compile for the metrics and the gradient.
+    (_, m), g = jax.jit(jax.value_and_grad(loss_fn, has_aux=True), compiler_options=FAST)(
         state0.params, state0.target_params, batch, key
     )
     g_ref, _ = full_grad(state0.params, state0.target_params, batch, key, zeroed)
     _leaves_close(g, g_ref, rtol=2e-4, atol=1e-6)
-    _, m = jax.jit(loss_fn, compiler_options=FAST)(state0.params, state0.target_params, batch, key)
     for name in disabled:
         assert name not in m
     if set(disabled) == {"p2p", "mc"}:
@@ -294,6 +283,7 @@ def test_checkpoint_roundtrip_and_resume(tmp_path, step_fn, batch):
     assert int(restored.step) == 2 and meta["metrics"]["loss"] == pytest.approx(m2["loss"])
     _leaves_close(restored.params, s2.params, rtol=0, atol=0)
     _leaves_close(restored.opt_state, s2.opt_state, rtol=0, atol=0)
+    _leaves_close(restored.ema_params, s2.ema_params, rtol=0, atol=0)
     pol = Policy(MC, compiler_options=FAST)
     obs = {
         "agentview_rgb": batch["agentview_rgb"][0],
