@@ -1,8 +1,8 @@
 """Orbax checkpoints of the train state (SPEC §6; no pickle).
 
 Layout: <dir>/<step>/{state, meta}: `state` is the TrainState pytree (params, EMA target
-encoder, optimizer state, step, the policy EMA when kept) via orbax StandardSave; `meta` a small JSON dict (e.g. the
-last metrics). Orbax writes each step to a temporary folder and renames it when complete, so
+encoder, optimizer state, step, the policy EMA when kept) via orbax StandardSave; `meta` a
+small JSON dict (e.g. the last metrics). Orbax writes each step to a temporary folder and renames it when complete, so
 `latest_step()` only ever sees complete checkpoints (a process killed mid-save leaves none
 half-written behind for restore). The newest `keep` checkpoints are kept.
 

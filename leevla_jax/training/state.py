@@ -98,10 +98,15 @@ def _create_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_tokens: int, 
             params=params,
             target_params=target,
             opt_state=tx.init(params),
-            ema_params=jax.tree_util.tree_map(jnp.copy, params) if train_cfg.policy_ema else None,
+            ema_params=initial_policy_ema(params, train_cfg),
         )
 
     return create
+
+
+def initial_policy_ema(params, cfg: TrainConfig):
+    """The policy EMA's start: a copy of `params` when cfg.policy_ema > 0, else None (off)."""
+    return jax.tree_util.tree_map(jnp.copy, params) if cfg.policy_ema else None
 
 
 def abstract_train_state(

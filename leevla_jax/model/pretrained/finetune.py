@@ -44,19 +44,14 @@ def initial_state(
     """A fresh TrainState with the pretrained parts loaded and the target encoder = the loaded
     towers; its optimizer state that of `make_optimizer(train_cfg, trainable)`.
     -> (state, LoadReport)."""
-    from leevla_jax.training.state import TrainState, create_train_state
+    from leevla_jax.training.state import create_train_state, initial_policy_ema
 
     state = create_train_state(model_cfg, train_cfg, key, num_tokens, trainable)
     params, report = load_params(model_cfg, ckpts, key, params=state.params)
     target = jax.tree_util.tree_map(jnp.copy, params["vision"])
     # AdamW's state is zeros of the parameter shapes: independent of the values, reused.
-    ema = jax.tree_util.tree_map(jnp.copy, params) if train_cfg.policy_ema else None
-    return TrainState(
-        step=state.step,
-        params=params,
-        target_params=target,
-        opt_state=state.opt_state,
-        ema_params=ema,
+    return state.replace(
+        params=params, target_params=target, ema_params=initial_policy_ema(params, train_cfg)
     ), report
 
 
