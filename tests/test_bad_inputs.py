@@ -116,6 +116,7 @@ TRAIN_ROWS = {
     "demos_0": (["--demos", "0"], "--demos 0: must be >= 1"),
     "demos_neg": (["--demos", "-1"], "--demos -1: must be >= 1"),
     "eval_episodes_neg": (["--eval-episodes", "-1"], "--eval-episodes -1: must be >= 0"),
+    "policy_ema_1": (["--train.policy-ema", "1.0"], "--train.policy-ema 1.0: must be in [0, 1)"),
     "suite": (["--suite", "nope"], "--suite 'nope': no such suite"),
     "tasks": (["--tasks", "nope_task"], "--tasks: nope_task not in suite 'goal'"),
     "model_config": (
