@@ -133,9 +133,11 @@ def main(argv=None) -> int:
     p.add_argument("--data", required=True, help="held-out demos: a task file or a folder of them")
     p.add_argument("--step", type=int, default=None, help="checkpoint step (default: latest)")
     p.add_argument("--out", default=None, help="write the result as JSON here")
+    from leevla_jax.evaluation.trained_run import WEIGHTS
+
     p.add_argument(
         "--weights",
-        choices=("auto", "ema", "online"),
+        choices=WEIGHTS,
         default="auto",
         help="the policy EMA or the online parameters (auto: the EMA where the run kept one)",
     )
