@@ -34,6 +34,19 @@ _CONV = VisionConfig(
 _CONV4 = VisionConfig(
     (ConvTowerConfig(width=128, channels=(32, 64, 128, 128), image_size=64, stem=16, blocks=1),)
 )
+# The same net behind a stride-2 stem on 128 px renders: 4x the pixels, the same 4x4 cells.
+_CONV4_128 = VisionConfig(
+    (
+        ConvTowerConfig(
+            width=128,
+            channels=(32, 64, 128, 128),
+            image_size=128,
+            stem=16,
+            blocks=1,
+            stem_stride=2,
+        ),
+    )
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +75,10 @@ VARIANTS = {
     "conv4_compact": Variant(
         _compact(_CONV4),
         "ConvNet 4x4 cells (16 tokens/view), 1 action token per step, 8 bytes/token",
+    ),
+    "conv4_compact_128px": Variant(
+        _compact(_CONV4_128),
+        "conv4_compact on 128 px cameras behind a stride-2 stem (4x4 cells)",
     ),
     # The paper's claim at this budget: the same model and steps without P2P, MC, DPP, SDG.
     "conv4_compact_oft": Variant(

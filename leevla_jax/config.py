@@ -77,10 +77,12 @@ class VisionTowerConfig:
 @dataclasses.dataclass(frozen=True)
 class ConvTowerConfig:
     """A small from-scratch ConvNet (GroupNorm, ReLU) whose final feature-map cells are the
-    "patches": a stride-1 stem, one stride-2 3x3 conv per entry of `channels`, `blocks` residual
-    blocks at the final resolution, a 1x1 conv to `width` (d0), a learned position embedding and
-    a final LayerNorm. 64 px with three stages -> an 8x8 map = 64 tokens per view, as the ViT
-    with patch 8 (docs/MODEL.md). DPP, SDG, k-means, P2P and MC act on these cells unchanged.
+    "patches": a 3x3 stem of stride `stem_stride`, one stride-2 3x3 conv per entry of
+    `channels`, `blocks` residual blocks at the final resolution, a 1x1 conv to `width` (d0), a
+    learned position embedding and a final LayerNorm. 64 px with three stages -> an 8x8 map = 64
+    tokens per view, as the ViT with patch 8 (docs/MODEL.md). DPP, SDG, k-means, P2P and MC act
+    on these cells unchanged. `stem_stride` 2 takes a 2x larger image at the cost of the stride-1
+    net: the stem is the only layer that sees the extra pixels.
     """
 
     width: int
@@ -90,20 +92,30 @@ class ConvTowerConfig:
     blocks: int = 1
     groups: int = 8
     kind: str = "conv"  # JSON tag (ViT towers have none)
+    # Left out of `config_to_dict` at 1, so configs and golden manifests written before it match.
+    stem_stride: int = dataclasses.field(default=1, metadata={"omit_if_default": True})
 
     def __post_init__(self):
-        if self.image_size % (2 ** len(self.channels)):
+        if self.stem_stride not in (1, 2):
+            raise ValueError(f"stem_stride must be 1 or 2, got {self.stem_stride}")
+        if self.image_size % self.downsample:
             raise ValueError(
-                f"image_size {self.image_size} is not divisible by 2^{len(self.channels)} "
-                "(one halving per conv stage)"
+                f"image_size {self.image_size} is not divisible by {self.downsample} "
+                f"(stem stride {self.stem_stride}, one halving per each of "
+                f"{len(self.channels)} conv stages)"
             )
         for c in (self.stem, *self.channels, self.width):
             if c % self.groups:
                 raise ValueError(f"conv channels {c} are not a multiple of groups={self.groups}")
 
     @property
+    def downsample(self) -> int:
+        """Image pixels per feature-map cell along one side."""
+        return self.stem_stride * 2 ** len(self.channels)
+
+    @property
     def grid(self) -> int:
-        return self.image_size // 2 ** len(self.channels)
+        return self.image_size // self.downsample
 
     @property
     def num_patches(self) -> int:

@@ -335,6 +335,12 @@ def test_compact_config_tokens_and_json():
         ConvTowerConfig(width=16, channels=(8, 16), image_size=18, stem=8, groups=4)
     with pytest.raises(ValueError, match="groups"):
         ConvTowerConfig(width=16, channels=(8, 12), image_size=16, stem=8, groups=8)
+    strided = dataclasses.replace(conv, image_size=32, stem_stride=2)
+    assert strided.grid == 4 and "stem_stride" not in config_to_dict(conv)
+    with pytest.raises(ValueError, match="divisible by 8"):
+        dataclasses.replace(conv, stem_stride=2, image_size=20)
+    with pytest.raises(ValueError, match="stem_stride"):
+        dataclasses.replace(conv, stem_stride=4)
 
 
 # ---- future feature decoder --------------------------------------------------------------------

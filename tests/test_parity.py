@@ -536,6 +536,36 @@ def test_gqa_head_mapping_is_checked(mirror, monkeypatch):
     assert "vision_encoder:out" not in failing  # MHA (kv_heads == heads) is unaffected
 
 
+def test_mirror_conv_tower_with_strided_stem(mirror):
+    """`stem_stride` 2 (not in the golden vectors, whose ConvNet has the stride-1 stem): the
+    Flax tower equals the mirror's on a 32 px image, and reading the stride as 1 does not."""
+    import jax
+    from flax.traverse_util import flatten_dict
+
+    from leevla_jax.config import ConvTowerConfig, config_to_dict
+    from leevla_jax.model.vision import ConvTower
+
+    cfg = ConvTowerConfig(
+        width=16, channels=(8, 16), image_size=32, stem=8, groups=4, stem_stride=2
+    )
+    assert cfg.grid == 4 and config_to_dict(cfg)["stem_stride"] == 2
+    x = np.random.default_rng(3).uniform(-1, 1, (2, 32, 32, 3)).astype(np.float32)
+    tower = ConvTower(cfg)
+    fast = {"xla_backend_optimization_level": 0}  # the init's compile takes ~20 s at -O3 here
+    params = jax.jit(tower.init, compiler_options=fast)(jax.random.key(0), x)["params"]
+    ours = np.asarray(jax.jit(tower.apply, compiler_options=fast)({"params": params}, x))
+    assert ours.shape == (2, 16, 16)
+    model = mirror.build_model(
+        {"t." + ".".join(k): torch.tensor(np.asarray(v)) for k, v in flatten_dict(params).items()},
+        {"backbone": {"hidden": 16}, "chunk": 2, "action_dim": 7},
+    )
+    t = config_to_dict(cfg)
+    theirs = model._conv_tower("t", t, torch.tensor(x)).numpy()
+    np.testing.assert_allclose(theirs, ours, rtol=1e-4, atol=1e-5)
+    with pytest.raises(RuntimeError):  # stride 1 gives an 8x8 map: 64 cells against 16 positions
+        model._conv_tower("t", dict(t, stem_stride=1), torch.tensor(x))
+
+
 @pytest.fixture()
 def model_copy(tmp_path):
     dst = tmp_path / "golden"

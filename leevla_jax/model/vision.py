@@ -127,7 +127,7 @@ class ViTTower(nn.Module):
 class ConvTower(nn.Module):
     """images f32[B, H, W, 3] in [-1, 1] -> cell features f32[B, grid*grid, width] (raster order).
 
-    stem conv3x3/1 -> per stage conv3x3/2 -> `blocks` x basic residual block -> conv1x1 to width,
+    stem conv3x3/stem_stride -> per stage conv3x3/2 -> `blocks` x basic residual block -> conv1x1 to width,
     each conv followed by GroupNorm + ReLU (not the 1x1), + learned position embedding -> LayerNorm.
     """
 
@@ -145,7 +145,7 @@ class ConvTower(nn.Module):
             x = nn.GroupNorm(num_groups=c.groups, epsilon=1e-5, name=name + "_gn")(x)
             return nn.relu(x) if relu else x
 
-        x = conv_gn(images, c.stem, 1, "stem")
+        x = conv_gn(images, c.stem, c.stem_stride, "stem")
         for i, ch in enumerate(c.channels):
             x = conv_gn(x, ch, 2, f"stage_{i}")
         for i in range(c.blocks):

@@ -155,7 +155,7 @@ class MirrorLEEVLA:
             )
             return F.relu(x) if relu else x
 
-        x = conv_gn(images.permute(0, 3, 1, 2), "stem", 1)
+        x = conv_gn(images.permute(0, 3, 1, 2), "stem", t.get("stem_stride", 1))
         for i in range(len(t["channels"])):
             x = conv_gn(x, f"stage_{i}", 2)
         for i in range(t["blocks"]):
