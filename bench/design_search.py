@@ -6,7 +6,8 @@ budget, ranked by held-out action L1 and goal success.
 
 Per variant: the train step is timed on its own (`bench.bench_train_step`, no MJX flag, as
 train.py trains), its step count set to fill `--minutes` of training, then `train.py
---model-config` (the goal cache under --data, shared by all variants), the held-out L1
+--model-config` (the goal cache under --data, shared by all variants of one resolution:
+train.py reads DATA/<size>px/goal), the held-out L1
 (`evaluation.heldout`) and `eval.py` on evaluation seeds 100+ (the headline uses 0..2). Each
 phase runs as a subprocess and is skipped when its output exists, so the search can be killed
 and rerun. `OUT/design.json` collects every variant's figures; `--table` prints the Markdown table.
@@ -181,7 +182,7 @@ def run_variant(name: str, args) -> dict:
                 "--checkpoint",
                 run,
                 "--data",
-                args.heldout,
+                args.heldout.format(px=v.model.image_size),
                 "--out",
                 heldout,
             ],
@@ -262,7 +263,12 @@ def main(argv=None) -> int:
     )
     p.add_argument("--out", default="runs/design")
     p.add_argument("--data", default="data")
-    p.add_argument("--heldout", required=True, help="held-out demos of the goal suite (a folder)")
+    p.add_argument(
+        "--heldout",
+        required=True,
+        help="held-out demos of the goal suite (a folder); '{px}' in it becomes the variant's "
+        "image size, e.g. HELDOUT/{px}px/goal when variants differ in resolution",
+    )
     p.add_argument("--variants", default=",".join(VARIANTS))
     p.add_argument("--minutes", type=float, default=8.0, help="training wall-clock per variant")
     p.add_argument("--batch-size", type=int, default=16)

@@ -254,7 +254,7 @@ def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):
         stats=run.stats,
     )
     instruction = ds.instructions[0]
-    errors = []
+    errors = []  # per frame: f64[F], the mean over its valid chunk steps of |pred - target|
     for i in range(ds.num_frames):
         d = ds.frame_demo[i]
         start, length, t = ds.demo_start[d], ds.demo_len[d], ds.frame_t[i]
@@ -262,12 +262,15 @@ def test_heldout_l1_matches_a_per_frame_loop(tiny_run, tmp_path, capsys):
         obs = {k: frame[k][0] for k in ("agentview_rgb", "eye_in_hand_rgb", "proprio")}
         pred = np.asarray(policy.apply(run.params, obs, instruction))
         per_step = [
-            np.abs(pred[j] - ds.actions[start + min(t + j, length - 1)]).sum() for j in range(chunk)
+            np.abs(pred[j] - ds.actions[start + min(t + j, length - 1)]) for j in range(chunk)
         ]
         valid = [t + j < length for j in range(chunk)]
         errors.append(sum(e for e, v in zip(per_step, valid) if v) / sum(valid))
+    per_dim = np.mean(errors, axis=0)
+    errors = [e.sum() for e in errors]
     assert result["frames"] == ds.num_frames and result["step"] == run.step
     np.testing.assert_allclose(result["l1"], np.mean(errors), rtol=1e-5)
+    np.testing.assert_allclose(result["l1_per_dim"], per_dim, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(result["tasks"][instruction]["l1"], np.mean(errors), rtol=1e-5)
 
     assert heldout.main(["--checkpoint", str(tmp_path / "nope"), "--data", task_file]) == 2

@@ -11,7 +11,10 @@ ablation study reports it beside success (docs/ABLATION.md).
 Every frame t of every held-out demo is one sample: the policy sees frame t exactly as at
 evaluation (inference parameters, the centre crop of an augmented run, no augmentation) and its
 normalized chunk is compared with the demo's a[t:t+T], normalized with the RUN's statistics,
-masked past the demo's end as in training.
+masked past the demo's end as in training. `l1_per_dim` splits it by action dimension (x, y,
+z, rot x, rot y, rot z, gripper; the F terms of Eq. l1_loss, summing to `l1`): the rotation dims
+carry most of it while their raw size is tiny (docs/RESULTS.md, session 13), so a fall of `l1`
+alone need not be a gain where it matters.
 """
 
 from __future__ import annotations
@@ -30,7 +33,13 @@ BATCH = 64  # one compiled shape; the last batch is padded and its padding dropp
 
 
 def _frame_errors_fn(policy):
-    """-> jitted (params, batch) -> f32[B]: L_action of each sample (Eq. l1_loss)."""
+    """-> jitted (params, batch) -> f32[B, F]: each sample's L_action (Eq. l1_loss) split by
+    action dimension: Eq. l1_loss of dimension f alone, so the F entries sum to L_action."""
+
+    def per_dim_l1(pred, target, mask):  # [T, F] -> [F]
+        return jax.vmap(losses.action_l1, in_axes=(1, 1, None))(
+            pred[:, :, None], target[:, :, None], mask
+        )
 
     def errors(params, batch):
         pred = policy.apply_tokens(
@@ -41,13 +50,13 @@ def _frame_errors_fn(policy):
             batch["tokens"],
             batch["token_mask"],
         )
-        return jax.vmap(losses.action_l1)(pred, batch["actions"], batch["action_mask"])
+        return jax.vmap(per_dim_l1)(pred, batch["actions"], batch["action_mask"])
 
     return jax.jit(errors)
 
 
 def heldout_errors(run, dataset, batch_size: int = BATCH) -> np.ndarray:
-    """f32[num_frames]: the action L1 of `run` (evaluation.trained_run.LoadedRun) on every frame
+    """f32[num_frames, F]: the action L1 of `run`, by action dimension (sum over F = Eq. l1_loss), (evaluation.trained_run.LoadedRun) on every frame
     of `dataset` (a LiberoDataset built with the run's stats and chunk). The dataset's
     instruction tokens are replaced in place by the run's tokenizer's."""
     if dataset.config.chunk != run.model_cfg.chunk:
@@ -73,7 +82,7 @@ def heldout_errors(run, dataset, batch_size: int = BATCH) -> np.ndarray:
         "tokens",
         "token_mask",
     )
-    out = np.empty(dataset.num_frames, np.float32)
+    out = np.empty((dataset.num_frames, run.model_cfg.action_dim), np.float32)
     for start in range(0, dataset.num_frames, batch_size):
         idx = np.arange(start, min(start + batch_size, dataset.num_frames))
         padded = np.concatenate([idx, np.full(batch_size - len(idx), idx[-1])])
@@ -83,8 +92,10 @@ def heldout_errors(run, dataset, batch_size: int = BATCH) -> np.ndarray:
     return out
 
 
-def summarize(errors: np.ndarray, dataset) -> dict:
-    """Mean L1 over frames with its standard error, and per task (instruction)."""
+def summarize(errors_per_dim: np.ndarray, dataset) -> dict:
+    """errors_per_dim f32[frames, F] -> mean L1 over frames with its standard error, by action
+    dimension, and per task (instruction)."""
+    errors = errors_per_dim.sum(-1)
     file_of_frame = np.asarray(dataset.demo_file)[dataset.frame_demo]
     tasks = {}
     for fi, info in enumerate(dataset.files):
@@ -96,6 +107,7 @@ def summarize(errors: np.ndarray, dataset) -> dict:
     )
     return {
         "l1": float(errors.mean()),
+        "l1_per_dim": [float(v) for v in errors_per_dim.mean(0)],
         "l1_se": float(demo_means.std(ddof=1) / math.sqrt(len(demo_means)))
         if len(demo_means) > 1
         else 0.0,
