@@ -81,8 +81,8 @@ class ConvTowerConfig:
     `channels`, `blocks` residual blocks at the final resolution, a 1x1 conv to `width` (d0), a
     learned position embedding and a final LayerNorm. 64 px with three stages -> an 8x8 map = 64
     tokens per view, as the ViT with patch 8 (docs/MODEL.md). DPP, SDG, k-means, P2P and MC act
-    on these cells unchanged. `stem_stride` 2 takes a 2x larger image at the cost of the stride-1
-    net: the stem is the only layer that sees the extra pixels.
+    on these cells unchanged. `stem_stride` 2 takes a 2x larger image into the same cells for
+    about the cost of the stride-1 net: the stem is the only layer that sees the extra pixels.
     """
 
     width: int
@@ -101,7 +101,7 @@ class ConvTowerConfig:
         if self.image_size % self.downsample:
             raise ValueError(
                 f"image_size {self.image_size} is not divisible by {self.downsample} "
-                f"(stem stride {self.stem_stride}, one halving per each of "
+                f"(stem stride {self.stem_stride}, then one halving for each of the "
                 f"{len(self.channels)} conv stages)"
             )
         for c in (self.stem, *self.channels, self.width):

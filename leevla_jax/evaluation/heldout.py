@@ -56,8 +56,9 @@ def _frame_errors_fn(policy):
 
 
 def heldout_errors(run, dataset, batch_size: int = BATCH) -> np.ndarray:
-    """f32[num_frames, F]: the action L1 of `run`, by action dimension (sum over F = Eq. l1_loss), (evaluation.trained_run.LoadedRun) on every frame
-    of `dataset` (a LiberoDataset built with the run's stats and chunk). The dataset's
+    """f32[num_frames, F]: the action L1 of `run` (evaluation.trained_run.LoadedRun) on every
+    frame of `dataset` (a LiberoDataset built with the run's stats and chunk), by action
+    dimension (the sum over F is Eq. l1_loss). The dataset's
     instruction tokens are replaced in place by the run's tokenizer's."""
     if dataset.config.chunk != run.model_cfg.chunk:
         raise ValueError(

@@ -127,8 +127,9 @@ class ViTTower(nn.Module):
 class ConvTower(nn.Module):
     """images f32[B, H, W, 3] in [-1, 1] -> cell features f32[B, grid*grid, width] (raster order).
 
-    stem conv3x3/stem_stride -> per stage conv3x3/2 -> `blocks` x basic residual block -> conv1x1 to width,
-    each conv followed by GroupNorm + ReLU (not the 1x1), + learned position embedding -> LayerNorm.
+    stem conv3x3/stem_stride -> per stage conv3x3/2 -> `blocks` x basic residual block -> conv1x1
+    to width, each conv followed by GroupNorm + ReLU (not the 1x1), + learned position embedding
+    -> LayerNorm.
     """
 
     cfg: ConvTowerConfig
