@@ -71,10 +71,12 @@ class CollectConfig:
     steps per jitted scan between slot recycling; action_noise: std of the Gaussian added to the
     expert's position dims 0–2 (action units: 1 = 5 cm; 0.01 = 0.5 mm per step: the
     grasp experts kept 16/16 at 0.01 and 0.0 but only ~1/40 at 0.05, whose 2.5 mm jitter per
-    step defeats their 5 mm phase tolerances). The rotation dims 3–5 get no noise: the
-    fixed-orientation experts never rotate, so noise there is pure label noise the policy cannot
-    learn (with it, 1.0 of a trained mini policy's L_action of 1.32 was those three dims); kept
-    at exactly 0 they are constant dims, normalized to 0 (SPEC §5). max_attempts_factor: attempts
+    step defeats their 5 mm phase tolerances). The rotation dims 3–5 get no noise: the experts
+    hold a fixed orientation, so noise there is pure label noise the policy cannot learn (with
+    it, 1.0 of a trained mini policy's L_action of 1.32 was those three dims). They are not
+    constant: the experts' small corrective rotations (raw |a| < 0.02) remain, and the q01/q99
+    normalization (SPEC §5) stretches them to [-1, 1] (docs/RESULTS.md, session 13, section 2).
+    max_attempts_factor: attempts
     per task are bounded by ceil(factor × episodes); render_chunk: frames per vmapped render call
     (shared path)."""
 

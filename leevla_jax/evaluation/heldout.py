@@ -12,9 +12,9 @@ Every frame t of every held-out demo is one sample: the policy sees frame t exac
 evaluation (inference parameters, the centre crop of an augmented run, no augmentation) and its
 normalized chunk is compared with the demo's a[t:t+T], normalized with the RUN's statistics,
 masked past the demo's end as in training. `l1_per_dim` splits it by action dimension (x, y,
-z, rot x, rot y, rot z, gripper; the F terms of Eq. l1_loss, summing to `l1`): the rotation dims
-carry most of it while their raw size is tiny (docs/RESULTS.md, session 13), so a fall of `l1`
-alone need not be a gain where it matters.
+z, rot x, rot y, rot z, gripper; the F terms of Eq. l1_loss, summing to `l1`): the rotation dims'
+small corrections, stretched to [-1, 1] by the normalization, carry most of it (docs/RESULTS.md,
+session 13).
 """
 
 from __future__ import annotations
