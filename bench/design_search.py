@@ -36,18 +36,7 @@ _CONV4 = VisionConfig(
     (ConvTowerConfig(width=128, channels=(32, 64, 128, 128), image_size=64, stem=16, blocks=1),)
 )
 # The same net behind a stride-2 stem on 128 px renders: 4x the pixels, the same 4x4 cells.
-_CONV4_128 = VisionConfig(
-    (
-        ConvTowerConfig(
-            width=128,
-            channels=(32, 64, 128, 128),
-            image_size=128,
-            stem=16,
-            blocks=1,
-            stem_stride=2,
-        ),
-    )
-)
+_CONV4_128 = VisionConfig((dataclasses.replace(_CONV4.towers[0], image_size=128, stem_stride=2),))
 
 
 @dataclasses.dataclass(frozen=True)
