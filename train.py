@@ -182,6 +182,7 @@ CHECKS = (
     ("train.shift_pixels", "--train.shift-pixels", lambda v: 0 <= v <= 16, "in [0, 16] (0 = off)"),
     ("train.policy_ema", "--train.policy-ema", lambda v: 0 <= v < 1, "in [0, 1) (0 = off)"),
     ("data.demos_per_task", "--demos", lambda v: v >= 1, ">= 1"),
+    ("data.dart_noise", "--dart-noise", lambda v: v >= 0, ">= 0 (0 = off)"),
     ("eval.episodes", "--eval-episodes", lambda v: v >= 0, ">= 0 (0 skips the evaluation)"),
     ("pretrained.lora_rank", "--lora-rank", lambda v: v >= 0, ">= 0 (0 = off)"),
 )
@@ -310,7 +311,7 @@ def cached_data(run: RunConfig, image_size: int):
     from envs import tasks as env_tasks
     from leevla_jax.data.collection import incomplete_reason, task_file_name
 
-    folder = os.path.join(run.data.root, f"{image_size}px")
+    folder = run.data.folder(image_size)
     suites = list(envs.SUITES) if run.data.suite == "all" else [run.data.suite]
     chosen = [  # (suite, task) pairs
         (s, t)
@@ -321,7 +322,10 @@ def cached_data(run: RunConfig, image_size: int):
     paths = [os.path.join(folder, s, task_file_name(t)) for s, t in chosen]
     for path, (_, task) in zip(paths, chosen):
         instruction = env_tasks.TASKS[task].instruction
-        if incomplete_reason(path, run.data.demos_per_task, image_size, instruction) is not None:
+        reason = incomplete_reason(
+            path, run.data.demos_per_task, image_size, instruction, run.data.dart_noise
+        )
+        if reason is not None:
             return None
     print(f"data: all {len(paths)} task files complete in {folder}", flush=True)
     if run.data.tasks:
@@ -332,7 +336,7 @@ def cached_data(run: RunConfig, image_size: int):
 def collect_data(run: RunConfig, image_size: int):
     """`python -m leevla_jax.data.collect` into DATA/<size>px/<suite>/ (complete task files are
     reused); -> the suite folder, or the task files with --tasks."""
-    folder = os.path.join(run.data.root, f"{image_size}px")
+    folder = run.data.folder(image_size)
     tasks, demos = run.data.tasks, run.data.demos_per_task
     with tempfile.TemporaryDirectory() as tmp:
         summary_path = os.path.join(tmp, "summary.json")
@@ -353,6 +357,8 @@ def collect_data(run: RunConfig, image_size: int):
             str(image_size),
             "--batch",
             str(COLLECT_BATCH),
+            "--dart-noise",
+            repr(run.data.dart_noise),
             "--summary-json",
             summary_path,
         ] + (["--tasks", *tasks] if tasks else [])

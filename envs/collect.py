@@ -76,6 +76,13 @@ class CollectConfig:
     it, 1.0 of a trained mini policy's L_action of 1.32 was those three dims). They are not
     constant: the experts' small corrective rotations (raw |a| < 0.02) remain, and the q01/q99
     normalization (SPEC §5) stretches them to [-1, 1] (docs/RESULTS.md, session 13, section 2).
+    dart_noise: std of a DART perturbation (Laskey et al. 2017) of the position dims 0–2 that is
+    executed but not recorded: the demo's `actions` stay the expert's labels (with action_noise)
+    at the states the perturbed execution visits, so the policy sees how the expert corrects
+    drift; the executed actions come back as `executed_actions`. Applied only in the expert's
+    coarse phases (waypoint tol in [DART_MIN_TOL, DART_MAX_TOL): approach, lift, carry, retreat),
+    never in the fine ones (the last descent onto a grasp / place, closing, opening), whose
+    5–8 mm tolerances the expert would otherwise rarely meet. 0 (default): executed = recorded.
     max_attempts_factor: attempts
     per task are bounded by ceil(factor × episodes); render_chunk: frames per vmapped render call
     (shared path)."""
@@ -85,6 +92,7 @@ class CollectConfig:
     batch: int | None = None
     segment: int = 10
     action_noise: float = 0.01
+    dart_noise: float = 0.0
     max_attempts_factor: float = 4.0
     render_chunk: int = 128
 
@@ -116,6 +124,23 @@ def noisy_action(expert: jax.Array, k_noise: jax.Array, action_noise: float) -> 
         else expert
     )
     return jnp.clip(a, -1.0, 1.0).astype(jnp.float32)
+
+
+# Waypoint tolerances (m) of the phases a DART perturbation is applied in: >= 1 cm (approach,
+# lift, carry, retreat); the timed phases (close, open) have tol 1.0 and are excluded.
+DART_MIN_TOL, DART_MAX_TOL = 0.0099, 0.5
+
+
+def dart_action(
+    label: jax.Array, k_noise: jax.Array, dart_noise: float, phase_tol: jax.Array
+) -> jax.Array:
+    """The executed action [7]: clip(label + N(0, dart_noise²) on dims 0–2, −1, 1) in a coarse
+    expert phase (`phase_tol` in [DART_MIN_TOL, DART_MAX_TOL)), else `label` itself. The key is
+    folded from the label's noise key, so dart_noise = 0 leaves every earlier key unchanged."""
+    coarse = (phase_tol >= DART_MIN_TOL) & (phase_tol < DART_MAX_TOL)
+    eps = dart_noise * jax.random.normal(jax.random.fold_in(k_noise, 1), (3,))
+    pos = jnp.where(coarse, jnp.clip(label[:3] + eps, -1.0, 1.0), label[:3])
+    return jnp.concatenate([pos, label[3:]]).astype(jnp.float32)
 
 
 def arm_qpos_adr(env) -> np.ndarray:
@@ -182,12 +207,25 @@ class RolloutFns:
 
 
 def make_rollout_fns(
-    env, *, segment: int, action_noise: float, joint_adr: np.ndarray, shared: bool, render_env=None
+    env,
+    *,
+    segment: int,
+    action_noise: float,
+    joint_adr: np.ndarray,
+    shared: bool,
+    render_env=None,
+    dart_noise: float = 0.0,
 ) -> RolloutFns:
     """Builds the jitted functions (module docstring). records per step:
-    proprio f32[8], joint_states f32[J], states f32[1+nq+nv], actions f32[7], success bool (after
-    the action), plus qpos f32[nq] (shared path) or agentview_rgb / eye_in_hand_rgb (generic)."""
+    proprio f32[8], joint_states f32[J], states f32[1+nq+nv], actions f32[7] (the label),
+    success bool (after the action), plus qpos f32[nq] (shared path) or agentview_rgb /
+    eye_in_hand_rgb (generic), and executed_actions f32[7] when dart_noise > 0."""
     joint_adr = jnp.asarray(joint_adr)
+    if dart_noise > 0 and not shared and not hasattr(getattr(env, "params", None), "wp_tol"):
+        raise ValueError(
+            f"dart_noise needs the expert's phase tolerances (env.params.wp_tol); "
+            f"{type(env).__name__} has none"
+        )
 
     if shared:
         reset_fn = lambda p, k: env.reset_with(p, k)
@@ -202,6 +240,10 @@ def make_rollout_fns(
         state, key = carry
         key, k_exp, k_noise = step_keys(key)
         action = noisy_action(expert_fn(params, state, k_exp), k_noise, action_noise)
+        executed = action
+        if dart_noise > 0:
+            wp_tol = (params if shared else env.params).wp_tol
+            executed = dart_action(action, k_noise, dart_noise, wp_tol[state.info["phase"]])
         d = state.data
         rec = {
             "proprio": state.obs["proprio"].astype(jnp.float32),
@@ -216,7 +258,9 @@ def make_rollout_fns(
         else:
             rec["agentview_rgb"] = state.obs["agentview_rgb"]
             rec["eye_in_hand_rgb"] = state.obs["eye_in_hand_rgb"]
-        nxt = step_fn(params, state, action)
+        if dart_noise > 0:
+            rec["executed_actions"] = executed
+        nxt = step_fn(params, state, executed)
         rec["success"] = jnp.asarray(nxt.info["success"], bool)
         return (nxt, key), rec
 
@@ -453,7 +497,8 @@ def default_batch(episodes: int, shared: bool) -> int:
 class TaskEpisodes:
     """One task's outcome in a rollout group. records: the kept episodes in attempt order, each a
     dict of per-frame arrays: proprio f32[T,8], joint_states f32[T,J], states f32[T,1+nq+nv]
-    (time, qpos, qvel), actions f32[T,7] (the executed, noisy action), agentview_rgb /
+    (time, qpos, qvel), actions f32[T,7] (the label: the expert's action with action_noise; the
+    executed one unless dart_noise > 0, then also executed_actions f32[T,7]), agentview_rgb /
     eye_in_hand_rgb u8[T,H,W,3] (and qpos f32[T,nq] on the shared path); kept: their attempt
     numbers (`replay_key`); attempts: launched (including those stopped as unneeded);
     successes / failures: settled episodes; rollout_seconds: this task's share of the group's
@@ -492,6 +537,7 @@ def rollout_group(
         env0,
         segment=cfg.segment,
         action_noise=cfg.action_noise,
+        dart_noise=cfg.dart_noise,
         joint_adr=arm_qpos_adr(env0),
         shared=shared,
         render_env=render_env,

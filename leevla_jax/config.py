@@ -506,6 +506,16 @@ class DataConfig:
     suite: Annotated[str, _alias("--suite")] = "goal"  # suite to train on, or 'all'
     tasks: Annotated[tuple[str, ...] | None, _alias("--tasks")] = None  # a subset of its tasks
     demos_per_task: Annotated[int, _alias("--demos")] = 50  # successful demos per task
+    dart_noise: Annotated[float, _alias("--dart-noise")] = (
+        0.0  # DART perturbation std of the collection (envs/collect.py CollectConfig); 0 = off
+    )
+
+    def folder(self, image_size: int) -> str:
+        """ROOT/<px>px (ROOT/<px>px-dart<std> for a DART collection, whose labels differ)."""
+        import os
+
+        tag = f"{image_size}px" + (f"-dart{self.dart_noise:g}" if self.dart_noise > 0 else "")
+        return os.path.join(self.root, tag)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -739,7 +749,11 @@ def run_config_from_json(raw: dict) -> RunConfig:
         model=model_config_from_dict(raw["model"]),
         train=train_config_from_dict(raw["train"]),
         data=DataConfig(
-            root=root, suite=data["suite"], tasks=tasks, demos_per_task=data["demos_per_task"]
+            root=root,
+            suite=data["suite"],
+            tasks=tasks,
+            demos_per_task=data["demos_per_task"],
+            dart_noise=data.get("dart_noise", 0.0),
         ),
         eval=EvalConfig(**raw.get("eval", {"episodes": eval_default})),
         pretrained=PretrainedConfig(

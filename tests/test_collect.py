@@ -47,6 +47,15 @@ class _State:
 class _Params:
     centre: jax.Array  # f32[3] centre of the target distribution (differs per task)
     max_steps: jax.Array  # i32[]
+    wp_tol: jax.Array  # f32[2] the expert's phase tolerances (DART gate): far (coarse), near
+
+
+PHASE_TOL = (0.02, 0.005)  # phase 0 (far from the target): perturbed by DART; phase 1: not
+NEAR = 0.1
+
+
+def _phase(qpos):
+    return (jnp.linalg.norm(qpos[3:] - qpos[:3]) < NEAR).astype(jnp.int32)
 
 
 class PointEnv:
@@ -62,7 +71,9 @@ class PointEnv:
         self.render_images = render
         self.mj_model = mujoco.MjModel.from_xml_string(_XML)
         self.params = _Params(
-            centre=jnp.full((3,), centre, jnp.float32), max_steps=jnp.asarray(max_steps, jnp.int32)
+            centre=jnp.full((3,), centre, jnp.float32),
+            max_steps=jnp.asarray(max_steps, jnp.int32),
+            wp_tol=jnp.asarray(PHASE_TOL, jnp.float32),
         )
 
     def render(self, data, camera):
@@ -106,7 +117,7 @@ class PointEnv:
             reward=jnp.array(0.0),
             done=jnp.zeros((), bool),
             metrics={},
-            info={"success": jnp.zeros((), bool)},
+            info={"success": jnp.zeros((), bool), "phase": _phase(data.qpos)},
         )
 
     def step_with(self, params, state, action):
@@ -123,7 +134,7 @@ class PointEnv:
             reward=success.astype(jnp.float32),
             done=success,
             metrics={},
-            info={"success": success},
+            info={"success": success, "phase": _phase(data.qpos)},
         )
 
     def expert_action_with(self, params, state, key):
@@ -178,8 +189,10 @@ def _make_generic(task, image_size=6):
     )
 
 
-def replay_episode(env, seed, noise, task, attempt):
-    """Plain Python loop, one step at a time, through interface (A) only."""
+def replay_episode(env, seed, noise, task, attempt, dart=0.0):
+    """Plain Python loop, one step at a time, through interface (A) only. -> [(obs, label,
+    executed)] of a successful episode, else None. DART: the executed action is the label plus
+    N(0, dart²) on dims 0-2 (key fold_in(noise key, 1)) while the point is far from its target."""
     k_reset, k = jax.random.split(jax.random.fold_in(task_key(seed, task), attempt))
     state = env.reset(k_reset)
     frames = []
@@ -188,8 +201,13 @@ def replay_episode(env, seed, noise, task, attempt):
         a = np.array(env.expert_action(state, k_exp), np.float32)
         a[:3] += noise * np.asarray(jax.random.normal(k_noise, (7,)))[:3]
         a = np.clip(a, -1, 1)
-        frames.append((jax.device_get(state.obs), a))
-        state = env.step(state, jnp.asarray(a))
+        q = np.asarray(state.data.qpos)
+        executed = a.copy()
+        if dart > 0 and np.linalg.norm(q[3:] - q[:3]) >= NEAR:
+            eps = np.asarray(jax.random.normal(jax.random.fold_in(k_noise, 1), (3,)))
+            executed[:3] = np.clip(a[:3] + dart * eps, -1, 1)
+        frames.append((jax.device_get(state.obs), a, executed))
+        state = env.step(state, jnp.asarray(executed))
         if bool(state.info["success"]):
             return frames
     return None
@@ -232,17 +250,50 @@ def test_collect_round_trip_equals_plain_loop(collected):
             ref = replay_episode(env, 1, 0.1, t.task, attempt)
             assert ref is not None, "a kept episode must succeed in the plain loop"
             got = read_demo(t.path, d.name)
-            assert len(got["actions"]) == len(ref)
-            np.testing.assert_allclose(got["actions"], np.stack([a for _, a in ref]), atol=1e-5)
+            assert len(got["actions"]) == len(ref) and "executed_actions" not in got
+            np.testing.assert_allclose(got["actions"], np.stack([r[1] for r in ref]), atol=1e-5)
             for key in ("agentview_rgb", "eye_in_hand_rgb"):
-                np.testing.assert_array_equal(got[f"obs/{key}"], np.stack([o[key] for o, _ in ref]))
-            prop = np.stack([o["proprio"] for o, _ in ref])
+                np.testing.assert_array_equal(got[f"obs/{key}"], np.stack([r[0][key] for r in ref]))
+            prop = np.stack([r[0]["proprio"] for r in ref])
             np.testing.assert_allclose(got["obs/ee_pos"], prop[:, :3], atol=1e-6)
             np.testing.assert_allclose(got["obs/gripper_states"], prop[:, 6:], atol=1e-6)
             assert got["dones"][-1] == 1 and got["dones"][:-1].sum() == 0
         # Kept = the first 5 successful attempts in attempt order (unbiased selection).
         succ = [n for n in range(t.attempts) if replay_episode(env, 1, 0.1, t.task, n) is not None]
         assert kept == succ[:5], (kept, succ)
+
+
+def test_dart_collection_records_labels_and_executes_perturbed_actions(tmp_path):
+    """dart_noise: `actions` are the expert's labels at the visited states, `executed_actions`
+    what was stepped (perturbed only in the coarse phase), both equal to the plain loop's; the
+    file is stamped and not reused for another dart_noise; the generic path without phase
+    tolerances refuses it."""
+    kw = dict(seed=1, image_size=6, batch=8, action_noise=0.1, suites=SUITES, progress=False)
+    res = collection.collect_suite(
+        "toy", 3, str(tmp_path), make_env=_make, tasks=["reach_a"], dart_noise=0.3, **kw
+    ).tasks[0]
+    assert res.complete
+    info = inspect_task_file(res.path)
+    env, perturbed = _make("reach_a"), 0
+    with h5py.File(res.path, "r") as f:
+        kept = [int(f[f"data/{d.name}"].attrs["attempt"]) for d in info.demos]
+        assert json.loads(f["data"].attrs["env_args"])["env_kwargs"]["dart_noise"] == 0.3
+    for d, attempt in zip(info.demos, kept):
+        ref = replay_episode(env, 1, 0.1, "reach_a", attempt, dart=0.3)
+        got = read_demo(res.path, d.name)
+        np.testing.assert_allclose(got["actions"], np.stack([r[1] for r in ref]), atol=1e-5)
+        np.testing.assert_allclose(
+            got["executed_actions"], np.stack([r[2] for r in ref]), atol=1e-5
+        )
+        perturbed += int(np.sum(np.any(got["executed_actions"] != got["actions"], axis=1)))
+    assert perturbed > 0
+    instruction = info.language_instruction
+    assert collection.incomplete_reason(res.path, 3, 6, instruction, 0.3) is None
+    assert "dart_noise" in collection.incomplete_reason(res.path, 3, 6, instruction, 0.0)
+    with pytest.raises(ValueError, match="dart_noise needs"):
+        collection.collect_suite(
+            "toy", 1, str(tmp_path / "g"), make_env=_make_generic, dart_noise=0.3, **kw
+        )
 
 
 def test_collected_files_feed_the_loader(collected):

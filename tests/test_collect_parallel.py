@@ -179,6 +179,8 @@ def test_worker_argv_forwards_every_option():
             "12",
             "--action-noise",
             "0.125",
+            "--dart-noise",
+            "0.25",
             "--segment",
             "5",
             "--tasks",

@@ -58,6 +58,8 @@ def worker_argv(args: argparse.Namespace, tasks: Sequence[str], summary_json: st
         str(args.image_size),
         "--action-noise",
         repr(args.action_noise),
+        "--dart-noise",
+        repr(args.dart_noise),
         "--segment",
         str(args.segment),
     ]
@@ -136,6 +138,7 @@ def check_args(args, suites: dict[str, list[str]]) -> str | None:
         ),
         ("--segment", args.segment, args.segment >= 1, ">= 1"),
         ("--action-noise", args.action_noise, args.action_noise >= 0, ">= 0"),
+        ("--dart-noise", args.dart_noise, args.dart_noise >= 0, ">= 0"),
         ("--workers", args.workers, args.workers >= 1, ">= 1"),
     ):
         if not ok:
@@ -159,6 +162,12 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"vmapped slots (<= {MAX_VMAP}; default {DEFAULT_SHARED_BATCH})",
     )
     p.add_argument("--action-noise", type=float, default=0.01)
+    p.add_argument(
+        "--dart-noise",
+        type=float,
+        default=0.0,
+        help="std of the executed, unrecorded DART perturbation (envs/collect.py CollectConfig)",
+    )
     p.add_argument("--segment", type=int, default=10)
     p.add_argument("--tasks", nargs="*", default=None, help="only these tasks")
     p.add_argument("--overwrite", action="store_true", help="recollect complete tasks too")
@@ -202,6 +211,7 @@ def main(
         image_size=args.image_size,
         batch=args.batch,
         action_noise=args.action_noise,
+        dart_noise=args.dart_noise,
         tasks=args.tasks,
         overwrite=args.overwrite,
         shared=False if args.no_shared else None,

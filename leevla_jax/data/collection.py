@@ -89,8 +89,8 @@ def task_file_name(task: str) -> str:
 
 def demo_from_record(rec: dict) -> dict:
     """An episode record of `envs.collect` (proprio = ee_pos 3, ee_ori 3, gripper 2) in the
-    file layout's keys (docs/DATA.md §1)."""
-    return {
+    file layout's keys (docs/DATA.md §1); `executed_actions` when the record has them (DART)."""
+    demo = {
         "obs/agentview_rgb": rec["agentview_rgb"],
         "obs/eye_in_hand_rgb": rec["eye_in_hand_rgb"],
         "obs/ee_pos": rec["proprio"][:, :3],
@@ -100,6 +100,9 @@ def demo_from_record(rec: dict) -> dict:
         "actions": rec["actions"],
         "states": rec["states"],
     }
+    if "executed_actions" in rec:
+        demo["executed_actions"] = rec["executed_actions"]
+    return demo
 
 
 # Bumped when what the demos contain changes, so that a cached file of an older collection is
@@ -109,15 +112,19 @@ def demo_from_record(rec: dict) -> dict:
 COLLECTION_VERSION = 2
 
 
-def _collection_version(info) -> int | None:
+def _env_kwargs(info) -> dict:
     try:
-        return json.loads(info.attrs["env_args"])["env_kwargs"].get("collection_version")
+        kw = json.loads(info.attrs["env_args"])["env_kwargs"]
     except (KeyError, TypeError, ValueError, AttributeError):
-        return None
+        return {}
+    return kw if isinstance(kw, dict) else {}
 
 
-def incomplete_reason(path: str, episodes: int, image_size: int, instruction: str) -> str | None:
-    """Why the cached file at `path` is not reused (None: it is complete)."""
+def incomplete_reason(
+    path: str, episodes: int, image_size: int, instruction: str, dart_noise: float = 0.0
+) -> str | None:
+    """Why the cached file at `path` is not reused (None: it is complete). A file of another
+    `dart_noise` (absent = 0, the files before it existed) is not reused: its labels differ."""
     if not os.path.exists(path):
         return "missing"
     try:
@@ -130,10 +137,14 @@ def incomplete_reason(path: str, episodes: int, image_size: int, instruction: st
         return f"another instruction ({info.language_instruction!r})"
     if not all(d.image_hw == (image_size, image_size) for d in info.demos):
         return f"images are not {image_size}x{image_size}"
-    if _collection_version(info) != COLLECTION_VERSION:
+    kw = _env_kwargs(info)
+    if kw.get("collection_version") != COLLECTION_VERSION:
         return (
-            f"collection version {_collection_version(info)}, this code's is {COLLECTION_VERSION}"
+            f"collection version {kw.get('collection_version')}, this code's is "
+            f"{COLLECTION_VERSION}"
         )
+    if float(kw.get("dart_noise", 0.0)) != float(dart_noise):
+        return f"dart_noise {kw.get('dart_noise', 0.0)}, {dart_noise} wanted"
     return None
 
 
@@ -186,6 +197,8 @@ def collect_tasks(
                     "action_noise": cfg.action_noise,
                     "seed": cfg.seed,
                     "collection_version": COLLECTION_VERSION,
+                    # Written only when used, so the files of a plain collection are unchanged.
+                    **({"dart_noise": cfg.dart_noise} if cfg.dart_noise > 0 else {}),
                 },
                 demo_attrs=[
                     {"seed": cfg.seed, "attempt": a, "action_noise": cfg.action_noise}
@@ -276,7 +289,7 @@ def collect_suite(
             env = make_env(task, image_size=image_size)
             res = TaskResult(task=task, path=path)
             results.append(res)
-            reason = incomplete_reason(path, episodes, image_size, env.instruction)
+            reason = incomplete_reason(path, episodes, image_size, env.instruction, cfg.dart_noise)
             if reason not in (None, "missing") and not overwrite:
                 print(f"collect: recollecting {path}: {reason}", file=sys.stderr, flush=True)
             if not overwrite and reason is None:

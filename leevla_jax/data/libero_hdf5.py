@@ -15,6 +15,9 @@ One file per task, as written by LIBERO's `scripts/create_dataset.py`:
     /data/demo_{i}/obs/gripper_states  float  [T, 2]   finger positions
     /data/demo_{i}/obs/joint_states    float  [T, J]   arm joint positions, J = 6 (ours) or 7 (Panda)
     /data/demo_{i}/actions             float  [T, 7]   Δpos (3), Δaxis-angle (3), gripper (-1 open, +1 close)
+    /data/demo_{i}/executed_actions    float  [T, 7]   optional, ours: what was executed when it
+                                                       differs from `actions` (a DART collection:
+                                                       `actions` are the expert's labels)
     /data/demo_{i}/rewards             uint8  [T]      LIBERO: zeros, last = 1
     /data/demo_{i}/dones               uint8  [T]      LIBERO: zeros, last = 1
     /data/demo_{i}/states              float64[T, S]   optional flattened simulator state
@@ -55,7 +58,7 @@ IMAGE_KEYS = ("agentview_rgb", "eye_in_hand_rgb")
 LOWDIM_OBS_KEYS = {"ee_pos": (3,), "ee_ori": (3,), "gripper_states": (2,), "joint_states": (None,)}
 # Keys under demo_i and their trailing shapes.
 DEMO_KEYS = {"actions": (7,), "rewards": (), "dones": ()}
-OPTIONAL_DEMO_KEYS = {"states": (None,), "robot_states": (None,)}
+OPTIONAL_DEMO_KEYS = {"states": (None,), "robot_states": (None,), "executed_actions": (7,)}
 ACTION_DIM = 7
 PROPRIO_DIM = 8  # ee_pos (3), ee_ori (3), gripper_states (2): SPEC §3
 DEMO_RE = re.compile(r"^demo_(\d+)$")
@@ -303,6 +306,12 @@ def write_task_file(
                 g.attrs["init_state"] = demo["states"][0].astype(np.float64)
             if "robot_states" in demo:
                 g.create_dataset("robot_states", data=demo["robot_states"].astype(np.float64))
+            if "executed_actions" in demo:
+                g.create_dataset(
+                    "executed_actions",
+                    data=demo["executed_actions"].astype(np.float64),
+                    fletcher32=True,
+                )
             g.attrs["num_samples"] = n
             g.attrs["model_file"] = ""
             for k, v in (demo_attrs[i] if demo_attrs is not None else {}).items():
