@@ -506,9 +506,7 @@ class DataConfig:
     suite: Annotated[str, _alias("--suite")] = "goal"  # suite to train on, or 'all'
     tasks: Annotated[tuple[str, ...] | None, _alias("--tasks")] = None  # a subset of its tasks
     demos_per_task: Annotated[int, _alias("--demos")] = 50  # successful demos per task
-    dart_noise: Annotated[float, _alias("--dart-noise")] = (
-        0.0  # DART perturbation std of the collection (envs/collect.py CollectConfig); 0 = off
-    )
+    dart_noise: Annotated[float, _alias("--dart-noise")] = 0.0  # DART std (CollectConfig), 0 off
 
     def folder(self, image_size: int) -> str:
         """ROOT/<px>px (ROOT/<px>px-dart<std> for a DART collection, whose labels differ)."""
