@@ -273,8 +273,8 @@ def write_task_file(
                 demo.setdefault("rewards", last)
                 demo.setdefault("dones", last)
             n = validate_demo(demo, path=path, name=name)
-            for key in ("actions", *(f"obs/{k}" for k in LOWDIM_OBS_KEYS)):
-                if not np.all(np.isfinite(demo[key])):
+            for key in ("actions", *(f"obs/{k}" for k in LOWDIM_OBS_KEYS), "executed_actions"):
+                if key in demo and not np.all(np.isfinite(demo[key])):
                     raise DatasetError(f"{_where(path, name, key)}: non-finite values")
             g = grp.create_group(name)
             obs = g.create_group("obs")
