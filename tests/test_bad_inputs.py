@@ -2,6 +2,7 @@
 traceback, and it fails before anything is collected, compiled or written: the run folder and
 the data cache stay as they were. Fast: tiny prepared files only (no collection, no compile)."""
 
+import dataclasses
 import errno
 import json
 import os
@@ -117,6 +118,7 @@ TRAIN_ROWS = {
     "demos_neg": (["--demos", "-1"], "--demos -1: must be >= 1"),
     "eval_episodes_neg": (["--eval-episodes", "-1"], "--eval-episodes -1: must be >= 0"),
     "policy_ema_1": (["--train.policy-ema", "1.0"], "--train.policy-ema 1.0: must be in [0, 1)"),
+    "dart_noise_neg": (["--dart-noise", "-0.1"], "--dart-noise -0.1: must be >= 0"),
     "suite": (["--suite", "nope"], "--suite 'nope': no such suite"),
     "tasks": (["--tasks", "nope_task"], "--tasks: nope_task not in suite 'goal'"),
     "model_config": (
@@ -149,6 +151,7 @@ RESUME_ROWS = {
     "scale": (["--scale", "mini"], "--scale 'mini' contradicts scale = 'tiny'"),
     "ablation": (["--no-p2p"], "--train.aux.use_p2p False contradicts train.aux.use_p2p = True"),
     "data": (["--data", "/elsewhere"], "--data.root '/elsewhere' contradicts data.root"),
+    "dart": (["--dart-noise", "0.2"], "--data.dart_noise 0.2 contradicts data.dart_noise = 0.0"),
     "bad_steps": (["--steps", "0"], "--steps 0: must be >= 1"),
 }
 
@@ -184,6 +187,18 @@ def test_resume_config_of_an_older_layout_loads(tmp_path):
     assert resumed == run and changes == {}
     args, _, _, changes = train.resume_run(["--resume", str(folder), "--steps", "9"], str(folder))
     assert changes == {"train.steps": [raw["train"]["steps"], 9]}
+
+
+def test_dart_collection_has_its_own_folder_and_is_recorded():
+    """A DART collection's labels differ from a plain one's: its cache folder is another one,
+    and config.json records its dart_noise (a config.json without it loads as 0)."""
+    _, run = train.build_run(["--scale", "tiny", "--data", "/d", "--dart-noise", "0.2"])
+    assert run.data.dart_noise == 0.2 and run.data.folder(64) == "/d/64px-dart0.2"
+    assert dataclasses.replace(run.data, dart_noise=0.0).folder(16) == "/d/16px"
+    raw = json.loads(json.dumps(run_config_to_json(run)))
+    assert raw["data"]["dart_noise"] == 0.2 and run_config_from_json(raw) == run
+    del raw["data"]["dart_noise"]
+    assert run_config_from_json(raw).data.dart_noise == 0.0
 
 
 def test_help_lists_every_field_with_default_and_docstring(capsys):
@@ -458,7 +473,6 @@ def test_recollected_cache_file_says_so(tmp_path, capsys):
 
 # --- issue 18's remaining gaps: the mesh in config.json, tyro's errors as one line, eval.py's
 # typed CLI, the model fields as flags, a full disk during training.
-import dataclasses
 
 
 def test_mesh_recorded_and_a_contradicting_resume_refused(cache, tmp_path, capsys):
