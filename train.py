@@ -225,7 +225,7 @@ def check_data_folder(run: RunConfig, image_size: int) -> None:
     from leevla_jax.data.libero_hdf5 import DatasetError, inspect_task_file
 
     for suite in envs.SUITES if run.data.suite == "all" else [run.data.suite]:
-        folder = os.path.join(run.data.root, f"{image_size}px", suite)
+        folder = os.path.join(run.data.folder(image_size), suite)
         if not os.path.isdir(folder):
             continue
         expected = {f"{t}_demo.hdf5" for t in envs.SUITES[suite]}
@@ -334,7 +334,7 @@ def cached_data(run: RunConfig, image_size: int):
 
 
 def collect_data(run: RunConfig, image_size: int):
-    """`python -m leevla_jax.data.collect` into DATA/<size>px/<suite>/ (complete task files are
+    """`python -m leevla_jax.data.collect` into `run.data.folder`/<suite>/ (complete task files are
     reused); -> the suite folder, or the task files with --tasks."""
     folder = run.data.folder(image_size)
     tasks, demos = run.data.tasks, run.data.demos_per_task
