@@ -1,6 +1,6 @@
 """Per-task goal success of several evaluations of the same episodes, as a markdown table.
 
-    python docs/s14_runs/table.py NAME=RESULTS.json [NAME=RESULTS.json ...]
+python docs/s14_runs/table.py NAME=RESULTS.json [NAME=RESULTS.json ...]
 """
 
 import json
