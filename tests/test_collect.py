@@ -290,6 +290,11 @@ def test_dart_collection_records_labels_and_executes_perturbed_actions(tmp_path)
     instruction = info.language_instruction
     assert collection.incomplete_reason(res.path, 3, 6, instruction, 0.3) is None
     assert "dart_noise" in collection.incomplete_reason(res.path, 3, 6, instruction, 0.0)
+    with h5py.File(res.path, "r+") as f:  # a stamp that is not a number: recollected, no crash
+        args = json.loads(f["data"].attrs["env_args"])
+        args["env_kwargs"]["dart_noise"] = "x"
+        f["data"].attrs["env_args"] = json.dumps(args)
+    assert "dart_noise 'x'" in collection.incomplete_reason(res.path, 3, 6, instruction, 0.3)
     with pytest.raises(ValueError, match="dart_noise needs"):
         collection.collect_suite(
             "toy", 1, str(tmp_path / "g"), make_env=_make_generic, dart_noise=0.3, **kw

@@ -143,8 +143,12 @@ def incomplete_reason(
             f"collection version {kw.get('collection_version')}, this code's is "
             f"{COLLECTION_VERSION}"
         )
-    if float(kw.get("dart_noise", 0.0)) != float(dart_noise):
-        return f"dart_noise {kw.get('dart_noise', 0.0)}, {dart_noise} wanted"
+    try:
+        stamped = float(kw.get("dart_noise", 0.0))
+    except (TypeError, ValueError):
+        stamped = None
+    if stamped != float(dart_noise):
+        return f"dart_noise {kw.get('dart_noise', 0.0)!r}, {dart_noise} wanted"
     return None
 
 
