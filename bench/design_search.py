@@ -9,8 +9,9 @@ train.py trains), its step count set to fill `--minutes` of training, then `trai
 --model-config` (the goal cache under --data, shared by all variants of one resolution:
 train.py reads `DataConfig.folder`/goal, DATA/<size>px-dart0.2/goal at mini's DART default),
 the held-out L1 (`evaluation.heldout`) and `eval.py` on evaluation seeds 100+ (the headline
-uses 0..2). Each phase runs as a subprocess and is skipped when its output exists, so the search can be killed
-and rerun. `OUT/design.json` collects every variant's figures; `--table` prints the Markdown table.
+uses 0..2). Each phase runs as a subprocess and is skipped when its output exists, so the
+search can be killed and rerun. `OUT/design.json` collects every variant's figures; `--table`
+prints the Markdown table.
 """
 
 from __future__ import annotations
