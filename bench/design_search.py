@@ -7,7 +7,8 @@ budget, ranked by held-out action L1 and goal success.
 Per variant: the train step is timed on its own (`bench.bench_train_step`, no MJX flag, as
 train.py trains), its step count set to fill `--minutes` of training, then `train.py
 --model-config` (the goal cache under --data, shared by all variants of one resolution:
-train.py reads `DataConfig.folder`/goal, DATA/<size>px-dart0.2/goal at mini's DART default),
+train.py reads `DataConfig.folder`/goal: DATA/<size>px/goal, DATA/<size>px-dart<std>/goal with
+--dart-noise),
 the held-out L1 (`evaluation.heldout`) and `eval.py` on evaluation seeds 100+ (the headline
 uses 0..2). Each phase runs as a subprocess and is skipped when its output exists, so the
 search can be killed and rerun. `OUT/design.json` collects every variant's figures; `--table`

@@ -496,10 +496,6 @@ TRAIN_DEFAULTS: dict[str, TrainConfig] = {
 
 # Demonstrations and the final evaluation per scale: (demos per task, eval episodes per task).
 DATA_DEFAULTS = {"tiny": (2, 1), "mini": (50, 10), "mini-paper": (50, 10), "large-paper": (50, 10)}
-# The DART perturbation of the collection per scale (data.dart_noise; 0 elsewhere). mini: 0.2
-# trained two seeds to 64.0 / 59.5 % goal success against the plain collection's 60.5 / 44.5 %
-# on the same 200 episodes (docs/RESULTS.md, session 14).
-DART_DEFAULTS = {"mini": 0.2}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -575,7 +571,7 @@ def run_preset(scale: str) -> RunConfig:
         scale=scale,
         model=get_scale(scale),
         train=TRAIN_DEFAULTS[scale],
-        data=DataConfig(demos_per_task=demos, dart_noise=DART_DEFAULTS.get(scale, 0.0)),
+        data=DataConfig(demos_per_task=demos),
         eval=EvalConfig(episodes=episodes),
     )
 
