@@ -39,6 +39,8 @@ _CONV4 = VisionConfig(
 )
 # The same net behind a stride-2 stem on 128 px renders: 4x the pixels, the same 4x4 cells.
 _CONV4_128 = VisionConfig((dataclasses.replace(_CONV4.towers[0], image_size=128, stem_stride=2),))
+# The same net with 32 spatial-softmax keypoints of its 16x16 stage-1 map added to every cell.
+_CONV4_KP = VisionConfig((dataclasses.replace(_CONV4.towers[0], keypoints=32, keypoint_stage=1),))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +73,10 @@ VARIANTS = {
     "conv4_compact_128px": Variant(
         _compact(_CONV4_128),
         "conv4_compact on 128 px cameras behind a stride-2 stem (4x4 cells)",
+    ),
+    "conv4_compact_keypoints": Variant(
+        _compact(_CONV4_KP),
+        "conv4_compact + 32 spatial-softmax keypoints of the 16x16 map, added to every cell",
     ),
     # The paper's claim at this budget: the same model and steps without P2P, MC, DPP, SDG.
     "conv4_compact_oft": Variant(

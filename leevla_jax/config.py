@@ -83,6 +83,12 @@ class ConvTowerConfig:
     tokens per view, as the ViT with patch 8 (docs/MODEL.md). DPP, SDG, k-means, P2P and MC act
     on these cells unchanged. `stem_stride` 2 takes a 2x larger image into the same cells for
     about the cost of the stride-1 net: the stem is the only layer that sees the extra pixels.
+
+    `keypoints` K > 0 adds spatial-softmax keypoints (Levine et al. 2016, as in robomimic and
+    Diffusion Policy): a 1x1 conv maps the output of conv stage `keypoint_stage` to K maps, each
+    map's softmax over its positions gives an expected (x, y) in [-1, 1], and a linear map of the
+    2K coordinates is added to every cell before the position embedding. The cells stay the
+    patches (their count is unchanged); the keypoints give them positions finer than a cell.
     """
 
     width: int
@@ -94,10 +100,19 @@ class ConvTowerConfig:
     kind: str = "conv"  # JSON tag (ViT towers have none)
     # Left out of `config_to_dict` at 1, so configs and golden manifests written before it match.
     stem_stride: int = dataclasses.field(default=1, metadata={"omit_if_default": True})
+    keypoints: int = dataclasses.field(default=0, metadata={"omit_if_default": True})
+    keypoint_stage: int = dataclasses.field(default=1, metadata={"omit_if_default": True})
 
     def __post_init__(self):
         if self.stem_stride not in (1, 2):
             raise ValueError(f"stem_stride must be 1 or 2, got {self.stem_stride}")
+        if self.keypoints < 0:
+            raise ValueError(f"keypoints must be >= 0, got {self.keypoints}")
+        if self.keypoints and not 0 <= self.keypoint_stage < len(self.channels):
+            raise ValueError(
+                f"keypoint_stage {self.keypoint_stage} is not a conv stage "
+                f"(there are {len(self.channels)})"
+            )
         if self.image_size % self.downsample:
             raise ValueError(
                 f"image_size {self.image_size} is not divisible by {self.downsample} "

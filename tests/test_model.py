@@ -341,6 +341,33 @@ def test_compact_config_tokens_and_json():
         dataclasses.replace(conv, stem_stride=2, image_size=20)
     with pytest.raises(ValueError, match="stem_stride"):
         dataclasses.replace(conv, stem_stride=4)
+    kp = dataclasses.replace(conv, keypoints=8, keypoint_stage=0)
+    assert kp.num_patches == conv.num_patches and "keypoints" not in config_to_dict(conv)
+    kp_cfg = dataclasses.replace(cfg, vision=VisionConfig((kp,)))
+    assert model_config_from_dict(config_to_dict(kp_cfg)) == kp_cfg
+    with pytest.raises(ValueError, match="keypoint_stage 2"):
+        dataclasses.replace(conv, keypoints=8, keypoint_stage=2)
+    with pytest.raises(ValueError, match="keypoints must be"):
+        dataclasses.replace(conv, keypoints=-1)
+
+
+def test_spatial_softmax_matches_plain_loop():
+    """Per map: sum over pixels of softmax weight x pixel-centre coordinate, x along W."""
+    from leevla_jax.model.vision import spatial_softmax
+
+    maps = np.random.default_rng(5).normal(size=(2, 3, 5, 4)).astype(np.float32) * 3
+    got = np.asarray(spatial_softmax(maps))
+    want = np.zeros((2, 8))
+    for b in range(2):
+        for k in range(4):
+            m = maps[b, :, :, k].astype(np.float64)
+            w = np.exp(m - m.max())
+            w /= w.sum()
+            for i in range(3):
+                for j in range(5):
+                    want[b, 2 * k] += w[i, j] * (-1 + 2 * j / 4)
+                    want[b, 2 * k + 1] += w[i, j] * (-1 + 2 * i / 2)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 
 # ---- future feature decoder --------------------------------------------------------------------

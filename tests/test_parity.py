@@ -566,6 +566,37 @@ def test_mirror_conv_tower_with_strided_stem(mirror):
         model._conv_tower("t", dict(t, stem_stride=1), torch.tensor(x))
 
 
+def test_mirror_conv_tower_with_keypoints(mirror):
+    """`keypoints` (spatial-softmax keypoints added to every cell; not in the golden vectors):
+    the Flax tower equals the mirror's, and the keypoints change the cells."""
+    import jax
+    from flax.traverse_util import flatten_dict
+
+    from leevla_jax.config import ConvTowerConfig, config_to_dict
+    from leevla_jax.model.vision import ConvTower
+
+    cfg = ConvTowerConfig(
+        width=16, channels=(8, 16), image_size=16, stem=8, groups=4, keypoints=4, keypoint_stage=0
+    )
+    t = config_to_dict(cfg)
+    assert t["keypoints"] == 4 and t["keypoint_stage"] == 0
+    x = np.random.default_rng(4).uniform(-1, 1, (2, 16, 16, 3)).astype(np.float32)
+    tower = ConvTower(cfg)
+    fast = {"xla_backend_optimization_level": 0}
+    params = jax.jit(tower.init, compiler_options=fast)(jax.random.key(1), x)["params"]
+    params["keypoint_maps"]["bias"] = np.linspace(-1, 1, 4, dtype=np.float32)
+    ours = np.asarray(jax.jit(tower.apply, compiler_options=fast)({"params": params}, x))
+    assert ours.shape == (2, 16, 16)
+    model = mirror.build_model(
+        {"t." + ".".join(k): torch.tensor(np.asarray(v)) for k, v in flatten_dict(params).items()},
+        {"backbone": {"hidden": 16}, "chunk": 2, "action_dim": 7},
+    )
+    theirs = model._conv_tower("t", t, torch.tensor(x)).numpy()
+    np.testing.assert_allclose(theirs, ours, rtol=1e-4, atol=1e-5)
+    without = model._conv_tower("t", dict(t, keypoints=0), torch.tensor(x)).numpy()
+    assert np.abs(without - ours).max() > 1e-3
+
+
 @pytest.fixture()
 def model_copy(tmp_path):
     dst = tmp_path / "golden"

@@ -8,6 +8,7 @@ features (no final norm, prefix tokens dropped) are concatenated along channels,
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import flax.linen as nn
 
@@ -124,12 +125,26 @@ class ViTTower(nn.Module):
         return x[:, c.num_prefix_tokens :]
 
 
+def spatial_softmax(maps):
+    """maps f32[B, H, W, K] -> keypoints f32[B, 2K]: per map, the expected (x, y) in [-1, 1]
+    (pixel centres, x along W) under the softmax over its H*W positions (Levine et al. 2016,
+    Eq. 2 of "End-to-End Training of Deep Visuomotor Policies"); laid out x_1, y_1, x_2, ..."""
+    b, h, w, k = maps.shape
+    probs = jax.nn.softmax(maps.reshape(b, h * w, k), axis=1).reshape(b, h, w, k)
+    xs = jnp.linspace(-1.0, 1.0, w)
+    ys = jnp.linspace(-1.0, 1.0, h)
+    ex = jnp.einsum("bhwk,w->bk", probs, xs)
+    ey = jnp.einsum("bhwk,h->bk", probs, ys)
+    return jnp.stack([ex, ey], axis=-1).reshape(b, 2 * k)
+
+
 class ConvTower(nn.Module):
     """images f32[B, H, W, 3] in [-1, 1] -> cell features f32[B, grid*grid, width] (raster order).
 
     stem conv3x3/stem_stride -> per stage conv3x3/2 -> `blocks` x basic residual block -> conv1x1
-    to width, each conv followed by GroupNorm + ReLU (not the 1x1), + learned position embedding
-    -> LayerNorm.
+    to width, each conv followed by GroupNorm + ReLU (not the 1x1), [+ a linear map of the
+    spatial-softmax keypoints of stage `keypoint_stage`, broadcast to every cell] + learned position
+    embedding -> LayerNorm.
     """
 
     cfg: ConvTowerConfig
@@ -149,11 +164,17 @@ class ConvTower(nn.Module):
         x = conv_gn(images, c.stem, c.stem_stride, "stem")
         for i, ch in enumerate(c.channels):
             x = conv_gn(x, ch, 2, f"stage_{i}")
+            if c.keypoints and i == c.keypoint_stage:
+                keypoints = spatial_softmax(
+                    nn.Conv(c.keypoints, (1, 1), kernel_init=_INIT, name="keypoint_maps")(x)
+                )
         for i in range(c.blocks):
             y = conv_gn(x, x.shape[-1], 1, f"block_{i}_a")
             x = nn.relu(x + conv_gn(y, x.shape[-1], 1, f"block_{i}_b", relu=False))
         x = nn.Conv(c.width, (1, 1), kernel_init=_INIT, name="out_proj")(x)
         x = x.reshape(b, c.num_patches, c.width)
+        if c.keypoints:
+            x = x + nn.Dense(c.width, kernel_init=_INIT, name="keypoint_proj")(keypoints)[:, None]
         x = x + self.param("pos_embed", _INIT, (1, c.num_patches, c.width))
         return nn.LayerNorm(1e-6, name="final_norm")(x)
 

@@ -100,6 +100,17 @@ def _conv_same(x, kernel, stride, bias=None):
     return F.conv2d(x, kernel.permute(3, 2, 0, 1), bias, stride=stride)
 
 
+def _spatial_softmax(maps):
+    """maps [B, K, H, W] -> [B, 2K]: each map's softmax-weighted mean pixel position, x (along
+    W) then y, on a [-1, 1] grid of pixel centres."""
+    b, k, h, w = maps.shape
+    probs = torch.softmax(maps.flatten(2), dim=-1)  # [B, K, H*W]
+    gy, gx = torch.meshgrid(torch.linspace(-1, 1, h), torch.linspace(-1, 1, w), indexing="ij")
+    ex = (probs * gx.reshape(-1)).sum(-1)
+    ey = (probs * gy.reshape(-1)).sum(-1)
+    return torch.stack([ex, ey], dim=-1).reshape(b, 2 * k)
+
+
 class MirrorLEEVLA:
     def __init__(self, params, config):
         self.p = {k: v.float() if v.is_floating_point() else v for k, v in params.items()}
@@ -155,14 +166,23 @@ class MirrorLEEVLA:
             )
             return F.relu(x) if relu else x
 
+        n_kp, kp_stage = t.get("keypoints", 0), t.get("keypoint_stage", 1)
         x = conv_gn(images.permute(0, 3, 1, 2), "stem", t.get("stem_stride", 1))
         for i in range(len(t["channels"])):
             x = conv_gn(x, f"stage_{i}", 2)
+            if n_kp and i == kp_stage:
+                maps = _conv_same(
+                    x, p[prefix + ".keypoint_maps.kernel"], 1, p[prefix + ".keypoint_maps.bias"]
+                )
+                keypoints = _spatial_softmax(maps)
         for i in range(t["blocks"]):
             y = conv_gn(x, f"block_{i}_a", 1)
             x = F.relu(x + conv_gn(y, f"block_{i}_b", 1, relu=False))
         x = _conv_same(x, p[prefix + ".out_proj.kernel"], 1, p[prefix + ".out_proj.bias"])
-        x = x.flatten(2).transpose(1, 2) + p[prefix + ".pos_embed"]
+        x = x.flatten(2).transpose(1, 2)
+        if n_kp:
+            x = x + _linear(p, prefix + ".keypoint_proj", keypoints)[:, None]
+        x = x + p[prefix + ".pos_embed"]
         return _layer_norm(p, prefix + ".final_norm", x, 1e-6)
 
     def _encode_view(self, images, prefix="vision"):
