@@ -1,9 +1,11 @@
 """The LEEVLA envs as brax Envs (issue 20, req. 1; docs/ENVS.md, "Brax").
 
-Default suite: the registry, and one compiled step of a goal task (state observation, 2 envs)
-through brax's own `VmapWrapper` + `EpisodeWrapper` under our `FreshResetWrapper`: shapes, done
-and truncation flags against the env's own done rule, the step counters, the fresh reset.
-LEEVLA_SLOW_TESTS=1 adds the wrapped step vs a separately compiled `vmap(env.step)` and a short
+Default suite: the registry, our `State` as a brax `State`, and the wrapper chain of
+`wrap_for_training` (brax's own `VmapWrapper` + `EpisodeWrapper` under our `FreshResetWrapper`)
+on a small pure-JAX brax Env with the goal env's done rule and info layout: shapes, done and
+truncation flags, the step counters, the fresh reset. The goal scene's own reset and step are
+tests/test_envs.py's. LEEVLA_SLOW_TESTS=1 adds the same chain on a compiled goal task (state
+observation, 2 envs), the wrapped step vs a separately compiled `vmap(env.step)` and a short
 brax PPO run (each compiles the MJX step again: about a minute on this CPU).
 """
 
@@ -19,6 +21,7 @@ from brax.envs.base import State as BraxState
 
 import envs
 from envs import brax_training
+from envs.env import State
 
 TASK = "press_the_button"
 B, L = 2, 3  # envs, EpisodeWrapper episode_length
@@ -56,8 +59,6 @@ def test_every_task_is_registered_with_brax(env):
 
 
 def test_state_is_brax_state_with_a_data_alias():
-    from envs.env import State
-
     z = jnp.zeros(())
     s = State(jnp.ones(3), jnp.zeros(2), z, z, {}, {"success": jnp.array(False)})
     assert isinstance(s, BraxState) and s.data is s.pipeline_state
@@ -68,6 +69,89 @@ def test_state_is_brax_state_with_a_data_alias():
         s.replace(data=z, pipeline_state=z)
     leaves, tree = jax.tree_util.tree_flatten(s)
     assert type(jax.tree_util.tree_unflatten(tree, leaves)) is State and len(leaves) == 5
+
+
+class CountingEnv(BraxEnv):
+    """A brax Env with the goal env's episode rules and info layout and no physics: the
+    pipeline state is a position drawn from the reset key that moves by the action's first
+    entry; the episode ends (env's own done) at `max_steps`."""
+
+    max_steps = 4
+
+    def reset(self, rng):
+        pos = jax.random.uniform(rng, (3,))
+        info = {"success": jnp.array(False), "step_count": jnp.array(0, jnp.int32)}
+        zero = jnp.zeros((), jnp.float32)
+        return State(pos, pos * 2.0, zero, zero, {"success": zero}, info)
+
+    def step(self, state, action):
+        pos = state.pipeline_state + action[0]
+        steps = state.info["step_count"] + 1
+        done = (steps >= self.max_steps).astype(jnp.float32)
+        info = {**state.info, "step_count": steps}
+        zero = jnp.zeros((), jnp.float32)
+        return State(pos, pos * 2.0, zero, done, {"success": zero}, info)
+
+    observation_size = 3
+    action_size = 7
+    backend = "none"
+
+
+@pytest.fixture(scope="module")
+def toy_run():
+    """reset + 3 steps of 2 toy envs through wrap_for_training(episode_length=3), actions 0.5:
+    env 0 starts one step before max_steps (its own done at step 1), env 1 runs into the
+    EpisodeWrapper's episode_length (truncation at step 3)."""
+    toy = CountingEnv()
+    wenv = brax_training.wrap_for_training(toy, episode_length=L)
+    rng = jax.random.split(jax.random.PRNGKey(3), B)
+    s0 = jax.jit(wenv.reset)(rng)
+    count = s0.info["step_count"].at[0].set(toy.max_steps - 1)
+    s0 = s0.replace(info={**s0.info, "step_count": count})
+    step = jax.jit(wenv.step)
+    states = [s0]
+    for _ in range(L):
+        states.append(step(states[-1], jnp.full((B, 7), 0.5, jnp.float32)))
+    return toy, rng, jax.device_get(states)
+
+
+def test_wrapper_chain_done_truncation_and_counters(toy_run):
+    """The flags and counters of brax's EpisodeWrapper under FreshResetWrapper (the goal-scene
+    version is test_brax_wrappers_shapes_and_done_flags, LEEVLA_SLOW_TESTS=1)."""
+    toy, rng, states = toy_run
+    for s in states:
+        assert isinstance(s, BraxState) and s.data is s.pipeline_state
+        assert s.obs.shape == (B, 3) and s.reward.shape == s.done.shape == (B,)
+        np.testing.assert_array_equal(s.obs, 2.0 * s.pipeline_state)
+        np.testing.assert_array_equal(s.info["episode_done"], s.done)
+    s0, s1, s2, s3 = states
+    np.testing.assert_array_equal(s1.done, [1.0, 0.0])  # env 0: its own done, not truncated
+    np.testing.assert_array_equal(s1.info["truncation"], [0.0, 0.0])
+    np.testing.assert_array_equal(s1.info["step_count"], [0, 1])
+    np.testing.assert_array_equal(s3.done, [0.0, 1.0])  # env 1: episode_length reached
+    np.testing.assert_array_equal(s3.info["truncation"], [0.0, 1.0])
+    np.testing.assert_array_equal(s2.info["steps"], [1.0, 2.0])
+    np.testing.assert_array_equal(s2.info["step_count"], [1, 2])
+    np.testing.assert_array_equal(s3.info["steps"], [2.0, 3.0])
+    np.testing.assert_array_equal(s3.info["step_count"], [2, 0])
+    # env 1 moved 0.5 a step for 2 steps and was not reset before step 3
+    np.testing.assert_allclose(s2.pipeline_state[1], s0.pipeline_state[1] + 1.0, rtol=1e-6)
+
+
+def test_wrapper_chain_resets_from_a_fresh_key(toy_run):
+    """The ended env restarts from reset(key split from info["reset_key"]), its info included;
+    the other env carries on (brax's AutoResetWrapper would restore the first state)."""
+    toy, rng, states = toy_run
+    s0, s1 = states[0], states[1]
+    first = jax.random.split(rng[0])
+    expected = jax.device_get(toy.reset(jax.random.split(first[0])[1]))
+    np.testing.assert_array_equal(s1.pipeline_state[0], expected.pipeline_state)
+    np.testing.assert_array_equal(s1.obs[0], expected.obs)
+    for k in ("success", "step_count"):
+        np.testing.assert_array_equal(s1.info[k][0], expected.info[k], err_msg=k)
+    assert not np.array_equal(s1.pipeline_state[0], s0.pipeline_state[0])
+    np.testing.assert_allclose(s1.pipeline_state[1], s0.pipeline_state[1] + 0.5, rtol=1e-6)
+    assert not np.array_equal(s1.info["reset_key"], s0.info["reset_key"])
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +171,7 @@ def wrapped_run(env):
     return wenv, rng, jax.device_get(states)
 
 
+@slow
 def test_brax_wrappers_shapes_and_done_flags(env, wrapped_run):
     _, _, states = wrapped_run
     nq = env.mj_model.nq
@@ -114,6 +199,7 @@ def test_brax_wrappers_shapes_and_done_flags(env, wrapped_run):
     assert not any(s.info["success"].any() or s.info["diverged"].any() for s in states)
 
 
+@slow
 def test_fresh_reset_replaces_physics_obs_and_env_info(env, wrapped_run):
     """The ended env restarts from reset(key split from info["reset_key"]), info included; the
     other env carries on."""

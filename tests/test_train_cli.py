@@ -12,10 +12,11 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import train  # noqa: E402
 
 TASK = "open_the_drawer"
-# The --steps of every 12-step run here (the resumed tiny run, the killed run, its resumption
+# The --steps of every run here (the fixture's, the resumed copy, the killed run, its resumption
 # and the uninterrupted reference): the step count is in the compiled train step (the LR
-# schedule), so one count lets these four runs share one compile (tests/conftest.py's cache).
+# schedule), so one count lets these runs share one compile (tests/conftest.py's cache).
 LONG_STEPS = 12
+SAVE_EVERY = 4  # checkpoints at steps 4, 8, 12 (keep_checkpoints 3 keeps them all)
 
 
 def run_train(out, data, steps, *extra):
@@ -50,7 +51,7 @@ def tiny_run(tmp_path_factory):
         # slots start them all at once as train.py's 64 do, at an eighth of the physics per step,
         # and a demo does not depend on the slot or batch it ran in (envs/collect.py).
         mp.setattr(train, "COLLECT_BATCH", 8)
-        assert run_train(out, data, 4) == 0
+        assert run_train(out, data, LONG_STEPS, "--save-every", str(SAVE_EVERY)) == 0
     return out, data
 
 
@@ -59,9 +60,10 @@ def test_run_folder_contents(tiny_run):
     for name in ("config.json", "norm_stats.json", "metrics.jsonl", "checkpoints", "tensorboard"):
         assert (out / name).exists(), name
     config = json.loads((out / "config.json").read_text())
-    assert config["scale"] == "tiny" and config["train"]["steps"] == 4
+    assert config["scale"] == "tiny" and config["train"]["steps"] == LONG_STEPS
     steps = [json.loads(l)["step"] for l in (out / "metrics.jsonl").read_text().splitlines()]
-    assert steps == [0, 1, 2, 3]
+    assert steps == list(range(LONG_STEPS))
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["12", "4", "8"]
 
 
 def test_reload_gives_same_actions(tiny_run):
@@ -69,7 +71,7 @@ def test_reload_gives_same_actions(tiny_run):
 
     out, _ = tiny_run
     a, b = load_run(str(out)), load_run(str(out))
-    assert a.step == 4
+    assert a.step == LONG_STEPS
     policy = a.policy()
     s = a.model_cfg.image_size
     obs = {
@@ -89,7 +91,7 @@ def test_load_run_by_step(tiny_run):
 
     out, _ = tiny_run
     assert load_run(str(out), 4).step == 4
-    with pytest.raises(RunDirError, match=r"no checkpoint of step 3; have \[.*4\]"):
+    with pytest.raises(RunDirError, match=r"no checkpoint of step 3; have \[4, 8, 12\]"):
         load_run(str(out), 3)
     # No policy EMA kept (train.policy_ema 0): auto and online give the online params.
     assert load_run(str(out)).weights == load_run(str(out), weights="online").weights == "online"
@@ -97,14 +99,31 @@ def test_load_run_by_step(tiny_run):
         load_run(str(out), weights="ema")
 
 
-def test_existing_out_refused_then_resumed(tiny_run, capsys):
+def test_existing_out_refused_then_resumed(tiny_run, tmp_path, capsys):
+    """An existing --out is refused without --resume. A copy of the run as a stop after its
+    step-4 checkpoint leaves it (checkpoints 8 and 12 gone, two rows logged past step 4) resumes
+    with nothing but `--resume RUN` to the fixture's final parameters and metrics, bit for bit,
+    the rows past the checkpoint dropped and logged again (the SIGKILL version below runs with
+    LEEVLA_SLOW_TESTS=1)."""
+    import shutil
+
+    import jax
+
     out, data = tiny_run
     assert run_train(out, data, LONG_STEPS) == 2
     assert "--resume" in capsys.readouterr().err
-    assert run_train(out, data, LONG_STEPS, "--resume") == 0  # data cached: no collection now
-    lines = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [l["step"] for l in lines] == list(range(LONG_STEPS))
-    assert all(np.isfinite(l["loss"]) for l in lines)
+    cut = tmp_path / "stopped"
+    shutil.copytree(out, cut)
+    for step in ("8", "12"):
+        shutil.rmtree(cut / "checkpoints" / step)
+    rows = (out / "metrics.jsonl").read_text().splitlines(keepends=True)
+    (cut / "metrics.jsonl").write_text("".join(rows[: SAVE_EVERY + 2]))
+    assert train.main(["--resume", str(cut), "--no-progress"]) == 0  # data cached: no collection
+    assert _metric_rows(cut) == _metric_rows(out)
+    (step_a, params_a), (step_b, params_b) = _final_params(cut), _final_params(out)
+    assert step_a == step_b == LONG_STEPS
+    for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def _final_params(out):

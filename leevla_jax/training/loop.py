@@ -94,6 +94,11 @@ def train(
             state, _ = ckpt.restore(
                 abstract_train_state(model_cfg, train_cfg, num_tokens, trainable)
             )
+            if mesh is None:
+                # orbax returns arrays committed to one device, a fresh state's are uncommitted:
+                # the two lower to different programs, so the resumed run would compile its
+                # step again instead of reusing the persistent compilation cache's.
+                state = jax.device_put(jax.device_get(state))
     if state is None:
         key = jax.random.key(train_cfg.seed)
         state = create_train_state(model_cfg, train_cfg, key, num_tokens, trainable)
