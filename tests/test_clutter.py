@@ -3,7 +3,7 @@ resets, task predicates and native-MuJoCo replay. Split from tests/test_envs.py 
 scenes' compiles run on different pytest-xdist workers.
 
 Compile time dominates (one `mjx.step` graph costs ~1 min on this CPU), so every physics check
-shares ONE compiled rollout: 6 of the 30 tasks (all 30 with LEEVLA_SLOW_TESTS=1) x 1 initial
+shares ONE compiled rollout: 3 of the 30 tasks (all 30 with LEEVLA_SLOW_TESTS=1) x 1 initial
 state in one vmapped batch, a compiled 50-step segment called until every expert is done; resets
 and predicates cover all 30. Independent references: native MuJoCo (open-loop replay), NumPy
 (predicates).
@@ -26,14 +26,11 @@ SEG = 50  # steps per compiled segment
 MAX_SEGS = 5  # 250 steps cap (the longest of the bench's 3,000 expert episodes is 219 steps)
 SPATIAL, OBJECT, LONG = (tasks.SPATIAL_TASKS, tasks.OBJECT_TASKS, tasks.LONG_TASKS)
 NATIVE_CHECK = [envs.SUITES[s][0] for s in NEW_SUITES]  # one task per new suite
-# The expert rollout runs 2 tasks per new suite (the first and the sixth): 6 of 30 keep the suite
-# near its 8-minute aim. LEEVLA_SLOW_TESTS=1 rolls out all 30; bench/experts.py measures every
-# task on 100 initial states (docs/ENVS.md).
-ROLLOUT_TASKS = (
-    CLUTTER_TASKS
-    if os.environ.get("LEEVLA_SLOW_TESTS")
-    else [t for s in NEW_SUITES for t in envs.SUITES[s][::5]]
-)
+# The expert rollout runs the first task of each new suite (those of the native replay): the
+# batch's physics costs as much as its compile here (MJX time grows with the batch on CPU), and
+# 3 of 30 keep the suite under its 8 minutes. LEEVLA_SLOW_TESTS=1 rolls out all 30;
+# bench/experts.py measures every task on 100 initial states (docs/ENVS.md).
+ROLLOUT_TASKS = CLUTTER_TASKS if os.environ.get("LEEVLA_SLOW_TESTS") else NATIVE_CHECK
 ROLLOUT_ROWS = [CLUTTER_TASKS.index(n) for n in ROLLOUT_TASKS]  # their rows in CLUTTER_TASKS
 
 
