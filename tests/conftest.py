@@ -26,3 +26,26 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
 from envs.xla import set_mjx_flag  # noqa: E402
 
 set_mjx_flag()
+
+# The files whose compiles take longest, longest first (session 15's per-file durations). With
+# `-n auto --dist loadfile --no-loadscope-reorder` (pyproject.toml) each xdist worker takes the
+# next whole file in this order when it is free: the long files start first instead of being
+# the suite's tail (xdist's default order is by the number of tests in a file).
+LONGEST_FIRST = (
+    "test_train_cli.py",
+    "test_envs.py",
+    "test_training.py",
+    "test_evaluation.py",
+    "test_clutter.py",
+    "test_fsdp.py",
+    "test_pretrained.py",
+    "test_losses.py",
+    "test_multiprocess.py",
+    "test_render.py",
+    "test_model.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
