@@ -6,7 +6,7 @@ set -u
 cd ${W:-/tmp/exp/wt15}
 export PYTHONPATH=${W:-/tmp/exp/wt15}
 R=/tmp/exp/s15
-n=$1; H=$2
+n=$1; H=$2; [ -d $H/goal ] && H=$H/goal  # the suite's folder of the held-out demos
 [ -f $R/$n.heldout.json ] || python -m leevla_jax.evaluation.heldout --checkpoint $R/$n \
     --data $H --out $R/$n.heldout.json > $R/$n.heldout.log 2>&1
 [ -f $R/$n.evaluated ] || { /usr/bin/time -v python eval.py --checkpoint $R/$n --suite goal \
