@@ -97,22 +97,27 @@ class CountingEnv(BraxEnv):
     backend = "none"
 
 
-@pytest.fixture(scope="module")
-def toy_run():
-    """reset + 3 steps of 2 toy envs through wrap_for_training(episode_length=3), actions 0.5:
-    env 0 starts one step before max_steps (its own done at step 1), env 1 runs into the
-    EpisodeWrapper's episode_length (truncation at step 3)."""
-    toy = CountingEnv()
-    wenv = brax_training.wrap_for_training(toy, episode_length=L)
+def run_chain(env, max_steps: int, action: float):
+    """reset + L steps of B envs through wrap_for_training(env, episode_length=L), every action
+    entry `action`. Env 0 starts one step before `max_steps` (the env's own done at step 1), env
+    1 runs into the EpisodeWrapper's episode_length (truncation at step L). -> (rng, states)."""
+    wenv = brax_training.wrap_for_training(env, episode_length=L)
     rng = jax.random.split(jax.random.PRNGKey(3), B)
     s0 = jax.jit(wenv.reset)(rng)
-    count = s0.info["step_count"].at[0].set(toy.max_steps - 1)
+    count = s0.info["step_count"].at[0].set(max_steps - 1)
     s0 = s0.replace(info={**s0.info, "step_count": count})
     step = jax.jit(wenv.step)
     states = [s0]
     for _ in range(L):
-        states.append(step(states[-1], jnp.full((B, 7), 0.5, jnp.float32)))
-    return toy, rng, jax.device_get(states)
+        states.append(step(states[-1], jnp.full((B, 7), action, jnp.float32)))
+    return rng, jax.device_get(states)
+
+
+@pytest.fixture(scope="module")
+def toy_run():
+    """The chain on 2 toy envs, actions 0.5 (run_chain)."""
+    toy = CountingEnv()
+    return (toy, *run_chain(toy, toy.max_steps, 0.5))
 
 
 def test_wrapper_chain_done_truncation_and_counters(toy_run):
@@ -156,24 +161,14 @@ def test_wrapper_chain_resets_from_a_fresh_key(toy_run):
 
 @pytest.fixture(scope="module")
 def wrapped_run(env):
-    """reset + L steps of 2 envs through FreshResetWrapper(EpisodeWrapper(VmapWrapper(env), L)),
-    zero actions. Env 0 starts one step before its task's max_steps (the env's own done), env 1
-    runs into the EpisodeWrapper's episode_length (truncation)."""
-    wenv = brax_training.wrap_for_training(env, episode_length=L)
-    rng = jax.random.split(jax.random.PRNGKey(3), B)
-    s0 = jax.jit(wenv.reset)(rng)
-    count = s0.info["step_count"].at[0].set(env.max_steps - 1)
-    s0 = s0.replace(info={**s0.info, "step_count": count})
-    step = jax.jit(wenv.step)
-    states = [s0]
-    for _ in range(L):
-        states.append(step(states[-1], jnp.zeros((B, 7), jnp.float32)))
-    return wenv, rng, jax.device_get(states)
+    """The chain on 2 goal envs, zero actions (run_chain): FreshResetWrapper(EpisodeWrapper(
+    VmapWrapper(env), L))."""
+    return run_chain(env, env.max_steps, 0.0)
 
 
 @slow
 def test_brax_wrappers_shapes_and_done_flags(env, wrapped_run):
-    _, _, states = wrapped_run
+    _, states = wrapped_run
     nq = env.mj_model.nq
     state_obs = jax.jit(jax.vmap(env.state_obs))
     for s in states:
@@ -203,7 +198,7 @@ def test_brax_wrappers_shapes_and_done_flags(env, wrapped_run):
 def test_fresh_reset_replaces_physics_obs_and_env_info(env, wrapped_run):
     """The ended env restarts from reset(key split from info["reset_key"]), info included; the
     other env carries on."""
-    _, rng, states = wrapped_run
+    rng, states = wrapped_run
     s0, s1 = states[0], states[1]
     first = jax.random.split(rng[0])
     expected = jax.device_get(jax.jit(env.reset)(jax.random.split(first[0])[1]))
@@ -222,7 +217,7 @@ def test_wrapped_step_equals_own_step(env, wrapped_run):
     compiled on its own, from the same state: physics and obs agree to rounding (XLA compiles the
     step inside two different graphs; not necessarily bitwise, cf. docs/EVALUATION.md), reward,
     done and the env's info exactly."""
-    _, _, states = wrapped_run
+    _, states = wrapped_run
     own = jax.device_get(jax.jit(jax.vmap(env.step))(states[1], jnp.zeros((B, 7), jnp.float32)))
     w = states[2]
     close = dict(rtol=1e-4, atol=1e-5)
