@@ -25,6 +25,13 @@ import numpy as np
 from envs import scene
 
 HOVER = 0.12  # hover height above a grasp / place reference
+# Control steps the expert holds still after closing (grasp) or opening (place) the fingers. The
+# fingers move within one step (force-limited servo, docs/ENVS.md), so every later step of the
+# hold is the same image and proprio with a different label: at such a state a regressed policy
+# cannot tell when the hold ends, and the median of the labels it is trained on says "keep
+# holding" (a 16-step hold stalled the `mini` policy closed on the block, docs/RESULTS.md session
+# 16). Short holds keep the demos' states telling the policy what comes next.
+GRIP_HOLD_STEPS = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,11 +52,12 @@ def reach(site: str, height: float = HOVER, grip: float = -1.0) -> list[Waypoint
 
 
 def grasp(site: str, z: float = 0.0) -> list[Waypoint]:
-    """From the hover pose: descend in stages onto `site` + z, then close for ~0.8 s (SPEC §9)."""
+    """From the hover pose: descend in stages onto `site` + z, then close and hold
+    GRIP_HOLD_STEPS (SPEC §9 closed for ~1 s; in this scene the grasps hold from one step on)."""
     return [
         Waypoint(site, (0.0, 0.0, z + 0.04), tol=0.01, speed=0.6),
         Waypoint(site, (0.0, 0.0, z), tol=0.005, speed=0.3, max_steps=40),
-        Waypoint(site, (0.0, 0.0, z), grip=1.0, freeze=True, tol=1.0, min_steps=16),
+        Waypoint(site, (0.0, 0.0, z), grip=1.0, freeze=True, tol=1.0, min_steps=GRIP_HOLD_STEPS),
     ]
 
 
@@ -73,7 +81,7 @@ def place(
         Waypoint(site, (dx, dy, hover), grip=1.0, tol=0.015, speed=0.8, max_steps=80),
         Waypoint(site, (dx, dy, z + 0.03), grip=1.0, tol=0.008, speed=0.5),
         Waypoint(site, (dx, dy, z), grip=1.0, tol=0.006, speed=0.25, max_steps=40),
-        Waypoint(site, (dx, dy, z), grip=-1.0, freeze=True, tol=1.0, min_steps=10),
+        Waypoint(site, (dx, dy, z), grip=-1.0, freeze=True, tol=1.0, min_steps=GRIP_HOLD_STEPS),
         *retreat(0.10),
     ]
 

@@ -440,6 +440,7 @@ def test_recycled_slots_match_batch_and_python_loop(replan_every, temporal_ensem
         np.testing.assert_array_equal(filmed[name], queue[name], err_msg=name)
     assert filmed["frames"].shape == (horizon, 2, 2, 2, 3)
     for j in range(5):
+        seen = []  # the observe hook: (t, action, qpos) after every step
         loop = rollout.rollout_python_loop(
             TOY_ENV,
             controller,
@@ -449,8 +450,13 @@ def test_recycled_slots_match_batch_and_python_loop(replan_every, temporal_ensem
             mask[j],
             int(limits[j]),
             act_key,
+            observe=lambda t, a, s: seen.append((t, np.asarray(a), np.asarray(s.data.qpos))),
             **opts,
         )
+        assert [t for t, _, _ in seen] == list(range(loop["steps"]))
+        np.testing.assert_array_equal(seen[-1][2], loop["final_qpos"])
+        for t, a, _ in seen[:wait]:  # the protocol's dummy actions, then the policy's
+            np.testing.assert_array_equal(a, np.asarray(protocol.DUMMY_ACTION, np.float32))
         if j < 2:
             n = int(filmed["frame_count"][j])
             assert n == loop["steps"], (j, n, loop["steps"])

@@ -108,8 +108,9 @@ def demo_from_record(rec: dict) -> dict:
 # Bumped when what the demos contain changes, so that a cached file of an older collection is
 # recollected instead of reused. 2: noise on the position dims only, canonical proprio
 # orientation (envs/robot.py). (Files stamped 3 came from a withdrawn expert: they do not match
-# 2 and are recollected.)
-COLLECTION_VERSION = 2
+# 2 and are recollected.) 4: the experts hold 3 steps after closing / opening the fingers, not
+# 16 / 10 (envs/skills.py GRIP_HOLD_STEPS).
+COLLECTION_VERSION = 4
 
 
 def _env_kwargs(info) -> dict:

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Callable
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -461,11 +461,13 @@ def rollout_python_loop(
     horizon: int | None = None,
     replan_every: int | None = None,
     temporal_ensemble: float | None = None,
+    observe: Callable[[int, jax.Array, Any], None] | None = None,
 ) -> dict:
     """One episode, one jitted call per control step (the LIBERO-client way), until its end
     (module docstring) or `horizon` steps (None: its limit). Unbatched params, key and tokens
     [M]; returns the same fields as rollout_batch for one episode and "steps", the control
-    steps it ran."""
+    steps it ran. `observe(t, action [7], state)`, when given, is called after every step with
+    the action executed and the state it led to (analysis hooks, e.g. grasp traces)."""
     jitted = _python_loop_fns(env, controller)
     k = query_interval(controller.chunk, replan_every, temporal_ensemble)
     add = lambda x: jnp.asarray(x)[None]
@@ -495,6 +497,8 @@ def rollout_python_loop(
                     [np.asarray(c[s - q]) for q, c in predictions], temporal_ensemble
                 )
         state = jitted["step"](task_params, state, action)
+        if observe is not None:
+            observe(t, action, state)
         if bool(state.info["success"]):
             success, success_step = True, t
         if success or bool(state.info["diverged"]):
