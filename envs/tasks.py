@@ -269,6 +269,8 @@ _BASKET_OFF = (scene.BASKET_INNER + 0.01, scene.BASKET_INNER + 0.01)
 # Longest expert episode (steps until the predicate first held) per task over the benchmark's
 # initial states (bench/experts.py, docs/ENVS.md); max_steps = 2.5 x that, rounded up to 10
 # steps (the goal suite's margin: room for a learned policy's slower, corrective behaviour).
+# Measured in session 4 with the 16 / 10-step grip holds; the session-16 experts (3 steps) are
+# shorter, and the table stays as measured: it fixes the suites' horizons, which do not change.
 EXPERT_LONGEST: dict[str, int] = {
     "pick_up_the_black_bowl_on_the_robots_left_and_place_it_on_the_plate": 79,
     "pick_up_the_black_bowl_on_the_robots_right_and_place_it_on_the_plate": 84,
