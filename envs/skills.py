@@ -53,7 +53,8 @@ def reach(site: str, height: float = HOVER, grip: float = -1.0) -> list[Waypoint
 
 def grasp(site: str, z: float = 0.0) -> list[Waypoint]:
     """From the hover pose: descend in stages onto `site` + z, then close and hold
-    GRIP_HOLD_STEPS (SPEC §9 closed for ~1 s; in this scene the grasps hold from one step on)."""
+    GRIP_HOLD_STEPS (SPEC §9 closed for ~1 s; here a lift one step after the close held the
+    block in every probe, docs/RESULTS.md session 16)."""
     return [
         Waypoint(site, (0.0, 0.0, z + 0.04), tol=0.01, speed=0.6),
         Waypoint(site, (0.0, 0.0, z), tol=0.005, speed=0.3, max_steps=40),
