@@ -35,20 +35,19 @@ def summary(rows: np.ndarray, rest_z: float) -> dict:
     if not len(closed):
         return {"closed": False}
     c = int(closed[0])
-    rise = np.flatnonzero(tool[c:, 2] > tool[c, 2] + 0.01)
+    rises = np.flatnonzero(tool[c:, 2] > tool[c, 2] + 0.01)
+    rise = int(rises[0]) if len(rises) else None  # closed steps before the tool rose 1 cm
     opened = np.flatnonzero(grip[c:] < 0)
     return {
         "closed": True,
         "first_close_step": c,
         "offset_cm": (100 * (tool[c] - obj[c])).round(1).tolist(),
-        "closed_steps_before_rise": int(rise[0]) if len(rise) else None,
+        "closed_steps_before_rise": rise,
         "reopen_after": int(opened[0]) if len(opened) else None,
-        "tool_move_cm_while_closed_before_rise": (
-            100 * np.linalg.norm(tool[c + (int(rise[0]) if len(rise) else 0)] - tool[c])
-        )
-        .round(1)
-        .item(),
-        "finger_at_rise": None if not len(rise) else rows[c + int(rise[0]), 1:3].round(4).tolist(),
+        "tool_move_cm_while_closed_before_rise": round(
+            100 * float(np.linalg.norm(tool[c + (rise or 0)] - tool[c])), 1
+        ),
+        "finger_at_rise": None if rise is None else rows[c + rise, 1:3].round(4).tolist(),
         "object_max_lift_cm": round(100 * float(obj[c:, 2].max() - rest_z), 1),
     }
 
