@@ -177,13 +177,11 @@ class Env(brax_base.Env):
         return data.site_xpos[params.wp_ref[phase], jnp.arange(3)]
 
     def expert_target_with(self, params, state: State) -> jax.Array:
-        """Tool target [3] of the current expert phase: its reference sites + offset + the
-        episode's xy jitter of the phase (info["wp_jitter"] u[P, 2] in [-1, 1] x wp_jitter)."""
+        """Tool target [3] of the current expert phase."""
         phase = state.info["phase"]
         live = self._refs(params, state.data, phase)
         ref = jnp.where(params.wp_freeze[phase], state.info["phase_ref"], live)
-        jitter_xy = params.wp_jitter[phase] * state.info["wp_jitter"][phase]
-        return ref + params.wp_offset[phase] + jnp.append(jitter_xy, 0.0)
+        return ref + params.wp_offset[phase]
 
     def expert_action(self, state: State, key: jax.Array, noise: float | None = None) -> jax.Array:
         """Scripted expert action [7] (jittable). `noise` (default `self.expert_noise`) adds
@@ -269,11 +267,6 @@ class Env(brax_base.Env):
             "phase": jnp.array(0, jnp.int32),
             "phase_t": jnp.array(0, jnp.int32),
             "phase_ref": self._refs(params, d, jnp.array(0)),
-            # u[P, 2] in [-1, 1]: the expert's per-phase xy jitter (skills.Waypoint.jitter), from
-            # a key folded off the reset key so the initial states stay those of `key`.
-            "wp_jitter": jax.random.uniform(
-                jax.random.fold_in(key, 1), (params.wp_jitter.shape[0], 2), minval=-1.0, maxval=1.0
-            ),
         }
         # Strongly typed float32 zeros: a weak-typed reward here would make the first jitted step
         # on a reset state compile a second variant.

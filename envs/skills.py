@@ -11,9 +11,6 @@ Waypoint semantics (all distances in metres, world frame, targets are for the to
               where the object was", "pull from where the handle was") instead of live ones;
   grip      = gripper command (-1 open, +1 close) held during the phase;
   speed     = cap on the norm of the position action (1 = 0.05 m per step);
-  jitter    = half-width (m) of a uniform xy offset of the target, drawn per episode and phase at
-              reset (`State.info["wp_jitter"]`): the hover poses above an object and above a place
-              target, so the demos show the correction from a misaligned hover (see HOVER_JITTER);
   the phase advances when |target - tool| < tol and at least min_steps steps were spent in it,
   or after max_steps steps (a time-out, so a stuck expert moves on and fails visibly).
 """
@@ -35,13 +32,6 @@ HOVER = 0.12  # hover height above a grasp / place reference
 # holding" (a 16-step hold stalled the `mini` policy closed on the block, docs/RESULTS.md session
 # 16). Short holds keep the demos' states telling the policy what comes next.
 GRIP_HOLD_STEPS = 3
-# Half-width (m) of the per-episode xy jitter of the hover above a grasp and above a place. With an
-# exact hover every demo arrives aligned, so the descents never show an xy correction, and a
-# policy that hovers 1.5 cm off descends straight down: onto the bowl's rim (the pads clear its
-# 6 cm width by 1.5 cm a side), where it stalls 3.4 cm above the grasp (docs/RESULTS.md session
-# 17). The jittered hover makes the descent correct the offset, a response the policy can read
-# off its current frame (unlike DART's future perturbations, session 14).
-HOVER_JITTER = 0.025
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,14 +44,11 @@ class Waypoint:
     min_steps: int = 0
     max_steps: int = 60
     speed: float = 1.0
-    jitter: float = 0.0
 
 
-def reach(
-    site: str, height: float = HOVER, grip: float = -1.0, jitter: float = 0.0
-) -> list[Waypoint]:
-    """Hover above `site` (live), `jitter` m off in x and y at most."""
-    return [Waypoint(site, (0.0, 0.0, height), grip=grip, tol=0.015, jitter=jitter)]
+def reach(site: str, height: float = HOVER, grip: float = -1.0) -> list[Waypoint]:
+    """Hover above `site` (live)."""
+    return [Waypoint(site, (0.0, 0.0, height), grip=grip, tol=0.015)]
 
 
 def grasp(site: str, z: float = 0.0) -> list[Waypoint]:
@@ -92,9 +79,7 @@ def place(
     open, retreat. `dxy` places a second object beside a first one (e.g. two blocks in the basket)."""
     dx, dy = dxy
     return [
-        Waypoint(
-            site, (dx, dy, hover), grip=1.0, tol=0.015, speed=0.8, max_steps=80, jitter=HOVER_JITTER
-        ),
+        Waypoint(site, (dx, dy, hover), grip=1.0, tol=0.015, speed=0.8, max_steps=80),
         Waypoint(site, (dx, dy, z + 0.03), grip=1.0, tol=0.008, speed=0.5),
         Waypoint(site, (dx, dy, z), grip=1.0, tol=0.006, speed=0.25, max_steps=40),
         Waypoint(site, (dx, dy, z), grip=-1.0, freeze=True, tol=1.0, min_steps=GRIP_HOLD_STEPS),
@@ -105,12 +90,7 @@ def place(
 def pick_and_place(
     obj: str, target: str, place_z: float, dxy: tuple[float, float] = (0.0, 0.0)
 ) -> list[Waypoint]:
-    return [
-        *reach(obj, jitter=HOVER_JITTER),
-        *grasp(obj),
-        *lift(obj),
-        *place(target, place_z, dxy=dxy),
-    ]
+    return [*reach(obj), *grasp(obj), *lift(obj), *place(target, place_z, dxy=dxy)]
 
 
 def press(site: str, depth: float) -> list[Waypoint]:
@@ -181,7 +161,6 @@ class CompiledWaypoints:
     min_steps: np.ndarray  # i32[P]
     max_steps: np.ndarray  # i32[P]
     speed: np.ndarray  # f32[P]
-    jitter: np.ndarray  # f32[P]
 
 
 def compile_waypoints(wps: Sequence[Waypoint], site_id) -> CompiledWaypoints:
@@ -198,5 +177,4 @@ def compile_waypoints(wps: Sequence[Waypoint], site_id) -> CompiledWaypoints:
         min_steps=np.array([w.min_steps for w in wps], np.int32),
         max_steps=np.array([w.max_steps for w in wps], np.int32),
         speed=np.array([w.speed for w in wps], np.float32),
-        jitter=np.array([w.jitter for w in wps], np.float32),
     )

@@ -576,7 +576,6 @@ class TaskParams:
     wp_min: jax.Array  # i32[P]
     wp_max: jax.Array  # i32[P]
     wp_speed: jax.Array  # f32[P]
-    wp_jitter: jax.Array  # f32[P] half-width (m) of the per-episode xy jitter of the target
     n_phases: jax.Array  # i32[]
     c_kind: jax.Array  # i32[K]
     c_a: jax.Array  # i32[K] site id (in_box) or qpos address (joint_*)
@@ -647,7 +646,6 @@ def to_params(spec: TaskSpec, site_id, qpos_adr) -> TaskParams:
         wp_min=j(pad(wps.min_steps)),
         wp_max=j(pad(wps.max_steps)),
         wp_speed=j(pad(wps.speed)),
-        wp_jitter=j(pad(wps.jitter)),
         n_phases=j(p, jnp.int32),
         c_kind=j(kind),
         c_a=j(ca),

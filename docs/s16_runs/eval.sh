@@ -5,7 +5,7 @@
 set -u
 cd ${W:-/tmp/exp/wt16}
 export PYTHONPATH=${W:-/tmp/exp/wt16}
-R=/tmp/exp/s16
+R=${RUNS:-/tmp/exp/s16}  # RUNS, W: the run folder and worktree (session 17 reuses this script)
 n=$1; H=$2; [ -d $H/goal ] && H=$H/goal  # the suite's folder of the held-out demos
 [ -f $R/$n.heldout.json ] || python -m leevla_jax.evaluation.heldout --checkpoint $R/$n \
     --data $H --out $R/$n.heldout.json > $R/$n.heldout.log 2>&1

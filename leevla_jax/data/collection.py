@@ -109,9 +109,8 @@ def demo_from_record(rec: dict) -> dict:
 # recollected instead of reused. 2: noise on the position dims only, canonical proprio
 # orientation (envs/robot.py). (Files stamped 3 came from a withdrawn expert: they do not match
 # 2 and are recollected.) 4: the experts hold 3 steps after closing / opening the fingers, not
-# 16 / 10 (envs/skills.py GRIP_HOLD_STEPS). 5: the hovers above a grasp and a place are jittered
-# per episode by up to 2.5 cm in x and y (envs/skills.py HOVER_JITTER).
-COLLECTION_VERSION = 5
+# 16 / 10 (envs/skills.py GRIP_HOLD_STEPS).
+COLLECTION_VERSION = 4
 
 
 def _env_kwargs(info) -> dict:
