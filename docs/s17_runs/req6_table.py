@@ -1,6 +1,6 @@
 """Session 17: the req. 6 table of RESULTS session 17 section 4 from the stored result files (run from the repository root)."""
 
-import json, sys
+import json
 
 R = "docs/s17_runs/results/"
 runs = [
