@@ -4,8 +4,8 @@
 # the rest = train.py flags; DATA = the data root (default /tmp/exp/data: the old expert's demos;
 # the shorter-hold runs used DATA=/tmp/exp/data_h3, collected by their first run). Resumable.
 set -u
-R=/tmp/exp/s16; n=$1; s=$2; W=$3; shift 3
-cd $W
+R=${RUNS:-/tmp/exp/s16}; n=$1; s=$2; W=$3; shift 3  # RUNS: the run folder (session 17 reuses this)
+mkdir -p $R; cd $W
 export PYTHONPATH=$W
 if [ -f $R/$n/config.json ]; then
   python train.py --resume $R/$n --no-progress >> $R/$n.train.log 2>&1 && touch $R/$n.trained

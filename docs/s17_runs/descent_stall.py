@@ -23,12 +23,11 @@ print(
 )
 for i, ep in enumerate(trace[task]):
     rows = np.asarray(ep["rows"])  # [S, grip, finger x2, tool xyz, object xyz]
-    grip, tool, obj = rows[:, 0], rows[:, 3:6], rows[:, 6:9]
-    closed = np.flatnonzero(grip > 0)
-    if not len(closed):
+    tool, obj = rows[:, 3:6], rows[:, 6:9]
+    if not ep["closed"]:
         print(f"{i:2d} {ep['success']!s:5} never closed")
         continue
-    c = int(closed[0])
+    c = ep["first_close_step"]  # trace.py's summary
     dz = tool[: c + 1, 2] - obj[: c + 1, 2]
     low = float(dz.min())
     at_low = int((dz < low + 0.005).sum())

@@ -14,7 +14,7 @@ ev() {  # run dir, name
 }
 OFT="--steps 6500 --no-p2p --no-mc --no-dpp --no-sdg"
 for s in 0 1; do
-  [ -f $R/oft_s$s.trained ] || DATA=/tmp/exp/data_h3 $W/docs/s17_runs/train.sh oft_s$s $s $W $OFT
+  [ -f $R/oft_s$s.trained ] || RUNS=$R DATA=/tmp/exp/data_h3 $W/docs/s16_runs/train.sh oft_s$s $s $W $OFT
   ev $R/oft_s$s oft_s$s
   [ $s = 0 ] && ev /tmp/exp/s16/hold3_s1 leevla_s1
 done
