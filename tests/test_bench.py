@@ -239,3 +239,13 @@ def test_peer_section_markdown():
     assert "| robosuite Lift | 1 | no | skipped: no venv |" in text
     assert "| ours, goal scene | 128 (vmap) | no (physics only) | 150.0 (149.0–151.0) |" in text
     assert "**24.0×** (target ≥ 20×)" in text and "without rendering" not in text
+
+
+def test_solver_levers_refuses_bad_arguments(capsys):
+    """bench.solver_levers names the bad flag and exits 2 before compiling anything."""
+    from bench import solver_levers
+
+    assert solver_levers.main(["--batch", "0"]) == 2
+    assert "--batch 0" in capsys.readouterr().err
+    assert solver_levers.main(["--tolerances", "1e-6", "0"]) == 2
+    assert "--tolerances" in capsys.readouterr().err
