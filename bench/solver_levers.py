@@ -49,8 +49,8 @@ def main(argv=None) -> int:
     from mujoco import mjx
 
     import envs
-    from bench.common import machine
-    from bench.envs import _median_time, expert_rollout_fn
+    from bench.common import machine, time_call
+    from bench.envs import expert_rollout_fn
     from envs import batching
 
     out = {"task": args.task, "batch": args.batch, "machine": machine(), "rows": []}
@@ -68,18 +68,20 @@ def main(argv=None) -> int:
             return jax.lax.scan(body, s, jax.random.split(k, args.steps))[0]
 
         run = jax.jit(batching.chunked_vmap(steps))
-        # Time from states 30 expert steps after reset (the arm moving, contacts live).
+        # Time from states >= 30 expert steps after reset (the arm moving, contacts live); these
+        # calls also compile `run`, so the timing needs no warm-up of its own.
         states = jax.jit(jax.vmap(env.reset))(keys)
         for _ in range(-(-30 // args.steps)):
             states = run(states, keys)
-        t = _median_time(lambda: run(states, keys), args.repeats)
+        timing = time_call(run, states, keys, repeats=args.repeats, warmup=0)
         params = batching.stack_trees([env.params] * args.episodes)
         ok, _, div = expert_rollout_fn(env, env.max_steps)(
             params, jax.random.split(jax.random.PRNGKey(1), args.episodes)
         )
         row = {
             "tolerance": tol,
-            "control_steps_per_s": args.batch * args.steps / t,
+            "control_steps_per_s": args.batch * args.steps / (timing["median_ms"] / 1e3),
+            "step_call_ms": timing,
             "expert_success": float(np.mean(ok)),
             "expert_episodes": args.episodes,
             "diverged": int(np.sum(div)),
