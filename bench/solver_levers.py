@@ -1,22 +1,104 @@
-"""The constraint solver's stopping rule as a throughput lever (issue 19, req. 2), in one process:
-for each CG `tolerance` (the scene's is MuJoCo's default 1e-8, with 30 iterations), the full
-`env.step` with the expert at batch B (no rendering; medians over repeats, compile excluded) and
-the expert's success over N initial states of one task (the correctness gate of req. 2 for that
-task; the lever is kept only if every suite's experts pass). The solver's iteration count is not
-reported: MJX's `solve` does not write it back to `Data` (`solver_niter` stays 0). A vmapped
-while loop runs until its slowest env stops, so a looser tolerance only pays when all do.
+"""The physics levers of issue 19, req. 2, measured in one process: per variant of the scene's
+solver settings, the full `env.step` with the expert at batch B (no rendering; medians over
+repeats, compile excluded) and the expert's success over N initial states of one task (the
+correctness gate of req. 2 for that task; a lever is kept only if every suite's experts pass).
+
+A variant is `base` (the scene as it is) or comma-separated edits of it:
+    tolerance=X        CG/Newton stopping tolerance (the scene: MuJoCo's default 1e-8)
+    iterations=N       solver iterations (the scene: 30); ls_iterations=N line search (10)
+    solver=newton|cg   Newton's Cholesky is MJX's `jax.scipy.linalg.cho_factor`, which is JAX's
+                       batched LAPACK kernel under vmap, the one that deadlocked vmapped MJX here
+                       (docs/ENVS.md "No LAPACK"); so `newton` swaps it, while this bench traces,
+                       for the unrolled plain-jnp Cholesky of `envs.ik` (`cholesky`)
+    max_geom_pairs=N   box-box pairs the broad phase keeps per step (the scene: 8)
+    substeps=N         physics steps per 20 Hz control step (the scene: 10 x 5 ms); the timestep
+                       becomes 50 ms / N
+The solver's iteration count is not reported: MJX's `solve` does not write it back to `Data`
+(`solver_niter` stays 0). A vmapped while loop runs until its slowest env stops, so a looser
+tolerance only pays when all do.
 
     python -m bench.solver_levers --task put_the_bowl_in_the_basket --tolerances 1e-8 1e-6 1e-4
+    python -m bench.solver_levers --variants base solver=newton max_geom_pairs=4 substeps=5
 
-Prints one JSON object; `--out F` also writes it. Runs under the MJX XLA flag (SPEC §9).
+Prints one JSON object (rows in the order given; the speedups are against the first); `--out F`
+also writes it. Runs under the MJX XLA flag (SPEC §9).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
 import sys
+
+# key -> (parse, what the value must satisfy)
+_EDITS = {
+    "tolerance": (float, lambda v: v > 0, "> 0"),
+    "iterations": (int, lambda v: v >= 1, ">= 1"),
+    "ls_iterations": (int, lambda v: v >= 1, ">= 1"),
+    "solver": (str, lambda v: v in ("cg", "newton"), "cg or newton"),
+    "max_geom_pairs": (int, lambda v: v >= 1, ">= 1"),
+    "substeps": (int, lambda v: v >= 1, ">= 1"),
+}
+
+
+def parse_variant(spec: str) -> dict:
+    """'solver=newton,iterations=10' -> {"solver": "newton", "iterations": 10}; 'base' -> {}.
+    Raises ValueError naming the bad edit."""
+    if spec == "base":
+        return {}
+    edits = {}
+    for item in spec.split(","):
+        key, sep, raw = item.partition("=")
+        if not sep or key not in _EDITS:
+            raise ValueError(f"variant {spec!r}: {item!r} is not one of {sorted(_EDITS)}=VALUE")
+        parse, ok, want = _EDITS[key]
+        try:
+            value = parse(raw)
+        except ValueError:
+            value = None
+        if value is None or not ok(value):
+            raise ValueError(f"variant {spec!r}: {key} must be {want}, got {raw!r}")
+        edits[key] = value
+    return edits
+
+
+@contextlib.contextmanager
+def scene_variant(env, edits: dict):
+    """Inside the block `env` steps with the edited model (its mjx_model and reset template
+    replaced, restored on exit); everything traced inside it (the jitted step, the rollout) keeps
+    the edit."""
+    import jax.scipy.linalg as jsl
+    import mujoco
+    from mujoco import mjx
+
+    from envs import ik, scene
+
+    mm = copy.deepcopy(env.mj_model)  # scene.load_model is cached: never edit the shared one
+    for key in ("tolerance", "iterations", "ls_iterations"):
+        if key in edits:
+            setattr(mm.opt, key, edits[key])
+    if "solver" in edits:
+        mm.opt.solver = {"cg": mujoco.mjtSolver.mjSOL_CG, "newton": mujoco.mjtSolver.mjSOL_NEWTON}[
+            edits["solver"]
+        ]
+    if "max_geom_pairs" in edits:
+        i = mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_NUMERIC, "max_geom_pairs")
+        mm.numeric_data[mm.numeric_adr[i]] = edits["max_geom_pairs"]
+    substeps = edits.get("substeps", scene.N_SUBSTEPS)
+    mm.opt.timestep = scene.TIMESTEP * scene.N_SUBSTEPS / substeps
+    saved = env.mjx_model, env._data0, scene.N_SUBSTEPS, jsl.cho_factor, jsl.cho_solve
+    env.mjx_model = mjx.put_model(mm)
+    env._data0 = mjx.make_data(env.mjx_model)  # its contact arrays follow max_geom_pairs
+    scene.N_SUBSTEPS = substeps  # env.physics_step reads it at trace time
+    if edits.get("solver") == "newton":  # MJX's Newton calls jax.scipy.linalg.cho_factor/solve
+        jsl.cho_factor = lambda a, lower=False, **_: (ik.cholesky(a), True)
+        jsl.cho_solve = lambda factor, b, **_: ik.cholesky_solve(factor[0], b)
+    try:
+        yield env
+    finally:
+        env.mjx_model, env._data0, scene.N_SUBSTEPS, jsl.cho_factor, jsl.cho_solve = saved
 
 
 def _parse(argv=None):
@@ -24,10 +106,13 @@ def _parse(argv=None):
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--task", default="put_the_bowl_in_the_basket")
-    p.add_argument("--tolerances", type=float, nargs="+", default=[1e-8, 1e-6, 1e-4])
+    p.add_argument("--variants", nargs="+", default=None, help="variant specs (see above)")
+    p.add_argument(
+        "--tolerances", type=float, nargs="+", default=None, help="= --variants tolerance=X ..."
+    )
     p.add_argument("--batch", type=int, default=128)
     p.add_argument("--steps", type=int, default=20, help="control steps per timed call")
-    p.add_argument("--episodes", type=int, default=128, help="expert episodes per tolerance")
+    p.add_argument("--episodes", type=int, default=128, help="expert episodes per variant")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", default=None)
     return p.parse_args(argv)
@@ -38,15 +123,20 @@ def main(argv=None) -> int:
     if not 1 <= args.batch <= 128:
         print(f"solver_levers: --batch {args.batch} outside 1..128 (SPEC §9)", file=sys.stderr)
         return 2
-    if any(not t > 0 for t in args.tolerances):
+    if args.tolerances is not None and any(not t > 0 for t in args.tolerances):
         print(f"solver_levers: --tolerances must be > 0, got {args.tolerances}", file=sys.stderr)
+        return 2
+    specs = (args.variants or []) + [f"tolerance={t!r}" for t in args.tolerances or []]
+    try:
+        variants = [(s, parse_variant(s)) for s in specs or ["base"]]
+    except ValueError as e:
+        print(f"solver_levers: {e}", file=sys.stderr)
         return 2
     from envs.xla import set_mjx_flag
 
     set_mjx_flag()
     import jax
     import numpy as np
-    from mujoco import mjx
 
     import envs
     from bench.common import machine, time_call
@@ -54,11 +144,8 @@ def main(argv=None) -> int:
     from envs import batching
 
     out = {"task": args.task, "batch": args.batch, "machine": machine(), "rows": []}
-    for tol in args.tolerances:
+    for spec, edits in variants:
         env = envs.make(args.task, render=False)
-        mm = copy.deepcopy(env.mj_model)  # scene.load_model is cached: never edit the shared one
-        mm.opt.tolerance = tol
-        env.mjx_model = mjx.put_model(mm)
         keys = jax.random.split(jax.random.PRNGKey(0), args.batch)
 
         def steps(s, k):  # `steps` control steps of the expert
@@ -67,19 +154,21 @@ def main(argv=None) -> int:
 
             return jax.lax.scan(body, s, jax.random.split(k, args.steps))[0]
 
-        run = jax.jit(batching.chunked_vmap(steps))
-        # Time from states >= 30 expert steps after reset (the arm moving, contacts live); these
-        # calls also compile `run`, so the timing needs no warm-up of its own.
-        states = jax.jit(jax.vmap(env.reset))(keys)
-        for _ in range(-(-30 // args.steps)):
-            states = run(states, keys)
-        timing = time_call(run, states, keys, repeats=args.repeats, warmup=0)
-        params = batching.stack_trees([env.params] * args.episodes)
-        ok, _, div = expert_rollout_fn(env, env.max_steps)(
-            params, jax.random.split(jax.random.PRNGKey(1), args.episodes)
-        )
+        with scene_variant(env, edits):
+            run = jax.jit(batching.chunked_vmap(steps))
+            # Time from states >= 30 expert steps after reset (the arm moving, contacts live);
+            # these calls also compile `run`, so the timing needs no warm-up of its own.
+            states = jax.jit(jax.vmap(env.reset))(keys)
+            for _ in range(-(-30 // args.steps)):
+                states = run(states, keys)
+            timing = time_call(run, states, keys, repeats=args.repeats, warmup=0)
+            params = batching.stack_trees([env.params] * args.episodes)
+            ok, _, div = expert_rollout_fn(env, env.max_steps)(
+                params, jax.random.split(jax.random.PRNGKey(1), args.episodes)
+            )
         row = {
-            "tolerance": tol,
+            "variant": spec,
+            **edits,
             "control_steps_per_s": args.batch * args.steps / (timing["median_ms"] / 1e3),
             "step_call_ms": timing,
             "expert_success": float(np.mean(ok)),

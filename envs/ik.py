@@ -103,12 +103,12 @@ def pose_error(p_t, r_t, p, r) -> jax.Array:
     return jnp.concatenate([p_t - p, log_map(r_t @ r.T)])
 
 
-def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
-    """x = A^-1 b for a small symmetric positive-definite A [n, n] (b [n]) by an unrolled
-    Cholesky factorization in plain jnp ops.
+def cholesky(a: jax.Array) -> jax.Array:
+    """Lower-triangular L [n, n] with L L^T = A for a small symmetric positive-definite A [n, n],
+    by an unrolled Cholesky factorization in plain jnp ops (pivots clamped at 1e-12).
 
-    Deliberately not `jnp.linalg.solve`: under `vmap` that becomes JAX's batched LAPACK kernel,
-    and those kernels are where vmapped MJX batches deadlocked on this CPU (SPEC §9); a
+    Deliberately not `jnp.linalg.cholesky`: under `vmap` that becomes JAX's batched LAPACK
+    kernel, and those kernels are where vmapped MJX batches deadlocked on this CPU (SPEC §9); a
     `jit(vmap(env.step))` over 128 envs with a LAPACK solve in the IK hung.
     """
     n = a.shape[0]
@@ -120,6 +120,12 @@ def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
         if j + 1 < n:
             col = (a[j + 1 :, j] - l[j + 1 :, :j] @ l[j, :j]) / ljj
             l = l.at[j + 1 :, j].set(col)
+    return l
+
+
+def cholesky_solve(l: jax.Array, b: jax.Array) -> jax.Array:
+    """x = (L L^T)^-1 b for L [n, n] from `cholesky` and b [n]: two unrolled substitutions."""
+    n = l.shape[0]
     y = jnp.zeros_like(b)
     for i in range(n):  # L y = b
         y = y.at[i].set((b[i] - l[i, :i] @ y[:i]) / l[i, i])
@@ -127,6 +133,12 @@ def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
     for i in reversed(range(n)):  # L^T x = y
         x = x.at[i].set((y[i] - l[i + 1 :, i] @ x[i + 1 :]) / l[i, i])
     return x
+
+
+def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
+    """x = A^-1 b for a small symmetric positive-definite A [n, n] (b [n]), LAPACK-free
+    (`cholesky`, `cholesky_solve`)."""
+    return cholesky_solve(cholesky(a), b)
 
 
 def dls_step(jac: jax.Array, err: jax.Array, damping: float) -> jax.Array:

@@ -249,3 +249,15 @@ def test_solver_levers_refuses_bad_arguments(capsys):
     assert "--batch 0" in capsys.readouterr().err
     assert solver_levers.main(["--tolerances", "1e-6", "0"]) == 2
     assert "--tolerances" in capsys.readouterr().err
+    assert solver_levers.main(["--variants", "substeps=0"]) == 2
+    assert "substeps must be >= 1, got '0'" in capsys.readouterr().err
+    assert solver_levers.main(["--variants", "solver=lu"]) == 2
+    assert "solver must be cg or newton" in capsys.readouterr().err
+    assert solver_levers.main(["--variants", "geom_pairs=4"]) == 2
+    assert "'geom_pairs=4' is not one of" in capsys.readouterr().err
+    assert solver_levers.parse_variant("solver=newton,max_geom_pairs=4,tolerance=1e-6") == {
+        "solver": "newton",
+        "max_geom_pairs": 4,
+        "tolerance": 1e-6,
+    }
+    assert solver_levers.parse_variant("base") == {}

@@ -463,6 +463,22 @@ def test_rotation_log_map_matches_mujoco():
     ) == pytest.approx(np.pi, abs=1e-5)
 
 
+def test_unrolled_cholesky_matches_numpy():
+    """envs.ik's LAPACK-free Cholesky (the IK's solve, and Newton's in bench.solver_levers) equals
+    numpy.linalg.cholesky / solve on SPD matrices of the scene's sizes (6 and nv-like 28)."""
+    rng = np.random.default_rng(3)
+    for n in (6, 28):
+        a = rng.normal(size=(n, n))
+        a = a @ a.T + n * np.eye(n)
+        b = rng.normal(size=n)
+        l = np.asarray(jax.jit(ik.cholesky)(jnp.asarray(a, jnp.float32)))
+        np.testing.assert_allclose(l, np.linalg.cholesky(a), rtol=1e-4, atol=1e-5)
+        x = np.asarray(
+            jax.jit(ik.spd_solve)(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))
+        )
+        np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-4, atol=1e-6)
+
+
 def test_proprio_orientation_is_continuous_through_the_half_turn():
     """Tool-down orientations tilted either way: log_map's vector flips sign, the proprio's
     canonical vector does not, and both are the same rotation (MuJoCo's quaternion maths)."""
