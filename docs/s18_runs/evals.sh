@@ -3,8 +3,9 @@
 # (resumable: a finished evaluation is skipped). The 200 design-search episodes (goal, 20 per
 # task, evaluation seed 100) and held-out L1 on the version-4 held-out demos, like
 # docs/s16_runs/eval.sh; the curve run's checkpoints by step and weights.
+# Sourced (session 19), it only defines `ev` and `wait_for`, with R from the environment.
 set -u
-R=/tmp/exp/s18; H=/tmp/exp/heldout_h3/goal
+R=${R:-/tmp/exp/s18}; H=/tmp/exp/heldout_h3/goal
 ev() {  # worktree run step weights tag
   local W=$1 n=$2 s=$3 w=$4 tag=$5
   [ -f $R/$tag.evaluated ] && return
@@ -16,6 +17,7 @@ ev() {  # worktree run step weights tag
         > $R/$tag.eval.log 2>&1 && touch $R/$tag.evaluated )
 }
 wait_for() { while [ ! -e "$1" ]; do sleep 30; done; sleep 20; }
+[ "${BASH_SOURCE[0]}" = "$0" ] || return 0
 wait_for $R/jm_s0.trained
 ev /tmp/exp/wt18 jm_s0 5000 online jm_s0
 for s in 6000 9000; do
