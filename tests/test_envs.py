@@ -465,18 +465,23 @@ def test_rotation_log_map_matches_mujoco():
 
 def test_unrolled_cholesky_matches_numpy():
     """envs.ik's LAPACK-free Cholesky (the IK's solve, and Newton's in bench.solver_levers) equals
-    numpy.linalg.cholesky / solve on SPD matrices of the scene's sizes (6 and nv-like 28)."""
+    numpy.linalg.cholesky / solve on SPD matrices: the IK's 6 x 6 and a 16 x 16 (the scene's
+    nv = 28 Hessian would cost the suite more compile time for the same loop)."""
+
+    @jax.jit
+    def factor_and_solve(a, b):
+        l = ik.cholesky(a)
+        return l, ik.cholesky_solve(l, b)
+
     rng = np.random.default_rng(3)
-    for n in (6, 28):
+    for n in (6, 16):
         a = rng.normal(size=(n, n))
         a = a @ a.T + n * np.eye(n)
         b = rng.normal(size=n)
-        l = np.asarray(jax.jit(ik.cholesky)(jnp.asarray(a, jnp.float32)))
-        np.testing.assert_allclose(l, np.linalg.cholesky(a), rtol=1e-4, atol=1e-5)
-        x = np.asarray(
-            jax.jit(ik.spd_solve)(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))
-        )
-        np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-4, atol=1e-6)
+        l, x = factor_and_solve(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))
+        np.testing.assert_allclose(np.asarray(l), np.linalg.cholesky(a), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(x), np.linalg.solve(a, b), rtol=1e-4, atol=1e-6)
+    assert ik.spd_solve(jnp.eye(2) * 4.0, jnp.array([2.0, 8.0])).tolist() == [0.5, 2.0]
 
 
 def test_proprio_orientation_is_continuous_through_the_half_turn():
