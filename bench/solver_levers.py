@@ -8,8 +8,8 @@ A variant is `base` (the scene as it is) or comma-separated edits of it:
     iterations=N       solver iterations (the scene: 30); ls_iterations=N line search (10)
     solver=newton|cg   Newton's Cholesky is MJX's `jax.scipy.linalg.cho_factor`, which is JAX's
                        batched LAPACK kernel under vmap, the one that deadlocked vmapped MJX here
-                       (docs/ENVS.md "No LAPACK"); so `newton` swaps it, while this bench traces,
-                       for the unrolled plain-jnp Cholesky of `envs.ik` (`cholesky`)
+                       (docs/ENVS.md "No LAPACK"); so `newton` traces under
+                       `envs.solver.newton_without_lapack` (the unrolled jnp Cholesky of envs.ik)
     max_geom_pairs=N   box-box pairs the broad phase keeps per step (the scene: 8)
     substeps=N         physics steps per 20 Hz control step (the scene: 10 x 5 ms); the timestep
                        becomes 50 ms / N
@@ -69,11 +69,11 @@ def scene_variant(env, edits: dict):
     """Inside the block `env` steps with the edited model (its mjx_model and reset template
     replaced, restored on exit); everything traced inside it (the jitted step, the rollout) keeps
     the edit."""
-    import jax.scipy.linalg as jsl
     import mujoco
     from mujoco import mjx
 
-    from envs import ik, scene
+    from envs import scene
+    from envs.solver import newton_without_lapack
 
     mm = copy.deepcopy(env.mj_model)  # scene.load_model is cached: never edit the shared one
     for key in ("tolerance", "iterations", "ls_iterations"):
@@ -88,17 +88,16 @@ def scene_variant(env, edits: dict):
         mm.numeric_data[mm.numeric_adr[i]] = edits["max_geom_pairs"]
     substeps = edits.get("substeps", scene.N_SUBSTEPS)
     mm.opt.timestep = scene.TIMESTEP * scene.N_SUBSTEPS / substeps
-    saved = env.mjx_model, env._data0, scene.N_SUBSTEPS, jsl.cho_factor, jsl.cho_solve
+    saved = env.mjx_model, env._data0, scene.N_SUBSTEPS
     env.mjx_model = mjx.put_model(mm)
     env._data0 = mjx.make_data(env.mjx_model)  # its contact arrays follow max_geom_pairs
     scene.N_SUBSTEPS = substeps  # env.physics_step reads it at trace time
-    if edits.get("solver") == "newton":  # MJX's Newton calls jax.scipy.linalg.cho_factor/solve
-        jsl.cho_factor = lambda a, lower=False, **_: (ik.cholesky(a), True)
-        jsl.cho_solve = lambda factor, b, **_: ik.cholesky_solve(factor[0], b)
+    newton = edits.get("solver") == "newton"
     try:
-        yield env
+        with newton_without_lapack() if newton else contextlib.nullcontext():
+            yield env
     finally:
-        env.mjx_model, env._data0, scene.N_SUBSTEPS, jsl.cho_factor, jsl.cho_solve = saved
+        env.mjx_model, env._data0, scene.N_SUBSTEPS = saved
 
 
 def _parse(argv=None):

@@ -484,6 +484,24 @@ def test_unrolled_cholesky_matches_numpy():
     assert ik.spd_solve(jnp.eye(2) * 4.0, jnp.array([2.0, 8.0])).tolist() == [0.5, 2.0]
 
 
+def test_newton_without_lapack_swaps_only_mjx_solvers_cholesky():
+    """envs.solver: inside the context MJX's solver module sees envs.ik's Cholesky under
+    jax.scipy.linalg (solving like NumPy) and jax itself for every other name; outside it, jax."""
+    from mujoco.mjx._src import solver as mjx_solver
+
+    from envs.solver import newton_without_lapack
+
+    a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+    b = np.array([1.0, -2.0, 0.5])
+    with newton_without_lapack():
+        linalg = mjx_solver.jax.scipy.linalg
+        x = linalg.cho_solve(linalg.cho_factor(jnp.asarray(a, jnp.float32)), jnp.asarray(b))
+        np.testing.assert_allclose(np.asarray(x), np.linalg.solve(a, b), rtol=1e-5)
+        assert mjx_solver.jax.lax is jax.lax and mjx_solver.jax.numpy is jax.numpy
+        assert jax.scipy.linalg.cho_factor is not linalg.cho_factor  # jax itself is untouched
+    assert mjx_solver.jax is jax
+
+
 def test_proprio_orientation_is_continuous_through_the_half_turn():
     """Tool-down orientations tilted either way: log_map's vector flips sign, the proprio's
     canonical vector does not, and both are the same rotation (MuJoCo's quaternion maths)."""
