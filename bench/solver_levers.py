@@ -84,10 +84,11 @@ def scene_variant(env, edits: dict):
             edits["solver"]
         ]
     if "max_geom_pairs" in edits:
-        i = mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_NUMERIC, "max_geom_pairs")
+        i = scene.name2id(mm, "numeric", "max_geom_pairs")
         mm.numeric_data[mm.numeric_adr[i]] = edits["max_geom_pairs"]
     substeps = edits.get("substeps", scene.N_SUBSTEPS)
-    mm.opt.timestep = scene.TIMESTEP * scene.N_SUBSTEPS / substeps
+    if "substeps" in edits:  # keep the 20 Hz control step
+        mm.opt.timestep = scene.TIMESTEP * scene.N_SUBSTEPS / substeps
     saved = env.mjx_model, env._data0, scene.N_SUBSTEPS
     env.mjx_model = mjx.put_model(mm)
     env._data0 = mjx.make_data(env.mjx_model)  # its contact arrays follow max_geom_pairs
