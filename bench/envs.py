@@ -29,10 +29,10 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-from mujoco import mjx, rollout  # noqa: E402
+from mujoco import rollout  # noqa: E402
 
 import envs  # noqa: E402
-from envs import batching  # noqa: E402
+from envs import batching, solver  # noqa: E402
 from leevla_jax import fileio  # noqa: E402
 
 try:
@@ -62,7 +62,7 @@ def bench_physics(
     m = env.mjx_model
 
     def raw(d):
-        return jax.lax.fori_loop(0, control_steps * n_sub, lambda _, x: mjx.step(m, x), d)
+        return jax.lax.fori_loop(0, control_steps * n_sub, lambda _, x: solver.step(m, x), d)
 
     def full(s, k):
         def body(s, k):

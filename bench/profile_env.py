@@ -12,7 +12,7 @@ The batch holds B initial states of the task stepped `--warm-steps` control step
     collision    collision_driver.collision (contact generation)
     constraint   make_constraint (efc rows) + transmission
     dynamics     fwd_velocity, fwd_actuation, fwd_acceleration (+ sensors; none in our scenes)
-    solve        the constraint solver (scene.py: CG, 30 iterations)
+    solve        the constraint solver (scene.py: Newton, <= 30 iterations, jnp Cholesky)
     integrate    Euler (scene.py: joint damping in the integrator)
   kinematics   the fresh kinematics after the substeps (obs / predicate / next IK)
   task         divergence guard, success predicate, expert phase tracker
@@ -57,6 +57,7 @@ def main(argv=None) -> int:
     import envs
     from bench.common import machine, time_call
     from envs import robot, scene, tasks
+    from envs.solver import newton_without_lapack, step as scene_step
 
     env = envs.make(args.task, image_size=64, render=True)
     env_norender = envs.make(args.task, image_size=64, render=False)  # physics only
@@ -109,9 +110,13 @@ def main(argv=None) -> int:
     dynamics = vm(
         lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, forward.fwd_velocity(m, d)))
     )
-    solve = vm(lambda d: solver.solve(m, d))
+    def solve_traced_as_the_scene(d):  # the scene's Newton, traced as envs.solver.step does
+        with newton_without_lapack():
+            return solver.solve(m, d)
+
+    solve = vm(solve_traced_as_the_scene)
     integrate = vm(lambda d: forward.euler(m, d))
-    substep = vm(lambda d: forward.step(m, d))
+    substep = vm(lambda d: scene_step(m, d))
     kinematics = vm(env._kinematics)
 
     def task_phase(s, d_new):

@@ -6,10 +6,11 @@ correctness gate of req. 2 for that task; a lever is kept only if every suite's 
 A variant is `base` (the scene as it is) or comma-separated edits of it:
     tolerance=X        CG/Newton stopping tolerance (the scene: MuJoCo's default 1e-8)
     iterations=N       solver iterations (the scene: 30); ls_iterations=N line search (10)
-    solver=newton|cg   Newton's Cholesky is MJX's `jax.scipy.linalg.cho_factor`, which is JAX's
-                       batched LAPACK kernel under vmap, the one that deadlocked vmapped MJX here
-                       (docs/ENVS.md "No LAPACK"); so `newton` traces under
-                       `envs.solver.newton_without_lapack` (the unrolled jnp Cholesky of envs.ik)
+    solver=newton|cg   the scene: Newton (since session 20; CG before). Newton's Cholesky is MJX's
+                       `jax.scipy.linalg.cho_factor`, JAX's batched LAPACK kernel under vmap, the
+                       one that deadlocked vmapped MJX here (docs/ENVS.md "No LAPACK"); the env
+                       steps through `envs.solver.step`, which traces it with the unrolled jnp
+                       Cholesky of envs.ik
     max_geom_pairs=N   box-box pairs the broad phase keeps per step (the scene: 8)
     substeps=N         physics steps per 20 Hz control step (the scene: 10 x 5 ms); the timestep
                        becomes 50 ms / N
@@ -18,7 +19,7 @@ The solver's iteration count is not reported: MJX's `solve` does not write it ba
 tolerance only pays when all do.
 
     python -m bench.solver_levers --task put_the_bowl_in_the_basket --tolerances 1e-8 1e-6 1e-4
-    python -m bench.solver_levers --variants base solver=newton max_geom_pairs=4 substeps=5
+    python -m bench.solver_levers --variants base solver=cg max_geom_pairs=4 substeps=5
 
 Prints one JSON object (rows in the order given; the speedups are against the first); `--out F`
 also writes it. Runs under the MJX XLA flag (SPEC §9).
@@ -73,7 +74,6 @@ def scene_variant(env, edits: dict):
     from mujoco import mjx
 
     from envs import scene
-    from envs.solver import newton_without_lapack
 
     mm = copy.deepcopy(env.mj_model)  # scene.load_model is cached: never edit the shared one
     for key in ("tolerance", "iterations", "ls_iterations"):
@@ -93,10 +93,8 @@ def scene_variant(env, edits: dict):
     env.mjx_model = mjx.put_model(mm)
     env._data0 = mjx.make_data(env.mjx_model)  # its contact arrays follow max_geom_pairs
     scene.N_SUBSTEPS = substeps  # env.physics_step reads it at trace time
-    newton = edits.get("solver") == "newton"
     try:
-        with newton_without_lapack() if newton else contextlib.nullcontext():
-            yield env
+        yield env
     finally:
         env.mjx_model, env._data0, scene.N_SUBSTEPS = saved
 

@@ -8,7 +8,8 @@ and trainers take our tasks; every task is registered as `leevla_<suite>_<task>`
 
   1. sanitize the action (non-finite -> 0, clip to [-1, 1]; `envs.robot`),
   2. DLS IK -> arm servo targets, gripper command -> finger servo target,
-  3. `scene.N_SUBSTEPS` x `mjx.step` (5 ms each; solver settings in envs/scene.py),
+  3. `scene.N_SUBSTEPS` x `envs.solver.step` (`mjx.step`, 5 ms each; solver settings in
+     envs/scene.py),
   4. fresh kinematics for obs / predicate / next IK, render both cameras,
   5. latch `info["success"]` when the task predicate holds, advance the expert's phase tracker,
   6. divergence guard: a non-finite qpos/qvel (or |qvel| > 1e3) ends the episode as failed
@@ -34,7 +35,7 @@ from brax.envs import base as brax_base
 from flax import struct
 from mujoco import mjx
 
-from envs import ik, robot, scene, tasks
+from envs import ik, robot, scene, solver, tasks
 from envs import render as render_lib  # the renderer (interfaces (A), docs/RENDER.md)
 
 CAMERAS = ("agentview", "eye_in_hand")
@@ -277,7 +278,7 @@ class Env(brax_base.Env):
         """Sanitized action [7] -> next mjx.Data (with fresh kinematics)."""
         ctrl = robot.action_to_ctrl(self.mjx_model, d, self.ids, action, self.ik_iters)
         d = d.replace(ctrl=ctrl)
-        d = jax.lax.fori_loop(0, scene.N_SUBSTEPS, lambda _, x: mjx.step(self.mjx_model, x), d)
+        d = jax.lax.fori_loop(0, scene.N_SUBSTEPS, lambda _, x: solver.step(self.mjx_model, x), d)
         return self._kinematics(d)
 
     def step(self, state: State, action: jax.Array) -> State:

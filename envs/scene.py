@@ -13,8 +13,11 @@ waiting on each other; with implicitfast + Newton + dense M it hit this env at 1
 the model uses no LAPACK at all: `jacobian="sparse"` (MJX's own sparse L'DL factorization),
 `integrator="Euler"` with the servo damping moved from the actuators (kv = 0) into the joints
 (`damping="40"`, which Euler's default `eulerdamp` integrates implicitly, i.e. the same
-velocity-implicit treatment implicitfast gives actuator kv), and `solver="CG"` with 30
-iterations / 10 line-search iterations (CG with 5 iterations let grasped blocks slip).
+velocity-implicit treatment implicitfast gives actuator kv). The constraint solver is Newton (at
+most 30 iterations / 10 line-search iterations) with its nv x nv Cholesky unrolled in plain jnp
+instead of LAPACK (`envs.solver.step`, which every MJX step of the scenes goes through): 2.4x the
+control steps/s of the CG solver it replaced (CG needed all 30 iterations; with 5 it let grasped
+blocks slip), docs/ENVS.md "No LAPACK".
 
 Frames: the table top is the plane z = 0, the robot base stands at (0, -0.42, 0) and faces +y.
 
@@ -341,7 +344,7 @@ def build_mjcf(name: str = "goal") -> str:
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{
         TIMESTEP
-    }" integrator="Euler" solver="CG" jacobian="sparse" iterations="30" ls_iterations="10"
+    }" integrator="Euler" solver="Newton" jacobian="sparse" iterations="30" ls_iterations="10"
           cone="pyramidal" gravity="0 0 -9.81"/>
   <custom><numeric name="max_geom_pairs" data="{MAX_GEOM_PAIRS}"/></custom>
   <visual><global offwidth="640" offheight="480"/></visual>

@@ -5,15 +5,20 @@ which under `vmap` lower to JAX's batched LAPACK kernel, the one whose threads d
 MJX batches on this CPU (SPEC §9). `newton_without_lapack()` points the `jax` name of MJX's solver
 module, and only that module, at a view of jax whose two Cholesky calls are the unrolled
 plain-jnp ones of `envs.ik`; every other name resolves to jax itself. It acts on what is traced
-while it is active (a jitted function keeps what it was traced with).
+while it is active (a jitted function keeps what it was traced with), so `step`, the scenes'
+physics step, runs `mjx.step` inside it: whatever traces `step` (jit, vmap, scan, grad) gets the
+LAPACK-free Newton, and nothing else in the process is touched. A lock serializes the swap, so
+threads that trace at once cannot restore each other's `jax` mid-trace.
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
 import types
 
 import jax
+from mujoco import mjx
 
 from envs import ik
 
@@ -39,14 +44,25 @@ class _JaxView(types.ModuleType):
         return getattr(jax, name)
 
 
+_SWAP_LOCK = threading.RLock()  # re-entrant: a nested context restores the view, the outer one jax
+
+
 @contextlib.contextmanager
 def newton_without_lapack():
     """While active, MJX's Newton solver factors with `envs.ik.cholesky` (restored on exit)."""
     from mujoco.mjx._src import solver as mjx_solver
 
-    saved = mjx_solver.jax
-    mjx_solver.jax = _JaxView()
-    try:
-        yield
-    finally:
-        mjx_solver.jax = saved
+    with _SWAP_LOCK:
+        saved = mjx_solver.jax
+        mjx_solver.jax = _JaxView()
+        try:
+            yield
+        finally:
+            mjx_solver.jax = saved
+
+
+def step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """`mjx.step(m, d)` with Newton's Cholesky unrolled in jnp (the scenes' solver, envs/scene.py);
+    for a CG model it is plain `mjx.step`."""
+    with newton_without_lapack():
+        return mjx.step(m, d)

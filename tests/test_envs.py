@@ -19,7 +19,7 @@ from envs import batching, ik, robot, scene, tasks
 
 TASKS = envs.SUITES["goal"]
 NEW_SUITES = ("spatial", "object", "long")
-GOAL_MJCF_MD5 = "f738992160b19ddf4ba74d4d445272da"  # the goal scene is frozen (datasets, tests)
+GOAL_MJCF_MD5 = "c211713f09ed32f00d0dafb2775fe914"  # frozen (datasets, tests); Newton since s20
 T = 110  # control steps per test rollout (expert episodes in the test sample end by step ~95)
 N_KEYS = 2
 
@@ -194,7 +194,7 @@ def test_mjcf_native_load_and_pruning(name):
     assert np.all(m.dof_damping[arm_dof] == 40) and np.all(m.actuator_biasprm[:, 2] == 0)
     assert m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
     assert (
-        m.opt.solver == mujoco.mjtSolver.mjSOL_CG
+        m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON  # stepped by envs.solver.step (no LAPACK)
         and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
     )
     # same solver settings in every scene (new tasks are data, not new mechanisms)
@@ -500,6 +500,34 @@ def test_newton_without_lapack_swaps_only_mjx_solvers_cholesky():
         assert mjx_solver.jax.lax is jax.lax and mjx_solver.jax.numpy is jax.numpy
         assert jax.scipy.linalg.cho_factor is not linalg.cho_factor  # jax itself is untouched
     assert mjx_solver.jax is jax
+
+
+def test_scene_step_traces_no_lapack_cholesky(env):
+    """The scene's Newton step, vmapped as the env batches it, holds no `cholesky` primitive
+    (JAX's batched LAPACK kernel, docs/ENVS.md "No LAPACK") while plain `mjx.step` of the same
+    model does; neither is compiled."""
+    import jax.extend as jex
+    from mujoco import mjx
+
+    from envs import solver
+
+    d = jax.tree.map(lambda x: jnp.stack([x, x]), env._data0)
+
+    def names(jaxpr):  # primitive names, nested jaxprs (loops, conds, pjit) included
+        for e in jaxpr.eqns:
+            yield e.primitive.name
+            for v in e.params.values():
+                for sub in v if isinstance(v, (list, tuple)) else [v]:
+                    if isinstance(sub, jex.core.ClosedJaxpr):
+                        yield from names(sub.jaxpr)
+                    elif isinstance(sub, jex.core.Jaxpr):
+                        yield from names(sub)
+
+    def primitives(step):
+        return set(names(jax.make_jaxpr(jax.vmap(lambda x: step(env.mjx_model, x)))(d).jaxpr))
+
+    assert "cholesky" in primitives(mjx.step)
+    assert "cholesky" not in primitives(solver.step)
 
 
 def test_proprio_orientation_is_continuous_through_the_half_turn():

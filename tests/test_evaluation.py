@@ -81,7 +81,7 @@ def test_python_loop_matches_jitted(goal_envs, expert_outcome):
     ):
         assert res["success"] == outcome.success[i, s, e]
         assert res["success_step"] == outcome.success_step[i, s, e]
-        # vmapped and unbatched MJX (CG solver) round differently: at the success step (the
+        # vmapped and unbatched MJX (Newton solver) round differently: at the success step (the
         # episode's end, mid-motion) joints are a few 1e-3 apart, the same episode otherwise.
         np.testing.assert_allclose(res["final_qpos"], outcome.final_qpos[i, s, e], atol=1e-2)
 

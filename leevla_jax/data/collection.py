@@ -109,8 +109,9 @@ def demo_from_record(rec: dict) -> dict:
 # recollected instead of reused. 2: noise on the position dims only, canonical proprio
 # orientation (envs/robot.py). (Files stamped 3 came from a withdrawn expert: they do not match
 # 2 and are recollected.) 4: the experts hold 3 steps after closing / opening the fingers, not
-# 16 / 10 (envs/skills.py GRIP_HOLD_STEPS).
-COLLECTION_VERSION = 4
+# 16 / 10 (envs/skills.py GRIP_HOLD_STEPS). (5 and 6 stamped unmerged jittered-hover experiments,
+# sessions 17-18.) 7: the scenes' constraint solver is Newton, not CG (envs/scene.py).
+COLLECTION_VERSION = 7
 
 
 def _env_kwargs(info) -> dict:
