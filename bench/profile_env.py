@@ -110,6 +110,7 @@ def main(argv=None) -> int:
     dynamics = vm(
         lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, forward.fwd_velocity(m, d)))
     )
+
     def solve_traced_as_the_scene(d):  # the scene's Newton, traced as envs.solver.step does
         with newton_without_lapack():
             return solver.solve(m, d)
