@@ -16,8 +16,8 @@ the model uses no LAPACK at all: `jacobian="sparse"` (MJX's own sparse L'DL fact
 velocity-implicit treatment implicitfast gives actuator kv). The constraint solver is Newton (at
 most 30 iterations / 10 line-search iterations) with its nv x nv Cholesky unrolled in plain jnp
 instead of LAPACK (`envs.solver.step`, which every MJX step of the scenes goes through): 2.4x the
-control steps/s of the CG solver it replaced (CG needed all 30 iterations; with 5 it let grasped
-blocks slip), docs/ENVS.md "No LAPACK".
+control steps/s of the CG solver it replaced on the goal scene at batch 128 (CG needed all 30
+iterations; with 5 it let grasped blocks slip), docs/ENVS.md "No LAPACK".
 
 Frames: the table top is the plane z = 0, the robot base stands at (0, -0.42, 0) and faces +y.
 
