@@ -500,11 +500,12 @@ TRAIN_DEFAULTS: dict[str, TrainConfig] = {
         log_every=1,
         aux=AuxLossConfig(num_clusters=4, k=3, m=2, kmeans_iters=3),
     ),
-    # Sized for the 45-minute run (docs/RESULTS.md): with the Newton scenes (session 20) the
-    # two-process collection and the final evaluation take ~2-3 min each, which leaves ~36 min of
-    # training, 6,000 steps at 0.30-0.36 s/step on the 2-core development VM (5,000 when they
-    # took ~13 min; longer schedules kept lowering held-out L1 and raising success, sessions
-    # 18-19). Peak lr 3e-4: lower held-out L1 than 5e-4, 1e-3 and 2e-4 at equal steps.
+    # Sized for the 45-minute run (docs/RESULTS.md session 20): with the Newton scenes the
+    # two-process collection (~5 min) and the final evaluation (~4.5 min, ~8 with CG) leave
+    # ~35 min of training, 6,000 steps at 0.30-0.33 s/step on the 2-core development VM (not
+    # yet timed whole on a quiet day; 5,000 with CG). Longer schedules kept lowering held-out L1
+    # and raising success (sessions 18-19). Peak lr 3e-4: lower held-out L1 than 5e-4, 1e-3 and
+    # 2e-4 at equal steps.
     "mini": TrainConfig(batch_size=16, steps=6000, warmup_steps=50, lr=3e-4, save_every=1000),
     "mini-paper": TrainConfig(lr=2e-5, steps=20000, batch_size=64, ema_decay=1.0),
     "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
