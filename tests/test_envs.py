@@ -464,8 +464,8 @@ def test_rotation_log_map_matches_mujoco():
 
 
 def test_unrolled_cholesky_matches_numpy():
-    """envs.ik's LAPACK-free Cholesky (the IK's solve, and Newton's in bench.solver_levers) equals
-    numpy.linalg.cholesky / solve on SPD matrices: the IK's 6 x 6 and a 16 x 16 (the scene's
+    """envs.ik's LAPACK-free Cholesky (the IK's solve; the scenes' Newton via envs.solver)
+    equals numpy.linalg.cholesky / solve on SPD matrices: the IK's 6 x 6 and a 16 x 16 (the scene's
     nv = 28 Hessian would cost the suite more compile time for the same loop)."""
 
     @jax.jit

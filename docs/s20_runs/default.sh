@@ -12,6 +12,6 @@ git log -1 --format='%H %s' > commit.txt
 cat /proc/loadavg > load_before.txt
 /usr/bin/time -v python train.py --scale mini --out runs/default --no-progress > train.log 2>&1
 cat /proc/loadavg > load_after_train.txt
-/usr/bin/time -v python eval.py --checkpoint runs/default --suite goal --episodes 50 --seeds 3 --out runs/default/protocol \
-    --no-progress > protocol.log 2>&1
+/usr/bin/time -v python eval.py --checkpoint runs/default --suite goal --episodes 50 --seeds 3 \
+    --out runs/default/protocol --no-progress > protocol.log 2>&1
 cat /proc/loadavg > load_after_protocol.txt
