@@ -158,6 +158,8 @@ RESUMABLE = (
     "train.keep_checkpoints",
     "train.log_every",
     "eval.episodes",
+    "budget.minutes",  # a resumed run keeps its steps: the budget plans only new runs
+    "budget.eval_reserve_min",
 )
 
 
@@ -184,6 +186,8 @@ CHECKS = (
     ("data.demos_per_task", "--demos", lambda v: v >= 1, ">= 1"),
     ("data.dart_noise", "--dart-noise", lambda v: v >= 0, ">= 0 (0 = off)"),
     ("eval.episodes", "--eval-episodes", lambda v: v >= 0, ">= 0 (0 skips the evaluation)"),
+    ("budget.minutes", "--budget-min", lambda v: v >= 0, ">= 0 (0 = off)"),
+    ("budget.eval_reserve_min", "--budget.eval-reserve-min", lambda v: v >= 0, ">= 0"),
     ("pretrained.lora_rank", "--lora-rank", lambda v: v >= 0, ">= 0 (0 = off)"),
 )
 
@@ -207,6 +211,16 @@ def check_run(run: RunConfig, process_count: int = 1) -> None:
     if unknown:
         raise UsageError(
             f"--tasks: {', '.join(unknown)} not in suite {suite!r}; valid: {', '.join(known)}"
+        )
+    if run.budget.minutes > 0 and process_count > 1:
+        raise UsageError(
+            f"--budget-min {run.budget.minutes:g}: a single-process run only (each process "
+            "would time its own steps); pass --steps N"
+        )
+    if run.budget.minutes > 0 and run.train.warmup_steps < 2:
+        raise UsageError(
+            f"--budget-min {run.budget.minutes:g}: needs --train.warmup-steps >= 2 (the steps it "
+            f"times), got {run.train.warmup_steps}; or pass --steps N"
         )
     if run.train.batch_size % process_count:
         raise UsageError(
@@ -241,8 +255,14 @@ def check_data_folder(run: RunConfig, image_size: int) -> None:
 
 def build_run(argv=None) -> tuple[TrainArgs, RunConfig]:
     """A new run: the preset of --scale (its model replaced by --model-config FILE's), the
-    flags applied."""
+    flags applied. Steps named on the command line turn the preset's time budget off."""
     args = parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    if args.run.budget.minutes > 0 and (
+        _flag(argv, "--steps") is not None or _flag(argv, "--train.steps") is not None
+    ):
+        off = dataclasses.replace(args.run.budget, minutes=0.0)
+        args = dataclasses.replace(args, run=dataclasses.replace(args.run, budget=off))
     return args, args.run
 
 
@@ -594,8 +614,10 @@ def load_dataset(s: Setup, data_dir):
     return dataset, resume_step
 
 
-def train_phase(s: Setup, dataset, resume_step):
-    """The training loop (training/loop.py) with the progress bar and the metrics log.
+def train_phase(s: Setup, dataset, resume_step, started: float):
+    """The training loop (training/loop.py) with the progress bar and the metrics log; under a
+    time budget (a new run's `--budget-min`) first the probe, then the planned steps
+    (training/budget.py). started: time.perf_counter() when train.py began.
     -> (final TrainState, last step's metrics)."""
     import jax
     from tqdm.auto import tqdm
@@ -605,6 +627,7 @@ def train_phase(s: Setup, dataset, resume_step):
     from leevla_jax.training.loop import NonFiniteLossError, train
 
     model_cfg, train_cfg, out = s.run.model, s.run.train, s.out
+    budgeted = s.run.budget.minutes > 0 and not s.resume
     checkpoints = os.path.join(out, run_dir.CHECKPOINTS)
     train_kwargs = {"resume": s.resume}
     if s.pre is not None:  # loaded weights -> the run's step-0 checkpoint (model/pretrained)
@@ -622,7 +645,10 @@ def train_phase(s: Setup, dataset, resume_step):
         disable=not s.args.progress or jax.process_index() != 0,
     )
 
+    step_ends: list[float] = []  # wall clock after each step (the budget's probe times)
+
     def on_metrics(step, metrics):
+        step_ends.append(time.perf_counter())
         if bar.n == 0 and step > 0:
             bar.update(step)  # resumed run
         bar.update(1)
@@ -633,17 +659,29 @@ def train_phase(s: Setup, dataset, resume_step):
     batches = make_batches(
         dataset, train_cfg.batch_size, train_cfg.seed, jax.process_index(), jax.process_count()
     )
-    try:
+
+    def run_to(steps: int, **kwargs):
         return train(
             model_cfg,
             train_cfg,
             batches,
             checkpoint_dir=checkpoints,
-            **train_kwargs,
+            **{**train_kwargs, **kwargs},
+            num_steps=steps,
             num_tokens=dataset.max_tokens,
             mesh=s.mesh,
             on_metrics=on_metrics,
         )
+
+    try:
+        if budgeted:
+            probe_start = time.perf_counter()
+            run_to(train_cfg.warmup_steps)
+            train_cfg = plan_budget(s, started, [probe_start, *step_ends])
+            bar.total = train_cfg.steps
+            bar.refresh()
+            return run_to(train_cfg.steps, resume=True)  # from the probe's checkpoint
+        return run_to(train_cfg.steps)
     except NonFiniteLossError as e:
         raise PhaseError(str(e), code=3) from e
     except DatasetError as e:  # stream mode reads images during training
@@ -657,6 +695,43 @@ def train_phase(s: Setup, dataset, resume_step):
         bar.close()
         if log is not None:
             log.close()
+
+
+def plan_budget(s: Setup, started: float, probe_clock: list[float]):
+    """The budget's step count from the probe (training/budget.py), recorded in config.json
+    (train.steps and "budget_plan"). probe_clock: the wall clock before the probe's first step
+    and after each of its steps. -> the run's TrainConfig with the planned steps."""
+    import jax
+
+    from leevla_jax.training import run_dir
+    from leevla_jax.training.budget import BudgetError, plan_steps
+
+    budget = s.run.budget
+    reserve_s = 60 * budget.eval_reserve_min if s.run.eval.episodes > 0 else 0.0
+    try:
+        plan = plan_steps(
+            60 * budget.minutes,
+            probe_clock[-1] - started,
+            reserve_s,
+            [b - a for a, b in zip(probe_clock, probe_clock[1:])],
+        )
+    except BudgetError as e:
+        raise PhaseError(
+            f"--budget-min {budget.minutes:g}: {e}; the run folder {s.out} holds the probe's "
+            "checkpoint: `--resume RUN --steps N` continues it"
+        ) from e
+    if jax.process_index() == 0:
+        raw = run_dir.load_raw_config(s.out)
+        raw["train"]["steps"] = plan.steps
+        raw["budget_plan"] = plan.to_json()
+        run_dir.save_json_config(s.out, raw)
+    print(
+        f"budget {budget.minutes:g} min: {plan.steps} steps ({plan.step_s:.3f} s a step, "
+        f"{plan.elapsed_s / 60:.1f} min gone, {reserve_s / 60:.1f} min kept for the final "
+        "evaluation)",
+        flush=True,
+    )
+    return dataclasses.replace(s.run.train, steps=plan.steps)
 
 
 def evaluate_phase(s: Setup) -> None:
@@ -690,6 +765,7 @@ def evaluate_phase(s: Setup) -> None:
 def main(argv=None) -> int:
     """collect -> dataset -> train -> evaluate; 0 on success, 2 for bad input or an unwritable
     run folder, 3 for a non-finite loss, the evaluation's exit code if it fails."""
+    started = time.perf_counter()
     argv = list(sys.argv[1:] if argv is None else argv)
     phases: dict[str, float] = {}
     try:
@@ -700,7 +776,7 @@ def main(argv=None) -> int:
         with _timed(phases, "dataset_s"):
             dataset, resume_step = load_dataset(s, data_dir)
         with _timed(phases, "train_s"):
-            state, metrics = train_phase(s, dataset, resume_step)
+            state, metrics = train_phase(s, dataset, resume_step, started)
         print(
             f"trained {int(state.step)} steps in {phases['train_s']:.0f} s; final loss "
             f"{metrics.get('loss', float('nan')):.4f}, action L1 "

@@ -500,12 +500,11 @@ TRAIN_DEFAULTS: dict[str, TrainConfig] = {
         log_every=1,
         aux=AuxLossConfig(num_clusters=4, k=3, m=2, kmeans_iters=3),
     ),
-    # Sized for the 45-minute run (docs/RESULTS.md session 20): with the Newton scenes the
-    # two-process collection (~5 min) and the final evaluation (~4.5 min, ~8 with CG) leave
-    # ~35 min of training, 6,000 steps at 0.30-0.33 s/step on the 2-core development VM (not
-    # yet timed whole on a quiet day; 5,000 with CG). Longer schedules kept lowering held-out L1
-    # and raising success (sessions 18-19). Peak lr 3e-4: lower held-out L1 than 5e-4, 1e-3 and
-    # 2e-4 at equal steps.
+    # steps=6000 applies only with the time budget off (`--steps N` or `--budget-min 0`): the
+    # `mini` run's budget (BUDGET_DEFAULTS) sets its steps to what fits in 45 minutes on the
+    # machine at hand (docs/TRAINING.md). Longer schedules kept lowering held-out L1 and raising
+    # success (sessions 18-19). Peak lr 3e-4: lower held-out L1 than 5e-4, 1e-3 and 2e-4 at
+    # equal steps.
     "mini": TrainConfig(batch_size=16, steps=6000, warmup_steps=50, lr=3e-4, save_every=1000),
     "mini-paper": TrainConfig(lr=2e-5, steps=20000, batch_size=64, ema_decay=1.0),
     "large-paper": TrainConfig(lr=5e-4, steps=50000, batch_size=64, ema_decay=1.0),
@@ -538,6 +537,22 @@ class EvalConfig:
     """The closed-loop evaluation at the end of training (eval.py, one seed)."""
 
     episodes: Annotated[int, _alias("--eval-episodes")] = 10  # episodes per task; 0 skips it
+
+
+@dataclasses.dataclass(frozen=True)
+class BudgetConfig:
+    """A wall-clock budget for the whole of train.py: collection, training, final evaluation.
+
+    On: the run trains its first `train.warmup_steps` steps (the probe: the learning rate of
+    those steps does not depend on the step count), measures their median wall time, sets
+    `train.steps` to what fits in the minutes left after the final evaluation's reserve and one
+    more compile, and continues from the probe's checkpoint (training/budget.py). config.json
+    records the chosen steps and the measurements ("budget_plan"); `--steps N` reproduces the
+    run. An explicit `--steps` turns the budget off, and a resumed run keeps its steps.
+    """
+
+    minutes: Annotated[float, _alias("--budget-min")] = 0.0  # 0 = off: train.steps as given
+    eval_reserve_min: float = 8.0  # wall minutes kept for the final evaluation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -579,6 +594,13 @@ class RunConfig:
     eval: EvalConfig = EvalConfig()
     pretrained: PretrainedConfig = PretrainedConfig()
     mesh: MeshConfig = MeshConfig()
+    budget: BudgetConfig = BudgetConfig()
+
+
+# The wall-clock budget of `train.py --scale NAME` (BudgetConfig; absent = off): `mini` is the
+# 45-minute run of issue 17, whose success rises with every training step it can afford
+# (docs/RESULTS.md sessions 18-19), so its step count is what the machine fits in 45 minutes.
+BUDGET_DEFAULTS = {"mini": BudgetConfig(minutes=45.0)}
 
 
 def run_preset(scale: str) -> RunConfig:
@@ -590,6 +612,7 @@ def run_preset(scale: str) -> RunConfig:
         train=TRAIN_DEFAULTS[scale],
         data=DataConfig(demos_per_task=demos),
         eval=EvalConfig(episodes=episodes),
+        budget=BUDGET_DEFAULTS.get(scale, BudgetConfig()),
     )
 
 
@@ -746,7 +769,8 @@ def run_config_from_json(raw: dict) -> RunConfig:
     """The RunConfig of a config.json dict. Older files load: a flat "train" (aux fields
     beside the others, train_config_from_dict migrates it), no data.root / data.tasks (derived
     from data.dir), no "eval" (the scale's default episodes), no "pretrained" (from scratch),
-    no "mesh" (MeshConfig(); train.py's resume then takes the flags' mesh).
+    no "mesh" (MeshConfig(); train.py's resume then takes the flags' mesh), no "budget" (off:
+    the run trained its recorded steps).
     Raises KeyError / ValueError naming what is missing."""
     data = raw["data"]
     if "root" in data:
@@ -756,9 +780,11 @@ def run_config_from_json(raw: dict) -> RunConfig:
     eval_default = DATA_DEFAULTS.get(raw["scale"], (0, EvalConfig().episodes))[1]
     pre = raw.get("pretrained") or {}
     mesh = raw.get("mesh") or {}
-    unknown = sorted(set(mesh) - {f.name for f in dataclasses.fields(MeshConfig)})
-    if unknown:
-        raise ValueError(f"unknown mesh keys: {unknown}")
+    budget = raw.get("budget") or {}
+    for key, entry, cls in (("mesh", mesh, MeshConfig), ("budget", budget, BudgetConfig)):
+        unknown = sorted(set(entry) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown {key} keys: {unknown}")
     return RunConfig(
         scale=raw["scale"],
         model=model_config_from_dict(raw["model"]),
@@ -777,4 +803,5 @@ def run_config_from_json(raw: dict) -> RunConfig:
             lora_rank=pre.get("lora_rank", 0),
         ),
         mesh=MeshConfig(**mesh),
+        budget=BudgetConfig(**budget),
     )

@@ -6,6 +6,7 @@ import dataclasses
 import errno
 import json
 import os
+import re
 import sys
 
 import h5py
@@ -15,6 +16,7 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import eval as eval_cli  # noqa: E402
 import train  # noqa: E402
+from leevla_jax.cli import UsageError  # noqa: E402
 from envs import tasks as env_tasks  # noqa: E402
 from leevla_jax.config import DATA_DEFAULTS, run_config_from_json, run_config_to_json  # noqa: E402
 from leevla_jax.data import LiberoDataset, LoaderConfig, collection, compute_stats, write_task_file  # noqa: E402
@@ -257,6 +259,25 @@ def test_flags_set_nested_fields():
     _, mini = train.build_run([])
     assert mini.scale == "mini" and mini.train == TRAIN_DEFAULTS["mini"]
     assert mini.model == SCALES["mini"] and mini.data.demos_per_task == 50
+    # mini's 45-minute budget chooses the steps, unless the command line names them
+    assert mini.budget.minutes == 45.0 and run.budget.minutes == 0  # tiny: no budget
+    for flags in (["--steps", "300"], ["--train.steps=300"]):
+        _, named = train.build_run(flags)
+        assert named.train.steps == 300 and named.budget.minutes == 0, flags
+    assert train.build_run(["--budget-min", "30"])[1].budget.minutes == 30
+
+
+def test_budget_flags_checked(capsys):
+    """A negative budget, a budget without a probe (warm-up < 2 steps) or over several processes
+    is refused naming the flag."""
+    for flags, culprit, processes in (
+        (["--budget-min", "-1"], "--budget-min -1.0: must be >= 0", 1),
+        (["--budget-min", "5", "--train.warmup-steps", "1"], "--train.warmup-steps >= 2", 1),
+        (["--budget-min", "5"], "a single-process run only", 2),
+    ):
+        _, run = train.build_run(["--scale", "tiny", *flags])
+        with pytest.raises(UsageError, match=re.escape(culprit)):
+            train.check_run(run, processes)
 
 
 def test_stray_file_in_data_folder(cache, tmp_path, capsys):

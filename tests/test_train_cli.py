@@ -1,6 +1,7 @@
 """`train.py` end to end at `tiny` scale on one task: collect → train → checkpoint → reload →
 same actions; an existing --out is refused without --resume; --resume continues the run."""
 
+import dataclasses
 import json
 import os
 import sys
@@ -343,3 +344,33 @@ def test_eval_workers_equal_their_parts_in_process(tiny_run, tmp_path):
     want = sorted(f"{t}_{e}.mp4" for t in tasks for e in range(2))
     assert sorted(os.listdir(tmp_path / "videos" / "goal")) == want
     assert not [n for n in os.listdir(tmp_path) if n.startswith(".eval_workers_")]
+
+
+def test_budgeted_run_equals_a_run_of_its_steps(tiny_run, tmp_path, monkeypatch):
+    """A time-budgeted run (--budget-min: the warm-up probe, the plan, the continuation from the
+    probe's checkpoint) ends bitwise where a plain run of the planned steps does, with every step
+    logged once, and config.json records the planned steps and the plan. The planner is fixed
+    at the fixture's step count here (its arithmetic: tests/test_training.py)."""
+    import jax
+
+    from leevla_jax.training import budget
+
+    _, data = tiny_run
+    real = budget.plan_steps
+    monkeypatch.setattr(
+        budget,
+        "plan_steps",
+        lambda *a: dataclasses.replace(real(1e6, 0.0, 0.0, a[3]), steps=LONG_STEPS),
+    )
+    out = tmp_path / "budgeted"
+    flags = ["--scale", "tiny", "--tasks", TASK, "--demos", "1", "--eval-episodes", "0"]
+    flags += ["--budget-min", "30", "--save-every", str(SAVE_EVERY)]  # probe: 2 warm-up steps
+    assert train.main([*flags, "--out", str(out), "--data", str(data), "--no-progress"]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["train"]["steps"] == LONG_STEPS and config["budget"]["minutes"] == 30
+    assert config["budget_plan"]["probe_steps"] == 2
+    (step_a, params_a), (step_b, params_b) = _final_params(out), _final_params(tiny_run[0])
+    assert step_a == step_b == LONG_STEPS
+    for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert _metric_rows(out) == _metric_rows(tiny_run[0])
