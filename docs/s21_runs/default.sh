@@ -10,7 +10,7 @@ clone=${2:?CLONE_DIR}
 git clone -q "$repo" "$clone"
 cd "$clone"
 git log -1 --format='%H %s' > commit.txt
-vmstat -t 30 > vmstat.log &
+stdbuf -oL vmstat -t 30 > vmstat.log &
 vmstat_pid=$!
 trap 'kill $vmstat_pid' EXIT
 cat /proc/loadavg > load_before.txt
