@@ -353,9 +353,10 @@ def cached_data(run: RunConfig, image_size: int):
     return os.path.join(folder, run.data.suite) if run.data.suite != "all" else folder
 
 
-def collect_data(run: RunConfig, image_size: int):
+def collect_data(run: RunConfig, image_size: int, progress: bool = True):
     """`python -m leevla_jax.data.collect` into `run.data.folder`/<suite>/ (complete task files are
-    reused); -> the suite folder, or the task files with --tasks."""
+    reused; its progress bars only with `progress`); -> the suite folder, or the task files with
+    --tasks."""
     folder = run.data.folder(image_size)
     tasks, demos = run.data.tasks, run.data.demos_per_task
     with tempfile.TemporaryDirectory() as tmp:
@@ -381,7 +382,8 @@ def collect_data(run: RunConfig, image_size: int):
             repr(run.data.dart_noise),
             "--summary-json",
             summary_path,
-        ] + (["--tasks", *tasks] if tasks else [])
+        ]
+        cmd += (["--tasks", *tasks] if tasks else []) + ([] if progress else ["--no-progress"])
         rc = run_mjx_subprocess(cmd)
         if not os.path.isfile(summary_path):
             raise PhaseError(f"collection failed (exit code {rc}); see its output above", 1)
@@ -772,7 +774,7 @@ def main(argv=None) -> int:
         s = load_pretrained(setup_run(argv))
         size = s.run.model.image_size
         with _timed(phases, "collect_s"):
-            data_dir = cached_data(s.run, size) or collect_data(s.run, size)
+            data_dir = cached_data(s.run, size) or collect_data(s.run, size, s.args.progress)
         with _timed(phases, "dataset_s"):
             dataset, resume_step = load_dataset(s, data_dir)
         with _timed(phases, "train_s"):

@@ -189,6 +189,7 @@ def test_worker_argv_forwards_every_option():
             "c",
             "--overwrite",
             "--no-shared",
+            "--no-progress",
             "--summary-json",
             "parent.json",
             "--workers",

@@ -374,3 +374,20 @@ def test_budgeted_run_equals_a_run_of_its_steps(tiny_run, tmp_path, monkeypatch)
     for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert _metric_rows(out) == _metric_rows(tiny_run[0])
+
+
+@pytest.mark.parametrize("progress", [True, False])
+def test_collection_command_follows_no_progress(progress, tmp_path, monkeypatch):
+    """train.py --no-progress reaches the collector (its bars would fill a log file); a
+    collection that writes no summary is a PhaseError naming its exit code."""
+    from leevla_jax.config import run_preset
+
+    commands = []
+    monkeypatch.setattr(train, "run_mjx_subprocess", lambda cmd: commands.append(cmd) or 7)
+    run = run_preset("tiny")
+    run = dataclasses.replace(run, data=dataclasses.replace(run.data, root=str(tmp_path)))
+    with pytest.raises(train.PhaseError, match="exit code 7"):
+        train.collect_data(run, 16, progress=progress)
+    (cmd,) = commands
+    assert cmd[:2] == ["-m", "leevla_jax.data.collect"]
+    assert ("--no-progress" in cmd) is (not progress)

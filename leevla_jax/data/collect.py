@@ -66,6 +66,7 @@ def worker_argv(args: argparse.Namespace, tasks: Sequence[str], summary_json: st
     argv += ["--batch", str(args.batch)] if args.batch is not None else []
     argv += ["--overwrite"] if args.overwrite else []
     argv += ["--no-shared"] if args.no_shared else []
+    argv += ["--no-progress"] if args.no_progress else []
     return argv + ["--summary-json", summary_json, "--workers", "1", "--tasks", *tasks]
 
 
@@ -173,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="recollect complete tasks too")
     p.add_argument("--no-shared", action="store_true", help="force the generic per-task path")
     p.add_argument("--summary-json", default=None, help="also write the summary here")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (for log files)")
     p.add_argument(
         "--workers",
         type=int,
@@ -214,6 +216,7 @@ def main(
         dart_noise=args.dart_noise,
         tasks=args.tasks,
         overwrite=args.overwrite,
+        progress=not args.no_progress,
         shared=False if args.no_shared else None,
         segment=args.segment,
         make_env=make_env,
