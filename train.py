@@ -160,6 +160,7 @@ RESUMABLE = (
     "eval.episodes",
     "budget.minutes",  # a resumed run keeps its steps: the budget plans only new runs
     "budget.eval_reserve_min",
+    "budget.eval_floor_min",
 )
 
 
@@ -188,6 +189,7 @@ CHECKS = (
     ("eval.episodes", "--eval-episodes", lambda v: v >= 0, ">= 0 (0 skips the evaluation)"),
     ("budget.minutes", "--budget-min", lambda v: v >= 0, ">= 0 (0 = off)"),
     ("budget.eval_reserve_min", "--budget.eval-reserve-min", lambda v: v >= 0, ">= 0"),
+    ("budget.eval_floor_min", "--budget.eval-floor-min", lambda v: v >= 0, ">= 0"),
     ("pretrained.lora_rank", "--lora-rank", lambda v: v >= 0, ">= 0 (0 = off)"),
 )
 
@@ -216,6 +218,11 @@ def check_run(run: RunConfig, process_count: int = 1) -> None:
         raise UsageError(
             f"--budget-min {run.budget.minutes:g}: a single-process run only (each process "
             "would time its own steps); pass --steps N"
+        )
+    if run.budget.eval_floor_min > run.budget.eval_reserve_min:
+        raise UsageError(
+            f"--budget.eval-floor-min {run.budget.eval_floor_min:g}: must be <= "
+            f"--budget.eval-reserve-min {run.budget.eval_reserve_min:g}"
         )
     if run.budget.minutes > 0 and run.train.warmup_steps < 2:
         raise UsageError(
@@ -679,10 +686,17 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
         if budgeted:
             probe_start = time.perf_counter()
             run_to(train_cfg.warmup_steps)
-            train_cfg = plan_budget(s, started, [probe_start, *step_ends])
+            train_cfg, plan = plan_budget(s, started, [probe_start, *step_ends])
             bar.total = train_cfg.steps
             bar.refresh()
-            return run_to(train_cfg.steps, resume=True)  # from the probe's checkpoint
+            state, metrics = run_to(  # from the probe's checkpoint
+                train_cfg.steps,
+                resume=True,
+                should_stop=lambda _: time.perf_counter() - started >= plan.deadline_s,
+            )
+            if int(state.step) < train_cfg.steps:
+                record_budget_stop(s, int(state.step), train_cfg.steps)
+            return state, metrics
         return run_to(train_cfg.steps)
     except NonFiniteLossError as e:
         raise PhaseError(str(e), code=3) from e
@@ -709,13 +723,14 @@ def plan_budget(s: Setup, started: float, probe_clock: list[float]):
     from leevla_jax.training.budget import BudgetError, plan_steps
 
     budget = s.run.budget
-    reserve_s = 60 * budget.eval_reserve_min if s.run.eval.episodes > 0 else 0.0
+    evaluates = s.run.eval.episodes > 0
     try:
         plan = plan_steps(
             60 * budget.minutes,
             probe_clock[-1] - started,
-            reserve_s,
+            60 * budget.eval_reserve_min if evaluates else 0.0,
             [b - a for a, b in zip(probe_clock, probe_clock[1:])],
+            60 * budget.eval_floor_min if evaluates else 0.0,
         )
     except BudgetError as e:
         raise PhaseError(
@@ -729,11 +744,30 @@ def plan_budget(s: Setup, started: float, probe_clock: list[float]):
         run_dir.save_json_config(s.out, raw)
     print(
         f"budget {budget.minutes:g} min: {plan.steps} steps ({plan.step_s:.3f} s a step, "
-        f"{plan.elapsed_s / 60:.1f} min gone, {reserve_s / 60:.1f} min kept for the final "
-        "evaluation)",
+        f"{plan.elapsed_s / 60:.1f} min gone, {plan.eval_reserve_s / 60:.1f} min kept for the "
+        f"final evaluation; training stops at {plan.deadline_s / 60:.1f} min at the latest)",
         flush=True,
     )
-    return dataclasses.replace(s.run.train, steps=plan.steps)
+    return dataclasses.replace(s.run.train, steps=plan.steps), plan
+
+
+def record_budget_stop(s: Setup, step: int, steps: int) -> None:
+    """The budget's deadline ended training at `step` of the planned `steps`: config.json's
+    "budget_plan" records it (train.steps stays the plan, which `--resume` finishes)."""
+    import jax
+
+    from leevla_jax.training import run_dir
+
+    if jax.process_index() == 0:
+        raw = run_dir.load_raw_config(s.out)
+        raw["budget_plan"]["stopped_at_step"] = step
+        run_dir.save_json_config(s.out, raw)
+    print(
+        f"budget {s.run.budget.minutes:g} min: the steps ran slower than the probe's; training "
+        f"stopped at its deadline after {step} of {steps} steps (`train.py --resume {s.out}` "
+        "finishes the schedule)",
+        flush=True,
+    )
 
 
 def evaluate_phase(s: Setup) -> None:

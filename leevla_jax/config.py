@@ -548,11 +548,14 @@ class BudgetConfig:
     `train.steps` to what fits in the minutes left after the final evaluation's reserve and one
     more compile, and continues from the probe's checkpoint (training/budget.py). config.json
     records the chosen steps and the measurements ("budget_plan"); `--steps N` reproduces the
-    run. An explicit `--steps` turns the budget off, and a resumed run keeps its steps.
+    run. An explicit `--steps` turns the budget off, and a resumed run keeps its steps. When
+    the machine slows down during the run, training stops, saved, once only `eval_floor_min`
+    minutes are left ("stopped_at_step" in the plan; `--resume` finishes the schedule).
     """
 
     minutes: Annotated[float, _alias("--budget-min")] = 0.0  # 0 = off: train.steps as given
-    eval_reserve_min: float = 8.0  # wall minutes kept for the final evaluation
+    eval_reserve_min: float = 8.0  # wall minutes the plan keeps for the final evaluation
+    eval_floor_min: float = 4.0  # training stops when only these are left (<= eval_reserve_min)
 
 
 @dataclasses.dataclass(frozen=True)

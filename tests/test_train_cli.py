@@ -348,9 +348,11 @@ def test_eval_workers_equal_their_parts_in_process(tiny_run, tmp_path):
 
 def test_budgeted_run_equals_a_run_of_its_steps(tiny_run, tmp_path, monkeypatch):
     """A time-budgeted run (--budget-min: the warm-up probe, the plan, the continuation from the
-    probe's checkpoint) ends bitwise where a plain run of the planned steps does, with every step
-    logged once, and config.json records the planned steps and the plan. The planner is fixed
-    at the fixture's step count here (its arithmetic: tests/test_training.py)."""
+    probe's checkpoint) that reaches its deadline stops there with its checkpoint, config.json
+    records the planned steps, the plan and the step it stopped at, and `--resume` finishes the
+    schedule bitwise where a plain run of the planned steps ends, every step logged once. The
+    planner is fixed at the fixture's step count and a deadline of 0 s here, so training stops
+    after the first step past the probe (its arithmetic: tests/test_training.py)."""
     import jax
 
     from leevla_jax.training import budget
@@ -360,7 +362,7 @@ def test_budgeted_run_equals_a_run_of_its_steps(tiny_run, tmp_path, monkeypatch)
     monkeypatch.setattr(
         budget,
         "plan_steps",
-        lambda *a: dataclasses.replace(real(1e6, 0.0, 0.0, a[3]), steps=LONG_STEPS),
+        lambda *a: dataclasses.replace(real(1e6, 0.0, 0.0, a[3]), steps=LONG_STEPS, deadline_s=0.0),
     )
     out = tmp_path / "budgeted"
     flags = ["--scale", "tiny", "--tasks", TASK, "--demos", "1", "--eval-episodes", "0"]
@@ -369,6 +371,8 @@ def test_budgeted_run_equals_a_run_of_its_steps(tiny_run, tmp_path, monkeypatch)
     config = json.loads((out / "config.json").read_text())
     assert config["train"]["steps"] == LONG_STEPS and config["budget"]["minutes"] == 30
     assert config["budget_plan"]["probe_steps"] == 2
+    assert config["budget_plan"]["stopped_at_step"] == 3 == _final_params(out)[0]
+    assert train.main(["--resume", str(out), "--no-progress"]) == 0
     (step_a, params_a), (step_b, params_b) = _final_params(out), _final_params(tiny_run[0])
     assert step_a == step_b == LONG_STEPS
     for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):

@@ -401,7 +401,8 @@ def test_sharded_step_equals_single_device(tmp_path, state0, step_fn):
 
 def test_budget_plan_steps():
     """training/budget.py: the steps that fit = probe + floor(time left / median step), with the
-    first probe step's excess over the median as the continuation's compile."""
+    first probe step's excess over the median as the continuation's compile; the deadline is the
+    budget less the evaluation's floor."""
     from leevla_jax.training.budget import BudgetError, plan_steps
 
     probe = [30.0, 0.5, 0.4, 0.6, 0.5]  # compile + step, then steps: median 0.5, compile 29.5
@@ -409,6 +410,10 @@ def test_budget_plan_steps():
     # 2700 - 900 - 480 - 29.5 = 1290.5 s left -> 2581 steps of 0.5 s, after the 5 probe steps
     assert (plan.steps, plan.step_s, plan.compile_s, plan.probe_steps) == (2586, 0.5, 29.5, 5)
     assert plan.to_json()["steps"] == 2586 and plan.to_json()["elapsed_s"] == 900.0
+    assert plan.deadline_s == 2700.0  # no evaluation floor: the whole budget
+    assert plan_steps(2700.0, 900.0, 480.0, probe, 240.0).deadline_s == 2460.0
+    with pytest.raises(ValueError, match="eval_floor_s 500.0 must be in"):
+        plan_steps(2700.0, 900.0, 480.0, probe, 500.0)
     assert plan_steps(100.0, 10.0, 0.0, [1.0, 2.0]).steps == 2 + 45  # compile 0: floor(90 / 2)
     with pytest.raises(BudgetError, match="no time to train past the 5-step probe"):
         plan_steps(2700.0, 2200.0, 480.0, probe)

@@ -6,6 +6,12 @@ and resumes from the probe's checkpoint takes exactly the steps of a run started
 `--steps N` (same parameters, batches and keys; tests/test_train_cli.py). The choice is made
 once, from measured times, and recorded in config.json: the run is reproducible from it, while
 another machine's budget chooses another N.
+
+The plan is not re-made when the machine slows down during the run (that would change the
+schedule of steps already taken); instead the plan carries a deadline: training stops there,
+with its checkpoint, even if planned steps remain, so that the final evaluation keeps at least
+its floor of minutes. A stopped run is the `--steps N` run's state at the step it reached, and
+`train.py --resume RUN` finishes its schedule.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ class BudgetPlan:
     compile_s: float  # the probe's first step less a typical step: the continuation's compile
     step_s: float  # median wall time of the probe's other steps
     probe_steps: int
+    deadline_s: float  # since train.py started: training stops here even if steps remain
 
     def to_json(self) -> dict:
         return {
@@ -41,9 +48,14 @@ class BudgetPlan:
 
 
 def plan_steps(
-    budget_s: float, elapsed_s: float, eval_reserve_s: float, probe_step_s: Sequence[float]
+    budget_s: float,
+    elapsed_s: float,
+    eval_reserve_s: float,
+    probe_step_s: Sequence[float],
+    eval_floor_s: float = 0.0,
 ) -> BudgetPlan:
-    """The steps that fit: probe + floor((budget - elapsed - reserve - compile) / step).
+    """The steps that fit: probe + floor((budget - elapsed - reserve - compile) / step), and the
+    deadline budget - eval_floor_s (eval_floor_s <= eval_reserve_s: the evaluation's minimum).
 
     probe_step_s [P >= 2]: the wall time of each probe step, the first including the step's
     compile. The continuation after the probe compiles its step again (its schedule's length is
@@ -52,6 +64,10 @@ def plan_steps(
     """
     if len(probe_step_s) < 2:
         raise ValueError(f"plan_steps needs >= 2 probe step times, got {len(probe_step_s)}")
+    if not 0 <= eval_floor_s <= eval_reserve_s:
+        raise ValueError(
+            f"eval_floor_s {eval_floor_s} must be in [0, eval_reserve_s {eval_reserve_s}]"
+        )
     step_s = statistics.median(probe_step_s[1:])
     compile_s = max(probe_step_s[0] - step_s, 0.0)
     left_s = budget_s - elapsed_s - eval_reserve_s - compile_s
@@ -71,4 +87,5 @@ def plan_steps(
         compile_s=compile_s,
         step_s=step_s,
         probe_steps=len(probe_step_s),
+        deadline_s=budget_s - eval_floor_s,
     )

@@ -59,6 +59,7 @@ def train(
     train_step=None,
     trainable=None,
     on_metrics: Callable[[int, dict], None] | None = None,
+    should_stop: Callable[[int], bool] | None = None,
     compiler_options: dict | None = None,
 ):
     """Train until state.step == num_steps (default train_cfg.steps).
@@ -76,6 +77,8 @@ def train(
       the state, its checkpoints and the step follow `state.make_optimizer(train_cfg, trainable)`.
     on_metrics(step, metrics): called after each step with host floats (step = index of the
       step just taken, 0-based).
+    should_stop(steps_taken): asked after each step; True ends training there, before num_steps,
+      with the state saved (a time budget's deadline, train.py).
     Returns (state, last_metrics). Raises NonFiniteLossError on a NaN/inf loss (the state of
     that step is not saved).
     """
@@ -146,6 +149,8 @@ def train(
         step += 1
         if ckpt and (step % train_cfg.save_every == 0 or step == total):
             last_saved = ckpt.save(state, {"metrics": metrics})
+        if should_stop is not None and step < total and should_stop(step):
+            break
     if ckpt:
         if last_saved != step and step > 0:
             ckpt.save(state, {"metrics": metrics})
