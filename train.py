@@ -219,11 +219,6 @@ def check_run(run: RunConfig, process_count: int = 1) -> None:
             f"--budget-min {run.budget.minutes:g}: a single-process run only (each process "
             "would time its own steps); pass --steps N"
         )
-    if run.budget.eval_floor_min > run.budget.eval_reserve_min:
-        raise UsageError(
-            f"--budget.eval-floor-min {run.budget.eval_floor_min:g}: must be <= "
-            f"--budget.eval-reserve-min {run.budget.eval_reserve_min:g}"
-        )
     if run.budget.minutes > 0 and run.train.warmup_steps < 2:
         raise UsageError(
             f"--budget-min {run.budget.minutes:g}: needs --train.warmup-steps >= 2 (the steps it "
@@ -716,7 +711,8 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
 def plan_budget(s: Setup, started: float, probe_clock: list[float]):
     """The budget's step count from the probe (training/budget.py), recorded in config.json
     (train.steps and "budget_plan"). probe_clock: the wall clock before the probe's first step
-    and after each of its steps. -> the run's TrainConfig with the planned steps."""
+    and after each of its steps. -> (the run's TrainConfig with the planned steps, the
+    BudgetPlan, whose deadline_s stops the continuation)."""
     import jax
 
     from leevla_jax.training import run_dir
@@ -730,7 +726,7 @@ def plan_budget(s: Setup, started: float, probe_clock: list[float]):
             probe_clock[-1] - started,
             60 * budget.eval_reserve_min if evaluates else 0.0,
             [b - a for a, b in zip(probe_clock, probe_clock[1:])],
-            60 * budget.eval_floor_min if evaluates else 0.0,
+            60 * min(budget.eval_floor_min, budget.eval_reserve_min) if evaluates else 0.0,
         )
     except BudgetError as e:
         raise PhaseError(

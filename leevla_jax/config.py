@@ -555,7 +555,7 @@ class BudgetConfig:
 
     minutes: Annotated[float, _alias("--budget-min")] = 0.0  # 0 = off: train.steps as given
     eval_reserve_min: float = 8.0  # wall minutes the plan keeps for the final evaluation
-    eval_floor_min: float = 4.0  # training stops when only these are left (<= eval_reserve_min)
+    eval_floor_min: float = 4.0  # training stops when only these (at most the reserve) are left
 
 
 @dataclasses.dataclass(frozen=True)

@@ -268,13 +268,13 @@ def test_flags_set_nested_fields():
 
 
 def test_budget_flags_checked(capsys):
-    """A negative budget, a budget without a probe (warm-up < 2 steps) or over several processes,
-    or an evaluation floor above the evaluation's reserve is refused naming the flag."""
+    """A negative budget or evaluation floor, a budget without a probe (warm-up < 2 steps) or
+    over several processes is refused naming the flag."""
     for flags, culprit, processes in (
         (["--budget-min", "-1"], "--budget-min -1.0: must be >= 0", 1),
         (["--budget-min", "5", "--train.warmup-steps", "1"], "--train.warmup-steps >= 2", 1),
         (["--budget-min", "5"], "a single-process run only", 2),
-        (["--budget.eval-floor-min", "9"], "--budget.eval-floor-min 9: must be <= ", 1),
+        (["--budget.eval-floor-min", "-1"], "--budget.eval-floor-min -1.0: must be >= 0", 1),
     ):
         _, run = train.build_run(["--scale", "tiny", *flags])
         with pytest.raises(UsageError, match=re.escape(culprit)):
