@@ -33,6 +33,8 @@ for f in sorted(glob.glob(run + "/tensorboard/events*")):
     for ev in events(f):
         if ev.HasField("summary") and any(v.tag.endswith("action") for v in ev.summary.value):
             wall[ev.step] = ev.wall_time
+if len(wall) < 2:
+    sys.exit(f"{run}/tensorboard: fewer than two logged 'action' steps, no interval to time")
 steps = sorted(wall)
 every = int(sys.argv[2]) if len(sys.argv) > 2 else 500
 prev = steps[0]
