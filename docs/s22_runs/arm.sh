@@ -4,7 +4,8 @@
 # final evaluation) under /usr/bin/time -v, then the LIBERO protocol on its checkpoint (1,500
 # episodes), as docs/s21_runs/default.sh did for the default. vmstat logs CPU steal every 30 s.
 # The logs, config.json and results.json files are copied to RESULTS_DIR/NAME.* as each ends.
-# EVAL_SEEDS=N (default 3) sets the protocol's evaluation seeds.
+# EVAL_SEEDS=N (default 3) sets the protocol's evaluation seeds, FIRST_SEED (default 0) the first
+# (session 24: 100 for the design search, whose seeds the headline does not use).
 # Usage: docs/s22_runs/arm.sh REPO CLONE_DIR RESULTS_DIR NAME [train.py flags]  (the machine alone)
 #   e.g. docs/s22_runs/arm.sh /work/main /tmp/s22/oft docs/s22_runs/results oft \
 #            --no-p2p --no-mc --no-dpp --no-sdg
@@ -28,6 +29,6 @@ cp runs/arm/config.json "$results/$name.config.json"
 cp runs/arm/eval/results.json "$results/$name.final_eval_10x.results.json"
 cat /proc/loadavg > "$results/$name.load_after_train.txt"
 /usr/bin/time -v python eval.py --checkpoint runs/arm --suite goal --episodes 50 --seeds "${EVAL_SEEDS:-3}" \
-    --out runs/arm/protocol --no-progress > "$results/$name.protocol.log" 2>&1
-cp runs/arm/protocol/results.json "$results/$name.protocol_50x${EVAL_SEEDS:-3}.results.json"
+    --first-seed "${FIRST_SEED:-0}" --out runs/arm/protocol --no-progress > "$results/$name.protocol.log" 2>&1
+cp runs/arm/protocol/results.json "$results/$name.protocol_50x${EVAL_SEEDS:-3}_from${FIRST_SEED:-0}.results.json"
 cat /proc/loadavg > "$results/$name.load_after_protocol.txt"
