@@ -184,6 +184,7 @@ CHECKS = (
     ("train.warmup_steps", "--train.warmup-steps", lambda v: v >= 0, ">= 0"),
     ("train.shift_pixels", "--train.shift-pixels", lambda v: 0 <= v <= 16, "in [0, 16] (0 = off)"),
     ("train.policy_ema", "--train.policy-ema", lambda v: 0 <= v < 1, "in [0, 1) (0 = off)"),
+    ("train.aux_batch", "--train.aux-batch", lambda v: v >= 0, ">= 0 (0 = the whole batch)"),
     ("data.demos_per_task", "--demos", lambda v: v >= 1, ">= 1"),
     ("data.dart_noise", "--dart-noise", lambda v: v >= 0, ">= 0 (0 = off)"),
     ("eval.episodes", "--eval-episodes", lambda v: v >= 0, ">= 0 (0 skips the evaluation)"),
@@ -197,9 +198,9 @@ CHECKS = (
 def check_run(run: RunConfig, process_count: int = 1) -> None:
     """Raises UsageError naming the first flag outside its range, or an unknown suite / task."""
     import envs
-    from leevla_jax.config import config_to_dict
 
-    values = dotted(config_to_dict(dataclasses.replace(run, model=None)))
+    # asdict, not config_to_dict: fields left out of the JSON at their default are checked too.
+    values = dotted(dataclasses.asdict(dataclasses.replace(run, model=None)))
     for field, flag, ok, allowed in CHECKS:
         if not ok(values[field]):
             raise UsageError(f"{flag} {values[field]}: must be {allowed}")
@@ -228,6 +229,11 @@ def check_run(run: RunConfig, process_count: int = 1) -> None:
         raise UsageError(
             f"--batch-size {run.train.batch_size}: must be a multiple of the "
             f"{process_count} processes"
+        )
+    if run.train.aux_batch > run.train.batch_size:
+        raise UsageError(
+            f"--train.aux-batch {run.train.aux_batch}: must be at most --batch-size "
+            f"{run.train.batch_size}"
         )
 
 

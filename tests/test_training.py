@@ -239,6 +239,34 @@ def test_switches_dpp_sdg_alpha_reorder(state0, batch):
     assert any((p != np.arange(n)).any() for p in x["perm"])
 
 
+def test_aux_batch_is_the_aux_losses_of_the_first_samples(state0, batch):
+    """TrainConfig.aux_batch = n: L_P2P, L_MC and β are those of the batch's first n samples
+    taken as a batch of their own (and L_P2P the plain-loop NumPy mean over those n), while
+    L_action is still the whole batch's."""
+    n = 2
+    plain = dataclasses.replace(TC, augment=False)  # per-sample augmentation draws depend on B
+    m_sub, x_sub = _internals(dataclasses.replace(plain, aux_batch=n), state0, batch)
+    m_head, x_head = _internals(plain, state0, {k: v[:n] for k, v in batch.items()})
+    m_all, _ = _internals(plain, state0, batch)
+    for k in ("p2p", "mc", "beta_mean", "theta_mean"):
+        assert m_sub[k] == pytest.approx(m_head[k], rel=1e-5), k
+    assert m_sub["action"] == pytest.approx(m_all["action"], rel=1e-6)
+    assert m_sub["action"] != pytest.approx(m_head["action"], rel=1e-3)
+    assert x_sub["v_tT"].shape[0] == n and x_sub["beta"].shape[0] == n
+    np.testing.assert_allclose(x_sub["pred"], x_head["pred"], rtol=1e-4, atol=1e-6)
+    ref = np.mean(
+        [
+            _np_p2p(x_sub["pred"][i], x_sub["v_tT"][i], x_sub["assign"][i], x_sub["beta"][i], 1.0)
+            for i in range(n)
+        ]
+    )
+    assert m_sub["p2p"] == pytest.approx(ref, rel=1e-4)
+    with pytest.raises(ValueError, match="aux_batch 5 exceeds"):
+        make_loss_fn(MC, dataclasses.replace(TC, aux_batch=5))(
+            state0.params, state0.target_params, batch, jax.random.key(5)
+        )
+
+
 # ---- overfitting, checkpoints, NaN ---------------------------------------------------------------
 
 

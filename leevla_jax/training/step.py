@@ -11,7 +11,8 @@
     total = λ1 L_action + λ2 L_P2P + λ3 L_MC ; AdamW ; EMA update of the target encoder
     (and of the policy's EMA copy when TrainConfig.policy_ema > 0).
 
-When P2P and MC are both off the decoder, the target encoder and k-means are not run at all.
+When P2P and MC are both off the decoder, the target encoder and k-means are not run at all;
+with TrainConfig.aux_batch = n > 0 they run on the batch's first n samples only.
 A switched-off term is absent from the metrics.
 """
 
@@ -104,34 +105,40 @@ def make_loss_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, *, with_interna
         internals = {"actions": out["actions"]}
 
         if train_cfg.use_decoder:
+            # The auxiliary path sees the first n samples (TrainConfig.aux_batch; all by default).
+            n = train_cfg.aux_batch or b
+            if n > b:
+                raise ValueError(f"TrainConfig.aux_batch {n} exceeds the batch's {b} samples")
             # Target features of frames t and t+T in one pass of the EMA encoder.
             v = sg(
                 apply(
                     {"vision": target_params},
-                    jnp.concatenate([img["agentview_rgb"], img["future_agentview_rgb"]]),
-                    jnp.concatenate([img["eye_in_hand_rgb"], img["future_eye_in_hand_rgb"]]),
+                    jnp.concatenate([img["agentview_rgb"][:n], img["future_agentview_rgb"][:n]]),
+                    jnp.concatenate(
+                        [img["eye_in_hand_rgb"][:n], img["future_eye_in_hand_rgb"][:n]]
+                    ),
                     method=LEEVLA.encode,
                 )
             )
-            v_t, v_tT = v[:b], v[b:]
+            v_t, v_tT = v[:n], v[n:]
             structure = losses.p2p_structure(v_tT, k_km, aux_cfg)
             pred = apply(
                 params,
-                out["action_hidden"],
-                out["vision_hidden"],
+                out["action_hidden"][:n],
+                out["vision_hidden"][:n],
                 structure["perm"],
                 method=LEEVLA.predict_future,
             )
             x = sg(apply(params, v, method=LEEVLA.project))
-            lang = sg(apply(params, batch["tokens"], method=LEEVLA.embed_tokens))
+            lang = sg(apply(params, batch["tokens"][:n], method=LEEVLA.embed_tokens))
             aux = losses.auxiliary_losses(
                 pred,
                 v_t,
                 v_tT,
-                x[:b],
-                x[b:],
+                x[:n],
+                x[n:],
                 lang,
-                batch["token_mask"].astype(bool),
+                batch["token_mask"][:n].astype(bool),
                 aux_cfg,
                 structure=structure,
             )

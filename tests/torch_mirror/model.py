@@ -364,6 +364,10 @@ class MirrorLEEVLA:
         l_action = torch.stack(
             [L.action_l1(actions[i], batch["actions"][i].float(), mask[i]) for i in range(b)]
         ).mean()
+        # The auxiliary losses see the first aux_batch samples (0 or absent: all of them).
+        b = train.get("aux_batch") or b
+        img = {k: v[:b] for k, v in img.items()}
+        action_h, vision_h = action_h[:b], vision_h[:b]
         with torch.no_grad():  # EMA target encoder: stop-gradient
             v_t = self.vision_encoder(img["agentview_rgb"], img["eye_in_hand_rgb"], "target_vision")
             v_tT = self.vision_encoder(
@@ -380,8 +384,8 @@ class MirrorLEEVLA:
         pred = self.future_decoder(action_h, vision_h, perm)
         with torch.no_grad():
             x_t, x_tT = self.projector(v_t), self.projector(v_tT)
-            lang = self.token_embed(batch["tokens"])
-        lang_mask = batch["token_mask"].bool()
+            lang = self.token_embed(batch["tokens"][:b])
+        lang_mask = batch["token_mask"][:b].bool()
         n = v_t.shape[1]
         if train["use_dpp"]:
             theta = torch.stack([L.dpp_scores(v_t[i], v_tT[i]) for i in range(b)])
