@@ -39,6 +39,9 @@ _CONV4 = VisionConfig(
 )
 # The same net behind a stride-2 stem on 128 px renders: 4x the pixels, the same 4x4 cells.
 _CONV4_128 = VisionConfig((dataclasses.replace(_CONV4.towers[0], image_size=128, stem_stride=2),))
+# The three-stage net behind a stride-2 stem at 64 px: the same 4x4 cells for 0.56x the step
+# (the `mini` tower since session 24).
+_CONV3_S2 = VisionConfig((dataclasses.replace(_CONV.towers[0], stem_stride=2),))
 # The same net with 32 spatial-softmax keypoints of its 16x16 stage-1 map added to every cell.
 _CONV4_KP = VisionConfig((dataclasses.replace(_CONV4.towers[0], keypoints=32, keypoint_stage=1),))
 
@@ -73,6 +76,10 @@ VARIANTS = {
     "conv4_compact_128px": Variant(
         _compact(_CONV4_128),
         "conv4_compact on 128 px cameras behind a stride-2 stem (4x4 cells)",
+    ),
+    "conv3_compact_s2stem": Variant(
+        _compact(_CONV3_S2),
+        "stride-2 stem + three stages at 64 px: the same 4x4 cells, 0.56x the step (session 24)",
     ),
     "conv4_compact_keypoints": Variant(
         _compact(_CONV4_KP),

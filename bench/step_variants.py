@@ -9,8 +9,8 @@ in the same minutes (this machine's step time drifts ~1.3x within a quarter of a
         --json OUT.json
 
 A variant is NAME[:KEY=VALUE[;KEY=VALUE...]] with keys `model` (a ModelConfig JSON or a run's
-config.json; default the scale's), `aux_batch` (TrainConfig.aux_batch) and `ablate` (comma-
-separated names for `with_ablations`). Each variant is compiled once; then every round times
+config.json; default the scale's), `aux_batch` and `policy_ema` (the TrainConfig fields) and
+`ablate` (comma-separated names for `with_ablations`). Each variant is compiled once; then every round times
 `--steps` steps of each variant in turn (the order rotates with the round). Prints one JSON:
 per variant the median step (ms over all timed steps), samples/s, compile s, and the ratio of
 its median to the first variant's median of the same rounds.
@@ -40,6 +40,7 @@ class Variant:
     model: str | None = None
     aux_batch: int = 0
     ablate: tuple[str, ...] = ()
+    policy_ema: float = 0.0
 
 
 def parse_variant(text: str) -> Variant:
@@ -58,8 +59,12 @@ def parse_variant(text: str) -> Variant:
             fields["aux_batch"] = int(value)
         elif key == "ablate":
             fields["ablate"] = tuple(filter(None, value.split(",")))
+        elif key == "policy_ema":
+            fields["policy_ema"] = float(value)
         else:
-            raise ValueError(f"--variant {text!r}: unknown key {key!r} (model, aux_batch, ablate)")
+            raise ValueError(
+                f"--variant {text!r}: unknown key {key!r} (model, aux_batch, ablate, policy_ema)"
+            )
     return Variant(name, **fields)
 
 
@@ -84,7 +89,7 @@ def main(argv=None):
     for v in variants:
         mc = model_config_from_file(v.model) if v.model else get_scale(a.scale)
         tc = with_ablations(TRAIN_DEFAULTS.get(a.scale, TRAIN_DEFAULTS["mini"]), list(v.ablate))
-        tc = dataclasses.replace(tc, aux_batch=v.aux_batch)
+        tc = dataclasses.replace(tc, aux_batch=v.aux_batch, policy_ema=v.policy_ema)
         batch = make_batch(mc, a.batch_size, a.tokens)
         state = create_train_state(mc, tc, jax.random.key(0))
         step = make_train_step(mc, tc)

@@ -331,13 +331,15 @@ SCALES: dict[str, ModelConfig] = {
     # A ConvNet whose 4x4 cells are the patches (16 tokens per view), one action token per chunk
     # step and 8 language bytes per token: a 47-token sequence instead of the ViT's 233, and the
     # lowest held-out L1 at equal wall-clock in the design search (docs/RESULTS.md). `MINI_VIT`
-    # is the ViT alternative (the search's "vit" row).
+    # is the ViT alternative (the search's "vit" row). Since session 24 the stem has stride 2
+    # and three stages follow (the same 4x4 cells): the step costs 0.56x, so the 45-minute
+    # budget trains ~1.8x the steps (`MINI_STRIDE1` is the earlier tower).
     "mini": ModelConfig(
         name="mini",
         vision=VisionConfig(
             (
                 ConvTowerConfig(
-                    width=128, channels=(32, 64, 128, 128), image_size=64, stem=16, blocks=1
+                    width=128, channels=(32, 64, 128), image_size=64, stem=16, stem_stride=2
                 ),
             )
         ),
@@ -366,6 +368,14 @@ SCALES: dict[str, ModelConfig] = {
     ),
 }
 
+
+# The `mini` tower of sessions 6-23: a stride-1 stem and four stride-2 stages (16-32-64-128-128).
+MINI_STRIDE1 = dataclasses.replace(
+    SCALES["mini"],
+    vision=VisionConfig(
+        (ConvTowerConfig(width=128, channels=(32, 64, 128, 128), image_size=64, stem=16),)
+    ),
+)
 
 MINI_VIT = dataclasses.replace(
     SCALES["mini"],

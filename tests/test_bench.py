@@ -261,3 +261,19 @@ def test_solver_levers_refuses_bad_arguments(capsys):
         "tolerance": 1e-6,
     }
     assert solver_levers.parse_variant("base") == {}
+
+
+def test_step_variants_parses_variants_and_names_bad_ones():
+    sys.path.insert(0, ROOT)
+    from bench.step_variants import Variant, parse_variant
+
+    got = parse_variant("s2:model=m.json;aux_batch=8;ablate=p2p,mc;policy_ema=0.999")
+    assert got == Variant("s2", "m.json", 8, ("p2p", "mc"), 0.999)
+    assert parse_variant("default") == Variant("default")
+    for bad, message in (
+        (":aux_batch=8", "needs a name"),
+        ("x:aux_batch", "is not KEY=VALUE"),
+        ("x:steps=3", "unknown key 'steps'"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            parse_variant(bad)

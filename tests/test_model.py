@@ -11,6 +11,7 @@ import pytest
 from leevla_jax.config import (
     DINOV2_L14,
     PUBLISHED_PARAMS,
+    MINI_STRIDE1,
     SCALES,
     SIGLIP_SO400M14,
     TRAIN_DEFAULTS,
@@ -534,7 +535,8 @@ def test_paper_scale_param_counts():
 
 def test_mini_size_and_config_json():
     counts = param_counts(SCALES["mini"])
-    assert 2e6 <= counts["total"] <= 8e6
+    assert counts["total"] == 1_948_311 and counts["vision"] == 411_920
+    assert param_counts(MINI_STRIDE1)["total"] == 2_096_023  # the tower of sessions 6-23
     assert SCALES["mini"].vision.num_patches == 16 and SCALES["mini"].image_size == 64
     assert SCALES["mini"].seq_len(48) == 32 + 1 + 6 + 8
     for name in SCALES:

@@ -247,11 +247,17 @@ def test_aux_batch_is_the_aux_losses_of_the_first_samples(state0, batch):
     plain = dataclasses.replace(TC, augment=False)  # per-sample augmentation draws depend on B
     m_sub, x_sub = _internals(dataclasses.replace(plain, aux_batch=n), state0, batch)
     m_head, x_head = _internals(plain, state0, {k: v[:n] for k, v in batch.items()})
-    m_all, _ = _internals(plain, state0, batch)
     for k in ("p2p", "mc", "beta_mean", "theta_mean"):
         assert m_sub[k] == pytest.approx(m_head[k], rel=1e-5), k
-    assert m_sub["action"] == pytest.approx(m_all["action"], rel=1e-6)
-    assert m_sub["action"] != pytest.approx(m_head["action"], rel=1e-3)
+    # L_action: the plain-loop masked L1 over all B samples, not the first n.
+    per_sample = [
+        np.sum(np.abs(x_sub["actions"][i] - batch["actions"][i]), -1)[
+            batch["action_mask"][i]
+        ].mean()
+        for i in range(B)
+    ]
+    assert x_sub["actions"].shape[0] == B
+    assert m_sub["action"] == pytest.approx(np.mean(per_sample), rel=1e-5)
     assert x_sub["v_tT"].shape[0] == n and x_sub["beta"].shape[0] == n
     np.testing.assert_allclose(x_sub["pred"], x_head["pred"], rtol=1e-4, atol=1e-6)
     ref = np.mean(
