@@ -473,7 +473,7 @@ class TrainConfig:
     # > 0: the auxiliary path (EMA target encoder on t and t+T, k-means, decoder, DGDP, P2P, MC)
     # sees only the first `aux_batch` samples of each batch (a random subset: batches are drawn
     # at random), so L_P2P and L_MC are means over those. 0 = every sample (SPEC §6). A
-    # throughput choice: the target encoder's two frames are ~30 % of the `mini` step.
+    # throughput knob: 8 of 16 saves 11 % of the `mini` step (docs/TRAINING.md).
     aux_batch: int = dataclasses.field(default=0, metadata={"omit_if_default": True})
     # OFT-style augmentation (random_resized_crop scale 0.9 ratio 1, colour jitter).
     augment: bool = True  # augmentation on (evaluation then centre-crops)

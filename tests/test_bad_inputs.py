@@ -120,6 +120,11 @@ TRAIN_ROWS = {
     "demos_neg": (["--demos", "-1"], "--demos -1: must be >= 1"),
     "eval_episodes_neg": (["--eval-episodes", "-1"], "--eval-episodes -1: must be >= 0"),
     "policy_ema_1": (["--train.policy-ema", "1.0"], "--train.policy-ema 1.0: must be in [0, 1)"),
+    "aux_batch_neg": (["--train.aux-batch", "-1"], "--train.aux-batch -1: must be >= 0"),
+    "aux_batch_over": (
+        ["--train.aux-batch", "5"],
+        "--train.aux-batch 5: must be at most --batch-size 4",
+    ),
     "dart_noise_neg": (["--dart-noise", "-0.1"], "--dart-noise -0.1: must be >= 0"),
     "suite": (["--suite", "nope"], "--suite 'nope': no such suite"),
     "tasks": (["--tasks", "nope_task"], "--tasks: nope_task not in suite 'goal'"),
