@@ -12,8 +12,9 @@ A variant is NAME[:KEY=VALUE[;KEY=VALUE...]] with keys `model` (a ModelConfig JS
 config.json; default the scale's), `aux_batch` and `policy_ema` (the TrainConfig fields) and
 `ablate` (comma-separated names for `with_ablations`). Each variant is compiled once; then every round times
 `--steps` steps of each variant in turn (the order rotates with the round). Prints one JSON:
-per variant the median step (ms over all timed steps), samples/s, compile s, and the ratio of
-its median to the first variant's median of the same rounds.
+per variant the median step (ms over all timed steps), samples/s, compile_s (the first call:
+the compile and one step), and the ratio of its median to the first variant's median of the
+same rounds.
 """
 
 from __future__ import annotations
@@ -118,7 +119,9 @@ def main(argv=None):
                 run["times"].append(time.perf_counter() - t)
                 key += 1
 
-    base = float(np.median(runs[0]["times"]))
+    for run in runs:
+        run["median_s"] = float(np.median(run["times"]))
+    base = runs[0]["median_s"]
     out = {
         "batch_size": a.batch_size,
         "rounds": a.rounds,
@@ -128,14 +131,14 @@ def main(argv=None):
         "variants": {
             run["v"].name: {
                 **dataclasses.asdict(run["v"]),
-                "step_ms": round(1000 * float(np.median(run["times"])), 1),
+                "step_ms": round(1000 * run["median_s"], 1),
                 "step_ms_round_medians": [
                     round(1000 * float(np.median(run["times"][j : j + a.steps])), 1)
                     for j in range(0, len(run["times"]), a.steps)
                 ],
-                "samples_per_s": round(a.batch_size / float(np.median(run["times"])), 1),
+                "samples_per_s": round(a.batch_size / run["median_s"], 1),
                 "compile_s": round(run["compile_s"], 1),
-                "ratio_to_first": round(float(np.median(run["times"])) / base, 3),
+                "ratio_to_first": round(run["median_s"] / base, 3),
             }
             for run in runs
         },

@@ -30,5 +30,7 @@ cp runs/arm/eval/results.json "$results/$name.final_eval_10x.results.json"
 cat /proc/loadavg > "$results/$name.load_after_train.txt"
 /usr/bin/time -v python eval.py --checkpoint runs/arm --suite goal --episodes 50 --seeds "${EVAL_SEEDS:-3}" \
     --first-seed "${FIRST_SEED:-0}" --out runs/arm/protocol --no-progress > "$results/$name.protocol.log" 2>&1
-cp runs/arm/protocol/results.json "$results/$name.protocol_50x${EVAL_SEEDS:-3}_from${FIRST_SEED:-0}.results.json"
+# Named as before for the headline's seeds; a design-search run says its first seed.
+from=""; [ "${FIRST_SEED:-0}" != 0 ] && from="_from$FIRST_SEED"
+cp runs/arm/protocol/results.json "$results/$name.protocol_50x${EVAL_SEEDS:-3}$from.results.json"
 cat /proc/loadavg > "$results/$name.load_after_protocol.txt"
