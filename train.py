@@ -136,6 +136,26 @@ def parse_args(argv=None, default: RunConfig | None = None) -> TrainArgs:
     return dataclasses.replace(args, run=_normalized(args.run))
 
 
+def split_cpu(run: RunConfig) -> None:
+    """Ask JAX for `--cpu-devices` CPU devices (1: JAX's own count, left alone); it must precede
+    JAX's start. A process whose JAX has started already (an in-process caller, e.g. a test)
+    keeps its devices, said on stderr when their count differs, and `auto` meshes over those."""
+    import jax
+
+    n = run.mesh.cpu_devices
+    if n <= 1 or jax.config.jax_num_cpu_devices == n:
+        return
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:
+        if jax.local_device_count("cpu") != n:
+            print(
+                f"train.py: --cpu-devices {n} not applied: JAX started in this process "
+                f"already, with {jax.local_device_count('cpu')} CPU device(s)",
+                file=sys.stderr,
+            )
+
+
 def init_distributed(args: TrainArgs) -> None:
     if args.num_processes > 1:
         import jax
@@ -161,6 +181,7 @@ RESUMABLE = (
     "budget.minutes",  # a resumed run keeps its steps: the budget plans only new runs
     "budget.eval_reserve_min",
     "budget.eval_floor_min",
+    "mesh.cpu_devices",  # like other hardware: results differ by float summation order only
 )
 
 
@@ -192,6 +213,7 @@ CHECKS = (
     ("budget.eval_reserve_min", "--budget.eval-reserve-min", lambda v: v >= 0, ">= 0"),
     ("budget.eval_floor_min", "--budget.eval-floor-min", lambda v: v >= 0, ">= 0"),
     ("pretrained.lora_rank", "--lora-rank", lambda v: v >= 0, ">= 0 (0 = off)"),
+    ("mesh.cpu_devices", "--cpu-devices", lambda v: v >= 1, ">= 1"),
 )
 
 
@@ -512,6 +534,7 @@ def setup_run(argv: list[str]) -> Setup:
         else:
             args, run = build_run(argv)
             out = args.out or os.path.join("runs", f"{run.scale}-{time.strftime('%Y%m%d-%H%M%S')}")
+        split_cpu(run)
         init_distributed(args)
         import jax
 
@@ -635,6 +658,7 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
     from leevla_jax.data import DatasetError
     from leevla_jax.training import run_dir
     from leevla_jax.training.loop import NonFiniteLossError, train
+    from leevla_jax.training.sharding import mesh_size
 
     model_cfg, train_cfg, out = s.run.model, s.run.train, s.out
     budgeted = s.run.budget.minutes > 0 and not s.resume
@@ -648,6 +672,12 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
             report_path=os.path.join(out, "pretrained_load.json"),
         )
     log = run_dir.MetricsLog(out, resume_step=resume_step) if jax.process_index() == 0 else None
+    if jax.process_index() == 0:
+        print(
+            f"training on {mesh_size(s.mesh)} {jax.devices()[0].platform} device(s), "
+            f"--mesh {s.run.mesh.kind}",
+            flush=True,
+        )
     bar = tqdm(
         total=train_cfg.steps,
         desc=f"train {s.run.scale}",

@@ -10,7 +10,9 @@ in the same minutes (this machine's step time drifts ~1.3x within a quarter of a
 
 A variant is NAME[:KEY=VALUE[;KEY=VALUE...]] with keys `model` (a ModelConfig JSON or a run's
 config.json; default the scale's), `aux_batch` and `policy_ema` (the TrainConfig fields) and
-`ablate` (comma-separated names for `with_ablations`). Each variant is compiled once; then every round times
+`ablate` (comma-separated names for `with_ablations`) and `mesh` (`data`: the step
+data-parallel over all JAX devices, as train.py's `--mesh data`; run with
+XLA_FLAGS=--xla_force_host_platform_device_count=N to split the CPU into N devices). Each variant is compiled once; then every round times
 `--steps` steps of each variant in turn (the order rotates with the round). Prints one JSON:
 per variant the median step (ms over all timed steps), samples/s, compile_s (the first call:
 the compile and one step), and the ratio of its median to the first variant's median of the
@@ -33,6 +35,13 @@ from bench.bench_train_step import make_batch
 from leevla_jax import fileio
 from leevla_jax.config import TRAIN_DEFAULTS, get_scale, model_config_from_file, with_ablations
 from leevla_jax.training import create_train_state, make_train_step
+from leevla_jax.training.sharding import (
+    check_divisible,
+    make_run_mesh,
+    replicate,
+    shard_batch,
+    shard_train_step,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +51,7 @@ class Variant:
     aux_batch: int = 0
     ablate: tuple[str, ...] = ()
     policy_ema: float = 0.0
+    mesh: str = "single"
 
 
 def parse_variant(text: str) -> Variant:
@@ -62,9 +72,11 @@ def parse_variant(text: str) -> Variant:
             fields["ablate"] = tuple(filter(None, value.split(",")))
         elif key == "policy_ema":
             fields["policy_ema"] = float(value)
+        elif key == "mesh":
+            fields["mesh"] = value
         else:
             raise ValueError(
-                f"--variant {text!r}: unknown key {key!r} (model, aux_batch, ablate, policy_ema)"
+                f"--variant {text!r}: unknown key {key!r} (model, aux_batch, ablate, policy_ema, mesh)"
             )
     return Variant(name, **fields)
 
@@ -93,7 +105,13 @@ def main(argv=None):
         tc = dataclasses.replace(tc, aux_batch=v.aux_batch, policy_ema=v.policy_ema)
         batch = make_batch(mc, a.batch_size, a.tokens)
         state = create_train_state(mc, tc, jax.random.key(0))
-        step = make_train_step(mc, tc)
+        mesh = make_run_mesh(v.mesh)
+        if mesh is None:
+            step = make_train_step(mc, tc)
+        else:
+            check_divisible(a.batch_size, mesh)
+            step = shard_train_step(make_train_step(mc, tc, jit=False), mesh)
+            state, batch = replicate(state, mesh), shard_batch(batch, mesh)
         t = time.perf_counter()
         state, m = step(state, batch, jax.random.key(0))
         jax.block_until_ready(m)

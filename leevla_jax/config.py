@@ -597,6 +597,11 @@ class MeshConfig:
     fsdp: Annotated[int | None, _alias("--fsdp")] = (
         None  # with --mesh fsdp: devices per FSDP group (default all)
     )
+    # JAX devices the CPU is split into (`jax_num_cpu_devices`; 1 = JAX's own count; no effect
+    # on an accelerator's devices): with `--mesh auto` the step is then data parallel over
+    # them, each device's share of the batch on its own thread, which keeps 2 cores busier than
+    # one device's intra-op parallelism (mini's step 0.85x on 2 cores, docs/RESULTS.md s. 25).
+    cpu_devices: Annotated[int, _alias("--cpu-devices")] = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -620,6 +625,9 @@ class RunConfig:
 # (docs/RESULTS.md sessions 18-19), so its step count is what the machine fits in 45 minutes.
 BUDGET_DEFAULTS = {"mini": BudgetConfig(minutes=45.0)}
 
+# `mini` trains on the 2-core CPU of issue 17: two CPU devices, data parallel (MeshConfig).
+MESH_DEFAULTS = {"mini": MeshConfig(cpu_devices=2)}
+
 
 def run_preset(scale: str) -> RunConfig:
     """`--scale NAME`: the scale's model, TrainConfig and data / evaluation sizes."""
@@ -630,6 +638,7 @@ def run_preset(scale: str) -> RunConfig:
         train=TRAIN_DEFAULTS[scale],
         data=DataConfig(demos_per_task=demos),
         eval=EvalConfig(episodes=episodes),
+        mesh=MESH_DEFAULTS.get(scale, MeshConfig()),
         budget=BUDGET_DEFAULTS.get(scale, BudgetConfig()),
     )
 

@@ -121,6 +121,7 @@ TRAIN_ROWS = {
     "eval_episodes_neg": (["--eval-episodes", "-1"], "--eval-episodes -1: must be >= 0"),
     "policy_ema_1": (["--train.policy-ema", "1.0"], "--train.policy-ema 1.0: must be in [0, 1)"),
     "aux_batch_neg": (["--train.aux-batch", "-1"], "--train.aux-batch -1: must be >= 0"),
+    "cpu_devices": (["--cpu-devices", "0"], "--cpu-devices 0: must be >= 1"),
     "aux_batch_over": (
         ["--train.aux-batch", "5"],
         "--train.aux-batch 5: must be at most --batch-size 4",
@@ -264,6 +265,7 @@ def test_flags_set_nested_fields():
     _, mini = train.build_run([])
     assert mini.scale == "mini" and mini.train == TRAIN_DEFAULTS["mini"]
     assert mini.model == SCALES["mini"] and mini.data.demos_per_task == 50
+    assert mini.mesh.cpu_devices == 2  # MESH_DEFAULTS
     # mini's 45-minute budget chooses the steps, unless the command line names them
     assert mini.budget.minutes == 45.0 and run.budget.minutes == 0  # tiny: no budget
     for flags in (["--steps", "300"], ["--train.steps=300"]):
@@ -508,7 +510,7 @@ def test_mesh_recorded_and_a_contradicting_resume_refused(cache, tmp_path, capsy
     root, _ = cache
     run = make_run(str(tmp_path / "run"), root)
     raw = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert raw["mesh"] == {"kind": "auto", "fsdp": None}
+    assert raw["mesh"] == {"kind": "auto", "fsdp": None, "cpu_devices": 1}
     before = snapshot(run)
     for flags, culprit in (
         (["--mesh", "fsdp"], "--mesh.kind 'fsdp' contradicts mesh.kind = 'auto'"),
@@ -519,6 +521,8 @@ def test_mesh_recorded_and_a_contradicting_resume_refused(cache, tmp_path, capsy
     assert snapshot(run) == before
     _, resumed, _, changes = train.resume_run(["--resume", run], run)
     assert resumed.mesh == run_config_from_json(raw).mesh and changes == {}
+    _, resumed, _, changes = train.resume_run(["--resume", run, "--cpu-devices", "2"], run)
+    assert resumed.mesh.cpu_devices == 2 and changes == {"mesh.cpu_devices": [1, 2]}
     del raw["mesh"]
     (tmp_path / "run" / "config.json").write_text(json.dumps(raw))
     _, resumed, _, changes = train.resume_run(["--resume", run, "--mesh", "data"], run)
@@ -527,7 +531,7 @@ def test_mesh_recorded_and_a_contradicting_resume_refused(cache, tmp_path, capsy
     with pytest.raises(ValueError, match=r"unknown mesh keys: \['devices'\]"):
         run_config_from_json(raw)
     _, fsdp = train.build_run(["--scale", "tiny", "--mesh", "fsdp", "--fsdp", "2"])
-    assert run_config_to_json(fsdp)["mesh"] == {"kind": "fsdp", "fsdp": 2}
+    assert run_config_to_json(fsdp)["mesh"] == {"kind": "fsdp", "fsdp": 2, "cpu_devices": 1}
     assert run_config_from_json(json.loads(json.dumps(run_config_to_json(fsdp)))) == fsdp
 
 

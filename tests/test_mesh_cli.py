@@ -92,3 +92,47 @@ def test_make_run_mesh_choices():
         shd.make_run_mesh("fsdp", 3, devices=devices)
     with pytest.raises(ValueError, match="--fsdp 2: only with --mesh fsdp"):
         shd.make_run_mesh("data", 2, devices=devices)
+
+
+def test_cpu_devices_run_equals_one_device(tmp_path):
+    """`--cpu-devices 2` (a train.py subprocess: JAX's device count is fixed at its start) trains
+    data parallel over two CPU devices, and its run equals one device's (this process) up to
+    float summation order; its checkpoint loads in a one-device process."""
+    import numpy as np
+
+    import jax
+
+    sys.path.insert(0, os.path.join(REPO, "tests"))
+    import train
+    from test_bad_inputs import TASK, write_cache
+
+    from leevla_jax.evaluation.trained_run import load_run
+
+    data = tmp_path / "data"
+    write_cache(str(data))
+    flags = ["--scale", "tiny", "--tasks", TASK, "--demos", "2", "--steps", "2"]
+    flags += ["--eval-episodes", "0", "--data", str(data), "--no-progress", "--no-p2p", "--no-mc"]
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    two = subprocess.run(
+        [sys.executable, "train.py", *flags, "--out", str(tmp_path / "two"), "--cpu-devices", "2"],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert two.returncode == 0, two.stderr[-3000:]
+    assert "training on 2 cpu device(s), --mesh auto" in two.stdout
+    assert train.main(flags + ["--out", str(tmp_path / "one")]) == 0
+    config = json.loads((tmp_path / "two" / "config.json").read_text())
+    assert config["mesh"]["cpu_devices"] == 2
+
+    def losses(run):
+        return [json.loads(line)["loss"] for line in open(tmp_path / run / "metrics.jsonl")]
+
+    assert losses("two") == pytest.approx(losses("one"), rel=1e-5)
+    one, two_run = load_run(str(tmp_path / "one")), load_run(str(tmp_path / "two"))
+    diffs = jax.tree_util.tree_map(
+        lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()), one.params, two_run.params
+    )
+    assert max(jax.tree_util.tree_leaves(diffs)) < 1e-5

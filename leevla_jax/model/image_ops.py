@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def to_float(images):
@@ -70,8 +71,10 @@ def adjust_saturation(image, factor):
     return (image - g) * factor + g
 
 
-_RGB2YIQ = jnp.array(
-    [[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]], jnp.float32
+# numpy, not jnp: a jnp constant at import would start JAX's backend before train.py can set
+# its CPU device count (MeshConfig.cpu_devices).
+_RGB2YIQ = np.array(
+    [[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]], np.float32
 )
 
 

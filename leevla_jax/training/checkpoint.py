@@ -92,14 +92,24 @@ class Checkpointer:
     def all_steps(self) -> list[int]:
         return list(self.manager.all_steps())
 
-    def restore(self, abstract_state: TrainState, step: int | None = None):
+    def restore(self, abstract_state: TrainState, step: int | None = None, shardings=None):
         """-> (state, meta) of `step` (default: the latest complete one). `abstract_state`:
-        e.g. training.state.abstract_train_state(...) (gives structure, shapes, dtypes)."""
+        e.g. training.state.abstract_train_state(...) (gives structure, shapes, dtypes).
+        shardings: where the arrays go, whatever mesh saved them: None = this process's first
+        device (a run trained on 2 CPU devices loads in a 1-device evaluation), one
+        jax.sharding.Sharding for every array, or a TrainState of them (sharding.fsdp_shardings)."""
         step = self.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no complete checkpoint in {self.directory}")
+        if shardings is None:
+            shardings = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+        abstract = _as_dict(abstract_state)
+        if isinstance(shardings, jax.sharding.Sharding):
+            shardings = jax.tree_util.tree_map(lambda _: shardings, abstract)
+        else:
+            shardings = _as_dict(shardings)
         target = jax.tree_util.tree_map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), _as_dict(abstract_state)
+            lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), abstract, shardings
         )
         out = self.manager.restore(
             step,

@@ -94,9 +94,14 @@ def train(
                 f"{ckpt.latest_step()}); pass resume=True to continue"
             )
         if resume and ckpt.latest_step() is not None:
-            state, _ = ckpt.restore(
-                abstract_train_state(model_cfg, train_cfg, num_tokens, trainable)
-            )
+            abstract = abstract_train_state(model_cfg, train_cfg, num_tokens, trainable)
+            if mesh is None:
+                shardings = None
+            elif shd.FSDP_AXIS in mesh.axis_names:
+                shardings = shd.fsdp_shardings(abstract, mesh)
+            else:
+                shardings = shd.replicated(mesh)
+            state, _ = ckpt.restore(abstract, shardings=shardings)
             if mesh is None:
                 # orbax returns arrays committed to one device, a fresh state's are uncommitted:
                 # the two lower to different programs, so the resumed run would compile its
