@@ -657,6 +657,7 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
 
     from leevla_jax.data import DatasetError
     from leevla_jax.training import run_dir
+    from leevla_jax.training.budget import recent_step_s
     from leevla_jax.training.loop import NonFiniteLossError, train
     from leevla_jax.training.sharding import mesh_size
 
@@ -723,10 +724,14 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
             state, metrics = run_to(  # from the probe's checkpoint
                 train_cfg.steps,
                 resume=True,
-                should_stop=lambda _: time.perf_counter() - started >= plan.deadline_s,
+                should_stop=lambda _: plan.stops(
+                    time.perf_counter() - started, recent_step_s(step_ends)
+                ),
             )
             if int(state.step) < train_cfg.steps:
-                record_budget_stop(s, int(state.step), train_cfg.steps)
+                record_budget_stop(
+                    s, int(state.step), train_cfg.steps, time.perf_counter() - started
+                )
             return state, metrics
         return run_to(train_cfg.steps)
     except NonFiniteLossError as e:
@@ -783,9 +788,10 @@ def plan_budget(s: Setup, started: float, probe_clock: list[float]):
     return dataclasses.replace(s.run.train, steps=plan.steps), plan
 
 
-def record_budget_stop(s: Setup, step: int, steps: int) -> None:
-    """The budget's deadline ended training at `step` of the planned `steps`: config.json's
-    "budget_plan" records it (train.steps stays the plan, which `--resume` finishes)."""
+def record_budget_stop(s: Setup, step: int, steps: int, elapsed_s: float) -> None:
+    """The budget's deadline ended training at `step` of the planned `steps`, `elapsed_s` after
+    train.py started: config.json's "budget_plan" records both (train.steps stays the plan,
+    which `--resume` finishes)."""
     import jax
 
     from leevla_jax.training import run_dir
@@ -793,11 +799,12 @@ def record_budget_stop(s: Setup, step: int, steps: int) -> None:
     if jax.process_index() == 0:
         raw = run_dir.load_raw_config(s.out)
         raw["budget_plan"]["stopped_at_step"] = step
+        raw["budget_plan"]["stopped_at_s"] = round(elapsed_s, 1)
         run_dir.save_json_config(s.out, raw)
     print(
         f"budget {s.run.budget.minutes:g} min: the steps ran slower than the probe's; training "
-        f"stopped at its deadline after {step} of {steps} steps (`train.py --resume {s.out}` "
-        "finishes the schedule)",
+        f"stopped at its deadline, {elapsed_s / 60:.1f} min in, after {step} of {steps} steps "
+        f"(`train.py --resume {s.out}` finishes the schedule)",
         flush=True,
     )
 

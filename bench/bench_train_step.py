@@ -35,6 +35,7 @@ from leevla_jax.config import (
 )
 from leevla_jax.model import param_counts  # noqa: E402
 from leevla_jax.training import create_train_state, make_train_step  # noqa: E402
+from leevla_jax.training import sharding as shd  # noqa: E402
 
 
 def make_batch(mc, batch_size: int, num_tokens: int, seed: int = 0) -> dict:
@@ -59,12 +60,22 @@ def make_batch(mc, batch_size: int, num_tokens: int, seed: int = 0) -> dict:
     }
 
 
-def time_jax_train_step(mc, tc, batch, repeats: int, seed: int = 0, state=None) -> dict:
+def placed_train_step(mc, tc, state, batch: dict, mesh=None):
+    """-> (jitted step, state, batch) on one device, or data parallel over a 1-D `mesh` (state
+    replicated, batch split: training/loop.py's `--mesh data`)."""
+    if mesh is None:
+        return make_train_step(mc, tc), state, batch
+    shd.check_divisible(int(np.shape(batch["actions"])[0]), mesh)
+    step = shd.shard_train_step(make_train_step(mc, tc, jit=False), mesh)
+    return step, shd.replicate(state, mesh), shd.shard_batch(batch, mesh)
+
+
+def time_jax_train_step(mc, tc, batch, repeats: int, seed: int = 0, state=None, mesh=None) -> dict:
     """Compile + `repeats` timed calls of the jitted train step (state threaded through, as in
-    training). Returns {"compile_s", "times_s": [...], "first_metrics" (of the first step),
-    "gflop_per_step", "state"}."""
+    training; data parallel over `mesh` when given). Returns {"compile_s", "times_s": [...],
+    "first_metrics" (of the first step), "gflop_per_step", "state"}."""
     state = create_train_state(mc, tc, jax.random.key(seed)) if state is None else state
-    step = make_train_step(mc, tc)
+    step, state, batch = placed_train_step(mc, tc, state, batch, mesh)
     t = time.perf_counter()
     # jit reuses this executable for the calls below (so time the compile here)
     cost = step.lower(state, batch, jax.random.key(0)).compile().cost_analysis()

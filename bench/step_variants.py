@@ -12,7 +12,7 @@ A variant is NAME[:KEY=VALUE[;KEY=VALUE...]] with keys `model` (a ModelConfig JS
 config.json; default the scale's), `aux_batch` and `policy_ema` (the TrainConfig fields) and
 `ablate` (comma-separated names for `with_ablations`) and `mesh` (`data`: the step
 data-parallel over all JAX devices, as train.py's `--mesh data`; run with
-XLA_FLAGS=--xla_force_host_platform_device_count=N to split the CPU into N devices). Each variant is compiled once; then every round times
+`--cpu-devices N` to split the CPU into N devices, as train.py's `--cpu-devices`). Each variant is compiled once; then every round times
 `--steps` steps of each variant in turn (the order rotates with the round). Prints one JSON:
 per variant the median step (ms over all timed steps), samples/s, compile_s (the first call:
 the compile and one step), and the ratio of its median to the first variant's median of the
@@ -31,17 +31,11 @@ import time
 import jax
 import numpy as np
 
-from bench.bench_train_step import make_batch
+from bench.bench_train_step import make_batch, placed_train_step
 from leevla_jax import fileio
 from leevla_jax.config import TRAIN_DEFAULTS, get_scale, model_config_from_file, with_ablations
-from leevla_jax.training import create_train_state, make_train_step
-from leevla_jax.training.sharding import (
-    check_divisible,
-    make_run_mesh,
-    replicate,
-    shard_batch,
-    shard_train_step,
-)
+from leevla_jax.training import create_train_state
+from leevla_jax.training.sharding import make_run_mesh
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +84,12 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=5, help="timed steps per variant and round")
     ap.add_argument("--variant", action="append", required=True, help="NAME[:k=v;...]")
     ap.add_argument("--json", default=None)
+    ap.add_argument(
+        "--cpu-devices", type=int, default=1, help="JAX CPU devices (train.py's --cpu-devices)"
+    )
     a = ap.parse_args(argv)
+    if a.cpu_devices > 1:
+        jax.config.update("jax_num_cpu_devices", a.cpu_devices)  # before JAX's first operation
     try:
         variants = [parse_variant(v) for v in a.variant]
     except ValueError as e:
@@ -105,13 +104,7 @@ def main(argv=None):
         tc = dataclasses.replace(tc, aux_batch=v.aux_batch, policy_ema=v.policy_ema)
         batch = make_batch(mc, a.batch_size, a.tokens)
         state = create_train_state(mc, tc, jax.random.key(0))
-        mesh = make_run_mesh(v.mesh)
-        if mesh is None:
-            step = make_train_step(mc, tc)
-        else:
-            check_divisible(a.batch_size, mesh)
-            step = shard_train_step(make_train_step(mc, tc, jit=False), mesh)
-            state, batch = replicate(state, mesh), shard_batch(batch, mesh)
+        step, state, batch = placed_train_step(mc, tc, state, batch, make_run_mesh(v.mesh))
         t = time.perf_counter()
         state, m = step(state, batch, jax.random.key(0))
         jax.block_until_ready(m)
@@ -145,6 +138,7 @@ def main(argv=None):
         "rounds": a.rounds,
         "steps_per_round": a.steps,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "devices": len(jax.devices()),
         "load_avg_1m": os.getloadavg()[0],
         "variants": {
             run["v"].name: {

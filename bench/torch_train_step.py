@@ -3,6 +3,7 @@
     python -m bench.torch_train_step [--scale mini] [--batch-size 16] [--tokens 48] [--repeats 5]
                                      [--torch-threads 1,2]
                                      [--variants full,action-only] [--json OUT]
+                                     [--cpu-devices N]
 
 The PyTorch side is the parity mirror `tests/torch_mirror` (docs/parity.md: an independent
 functional PyTorch LEEVLA, checked against the golden vectors), loaded with the JAX model's
@@ -21,7 +22,9 @@ Augmentation is off in both (the mirror has none), so both see exactly the same 
 Median (min–max) over `--repeats` timed steps after warm-up (JAX: compile excluded, reported
 separately); the ratio torch / JAX is taken in the same run. torch is timed with 1 intra-op
 thread and with its default (= the cores); the headline uses the faster (on the loaded shared
-machine a 2-thread OpenMP team was ~10x slower than 1 thread). JAX uses its default CPU client.
+machine a 2-thread OpenMP team was ~10x slower than 1 thread). JAX uses its default CPU client,
+or with `--cpu-devices N` the CPU split into N devices and the step data parallel over them
+(train.py's `--cpu-devices`, mini's default 2).
 """
 
 from __future__ import annotations
@@ -44,6 +47,9 @@ if "--mjx-flag" in sys.argv:  # train.py trains without it (envs/xla.py); before
     set_mjx_flag()
 
 import jax  # noqa: E402
+
+if "--cpu-devices" in sys.argv:  # before JAX's first operation
+    jax.config.update("jax_num_cpu_devices", int(sys.argv[sys.argv.index("--cpu-devices") + 1]))
 import numpy as np  # noqa: E402
 
 from bench.bench_train_step import make_batch, time_jax_train_step  # noqa: E402
@@ -57,6 +63,7 @@ from leevla_jax.config import (
 )
 from leevla_jax.model import param_counts  # noqa: E402
 from leevla_jax.reference.golden_model import flatten  # noqa: E402
+from leevla_jax.training.sharding import make_run_mesh, mesh_size  # noqa: E402
 
 ACTION_ONLY = ("p2p", "mc", "dpp", "sdg")
 VARIANTS = {"full": (), "action-only": ACTION_ONLY}
@@ -196,7 +203,8 @@ def bench_variant(
     ts = TorchTrainStep(
         flatten(jax.device_get(init.params)), flatten(jax.device_get(init.target_params)), mc, tc
     )
-    jr = time_jax_train_step(mc, tc, np_batch, repeats, state=init)
+    mesh = make_run_mesh("auto")  # data parallel when --cpu-devices split the CPU
+    jr = time_jax_train_step(mc, tc, np_batch, repeats, state=init, mesh=mesh)
     batch = ts.batch(np_batch)
     trials = 2 + int(
         math.log(tc.aux.num_clusters)
@@ -246,6 +254,7 @@ def bench_variant(
         "torch_default_threads": default_threads,
         "torch_version": torch.__version__,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "jax_devices": mesh_size(mesh),
     }
 
 
@@ -273,7 +282,8 @@ def markdown(res: dict) -> str:
     lines.append(
         f"\n`{any_r['scale']}` model, {any_r['params'] / 1e6:.2f} M parameters, "
         f"{any_r['tokens']} language tokens, no augmentation; torch {any_r['torch_version']} "
-        "(bold: its fastest thread count, the headline ratio); one JAX timing per variant."
+        "(bold: its fastest thread count, the headline ratio); one JAX timing per variant, "
+        f"on {any_r.get('jax_devices', 1)} JAX device(s)."
     )
     return "\n".join(lines)
 
@@ -292,6 +302,7 @@ def main(argv=None):
     )
     ap.add_argument("--json", default=None)
     ap.add_argument("--mjx-flag", action="store_true", help="JAX under the MJX XLA flag")
+    ap.add_argument("--cpu-devices", type=int, default=1, help="JAX CPU devices (read at import)")
     a = ap.parse_args(argv)
     variants = a.variants.split(",")
     unknown = [v for v in variants if v not in VARIANTS]

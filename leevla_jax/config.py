@@ -565,7 +565,8 @@ class BudgetConfig:
     records the chosen steps and the measurements ("budget_plan"); `--steps N` reproduces the
     run. An explicit `--steps` turns the budget off, and a resumed run keeps its steps. When
     the machine slows down during the run, training stops, saved, once only `eval_floor_min`
-    minutes are left ("stopped_at_step" in the plan; `--resume` finishes the schedule).
+    minutes, stretched by the recent steps' slowdown against the probe's, are left
+    ("stopped_at_step" in the plan; `--resume` finishes the schedule).
     """
 
     minutes: Annotated[float, _alias("--budget-min")] = 0.0  # 0 = off: train.steps as given

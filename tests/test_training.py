@@ -453,3 +453,18 @@ def test_budget_plan_steps():
         plan_steps(2700.0, 2200.0, 480.0, probe)
     with pytest.raises(ValueError, match=">= 2 probe step times"):
         plan_steps(2700.0, 0.0, 0.0, [1.0])
+
+
+def test_budget_deadline_stretches_with_the_pace():
+    """BudgetPlan.stops: at the probe's pace (or faster) training stops at deadline_s; when the
+    recent steps take r times the probe's, the evaluation's floor is r times longer."""
+    from leevla_jax.training.budget import plan_steps, recent_step_s
+
+    plan = plan_steps(2700.0, 300.0, 480.0, [30.0, 0.2, 0.2], 240.0)  # deadline 2460 s
+    assert not plan.stops(2459.0, 0.2) and plan.stops(2460.0, 0.2)
+    assert not plan.stops(2459.0, 0.1) and plan.stops(2460.0, 0.1)  # faster: no later
+    # 1.5x the probe's step: floor 360 s -> stops at 2340 s
+    assert not plan.stops(2339.0, 0.3) and plan.stops(2340.0, 0.3)
+    clock = [0.0, 10.0, 10.2, 10.5, 10.6]  # steps of 10, 0.2, 0.3, 0.1 s
+    assert recent_step_s(clock) == pytest.approx(0.25)  # median of the four
+    assert recent_step_s(clock, n=3) == pytest.approx(0.2)  # the last three

@@ -10,7 +10,9 @@ another machine's budget chooses another N.
 The plan is not re-made when the machine slows down during the run (that would change the
 schedule of steps already taken); instead the plan carries a deadline: training stops there,
 with its checkpoint, even if planned steps remain, so that the final evaluation keeps at least
-its floor of minutes. A stopped run is the `--steps N` run's state at the step it reached, and
+its floor of minutes. The floor is stretched by how much slower than the probe the recent steps
+run (`BudgetPlan.stops`): the evaluation runs on the same slowed machine (session 25: steps
+1.5x the probe's at the end of the run, the final evaluation 272 s against 184 s). A stopped run is the `--steps N` run's state at the step it reached, and
 `train.py --resume RUN` finishes its schedule.
 """
 
@@ -38,13 +40,27 @@ class BudgetPlan:
     compile_s: float  # the probe's first step less a typical step: the continuation's compile
     step_s: float  # median wall time of the probe's other steps
     probe_steps: int
-    deadline_s: float  # since train.py started: training stops here even if steps remain
+    deadline_s: float  # since train.py started: training stops here at the probe's pace
+
+    def stops(self, elapsed_s: float, recent_step_s: float) -> bool:
+        """Whether training stops now, `elapsed_s` after train.py started: once the final
+        evaluation's floor (budget_s - deadline_s), stretched by the pace `recent_step_s /
+        step_s` (at least 1), no longer fits before the budget's end. At the probe's pace the
+        deadline is deadline_s; at 1.5x the probe's step time a 4-minute floor becomes 6."""
+        pace = max(1.0, recent_step_s / self.step_s) if self.step_s > 0 else 1.0
+        return elapsed_s >= self.budget_s - (self.budget_s - self.deadline_s) * pace
 
     def to_json(self) -> dict:
         return {
             k: round(v, 3) if isinstance(v, float) else v
             for k, v in dataclasses.asdict(self).items()
         }
+
+
+def recent_step_s(step_ends: Sequence[float], n: int = 100) -> float:
+    """Median wall time of the last `n` steps, from the clock after each step [>= 2]."""
+    tail = step_ends[-(n + 1) :]
+    return statistics.median(b - a for a, b in zip(tail, tail[1:]))
 
 
 def plan_steps(
