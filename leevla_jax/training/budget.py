@@ -12,8 +12,9 @@ schedule of steps already taken); instead the plan carries a deadline: training 
 with its checkpoint, even if planned steps remain, so that the final evaluation keeps at least
 its floor of minutes. The floor is stretched by how much slower than the probe the recent steps
 run (`BudgetPlan.stops`): the evaluation runs on the same slowed machine (session 25: steps
-1.5x the probe's at the end of the run, the final evaluation 272 s against 184 s). A stopped run is the `--steps N` run's state at the step it reached, and
-`train.py --resume RUN` finishes its schedule.
+1.5x the probe's at the end of the run, the final evaluation 272 s against 184 s). A stopped
+run is the `--steps N` run's state at the step it reached, and `train.py --resume RUN`
+finishes its schedule.
 """
 
 from __future__ import annotations
