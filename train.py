@@ -137,23 +137,19 @@ def parse_args(argv=None, default: RunConfig | None = None) -> TrainArgs:
 
 
 def split_cpu(run: RunConfig) -> None:
-    """Ask JAX for `--cpu-devices` CPU devices (1: JAX's own count, left alone); it must precede
-    JAX's start. A process whose JAX has started already (an in-process caller, e.g. a test)
-    keeps its devices, said on stderr when their count differs, and `auto` meshes over those."""
+    """`--cpu-devices` (sharding.split_cpu) before JAX starts. A process whose JAX has started
+    already (an in-process caller, e.g. a test) keeps its devices, said on stderr when their
+    count differs, and `auto` meshes over those."""
     import jax
 
-    n = run.mesh.cpu_devices
-    if n <= 1 or jax.config.jax_num_cpu_devices == n:
-        return
-    try:
-        jax.config.update("jax_num_cpu_devices", n)
-    except RuntimeError:
-        if jax.local_device_count("cpu") != n:
-            print(
-                f"train.py: --cpu-devices {n} not applied: JAX started in this process "
-                f"already, with {jax.local_device_count('cpu')} CPU device(s)",
-                file=sys.stderr,
-            )
+    from leevla_jax.training.sharding import split_cpu as request
+
+    if not request(run.mesh.cpu_devices):
+        print(
+            f"train.py: --cpu-devices {run.mesh.cpu_devices} not applied: JAX started in this "
+            f"process already, with {jax.local_device_count('cpu')} CPU device(s)",
+            file=sys.stderr,
+        )
 
 
 def init_distributed(args: TrainArgs) -> None:

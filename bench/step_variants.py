@@ -35,7 +35,7 @@ from bench.bench_train_step import make_batch, placed_train_step
 from leevla_jax import fileio
 from leevla_jax.config import TRAIN_DEFAULTS, get_scale, model_config_from_file, with_ablations
 from leevla_jax.training import create_train_state
-from leevla_jax.training.sharding import make_run_mesh
+from leevla_jax.training.sharding import make_run_mesh, split_cpu
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,8 +88,7 @@ def main(argv=None):
         "--cpu-devices", type=int, default=1, help="JAX CPU devices (train.py's --cpu-devices)"
     )
     a = ap.parse_args(argv)
-    if a.cpu_devices > 1:
-        jax.config.update("jax_num_cpu_devices", a.cpu_devices)  # before JAX's first operation
+    split_cpu(a.cpu_devices)  # before JAX's first operation
     try:
         variants = [parse_variant(v) for v in a.variant]
     except ValueError as e:

@@ -47,9 +47,6 @@ if "--mjx-flag" in sys.argv:  # train.py trains without it (envs/xla.py); before
     set_mjx_flag()
 
 import jax  # noqa: E402
-
-if "--cpu-devices" in sys.argv:  # before JAX's first operation
-    jax.config.update("jax_num_cpu_devices", int(sys.argv[sys.argv.index("--cpu-devices") + 1]))
 import numpy as np  # noqa: E402
 
 from bench.bench_train_step import make_batch, time_jax_train_step  # noqa: E402
@@ -63,7 +60,7 @@ from leevla_jax.config import (
 )
 from leevla_jax.model import param_counts  # noqa: E402
 from leevla_jax.reference.golden_model import flatten  # noqa: E402
-from leevla_jax.training.sharding import make_run_mesh, mesh_size  # noqa: E402
+from leevla_jax.training.sharding import make_run_mesh, mesh_size, split_cpu  # noqa: E402
 
 ACTION_ONLY = ("p2p", "mc", "dpp", "sdg")
 VARIANTS = {"full": (), "action-only": ACTION_ONLY}
@@ -302,8 +299,9 @@ def main(argv=None):
     )
     ap.add_argument("--json", default=None)
     ap.add_argument("--mjx-flag", action="store_true", help="JAX under the MJX XLA flag")
-    ap.add_argument("--cpu-devices", type=int, default=1, help="JAX CPU devices (read at import)")
+    ap.add_argument("--cpu-devices", type=int, default=1, help="JAX CPU devices")
     a = ap.parse_args(argv)
+    split_cpu(a.cpu_devices)  # before JAX's first operation
     variants = a.variants.split(",")
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:

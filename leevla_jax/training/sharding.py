@@ -27,6 +27,19 @@ def make_mesh(devices=None) -> Mesh:
 MESHES = ("auto", "single", "data", "fsdp")
 
 
+def split_cpu(n: int) -> bool:
+    """Ask JAX for `n` CPU devices (`jax_num_cpu_devices`; n <= 1 leaves JAX's own count). It
+    must precede JAX's first operation: False when JAX had started already with another count
+    (the process keeps its devices), else True."""
+    if n <= 1 or jax.config.jax_num_cpu_devices == n:
+        return True
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:
+        return jax.local_device_count("cpu") == n
+    return True
+
+
 def make_run_mesh(kind: str = "auto", fsdp: int | None = None, devices=None) -> Mesh | None:
     """The mesh of train.py's `--mesh`: "auto" = data parallel over all devices when there are
     several, else none; "single" = none (one device); "data" = 1-D data parallel; "fsdp" =
