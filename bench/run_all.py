@@ -44,9 +44,9 @@ import traceback
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-# One process measures physics and training, so it takes the physics processes' flag (SPEC §9,
-# before JAX starts). train.py trains WITHOUT it: its train-step figures are
-# bench/bench_train_step.py and bench/torch_train_step.py, which run without it by default.
+# This process measures physics, so it takes the physics processes' flag (SPEC §9, before JAX
+# starts). train.py trains WITHOUT it: the train section runs bench/torch_train_step.py in its own
+# process, without the flag and on the scale's CPU devices, as train.py trains (bench/sections.py).
 from envs.xla import set_mjx_flag  # noqa: E402
 from leevla_jax import fileio  # noqa: E402
 

@@ -9,6 +9,7 @@ import glob
 import json
 import os
 import platform
+import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the repository
 
@@ -145,15 +146,30 @@ def run_loader(plan, args):
 
 
 def run_train(plan, args):
-    from bench import torch_train_step as bt
+    """bench/torch_train_step.py in its own process, set up as train.py trains: without the MJX
+    flag this process carries, on the scale's CPU devices (config.MESH_DEFAULTS)."""
+    import subprocess
+    import tempfile
 
-    return bt.bench_torch_vs_jax(
-        ("full", "action-only"),
-        scale=plan["scale"],
-        batch_size=plan["batch_size"],
-        tokens=plan["tokens"],
-        repeats=plan["repeats"],
-    )
+    from envs.xla import without_mjx_flag
+    from leevla_jax.config import MESH_DEFAULTS, MeshConfig
+
+    cpu_devices = MESH_DEFAULTS.get(plan["scale"], MeshConfig()).cpu_devices
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "train.json")
+        cmd = [
+            *(sys.executable, "-m", "bench.torch_train_step"),
+            *("--scale", plan["scale"], "--batch-size", str(plan["batch_size"])),
+            *("--tokens", str(plan["tokens"]), "--repeats", str(plan["repeats"])),
+            *("--cpu-devices", str(cpu_devices), "--json", out),
+        ]
+        proc = subprocess.run(
+            cmd, cwd=ROOT, env=without_mjx_flag(os.environ), capture_output=True, text=True
+        )
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd[1:])} failed: {proc.stderr[-2000:]}")
+        with open(out) as fh:
+            return json.load(fh)
 
 
 def run_eval(plan, args):

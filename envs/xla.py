@@ -25,6 +25,15 @@ def with_mjx_flag(environ: Mapping[str, str]) -> dict[str, str]:
     return env
 
 
+def without_mjx_flag(environ: Mapping[str, str]) -> dict[str, str]:
+    """A copy of `environ` whose XLA_FLAGS lack the MJX flag: the environment train.py's own
+    training runs under, for a process started from one that set the flag."""
+    env = dict(environ)
+    flags = env.get("XLA_FLAGS", "").split()
+    env["XLA_FLAGS"] = " ".join(f for f in flags if f != MJX_CPU_FLAG)
+    return env
+
+
 def set_mjx_flag() -> None:
     """Put the flag into this process's XLA_FLAGS; effective only before JAX initializes."""
     os.environ["XLA_FLAGS"] = with_mjx_flag(os.environ)["XLA_FLAGS"]
