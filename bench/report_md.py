@@ -380,9 +380,11 @@ DESIGN = """## How the benchmarks are built (design notes)
   `bench/sections.py` the runners, `bench/plots.py`, `bench/report_md.py` this text), calls the
   functions of the individual bench scripts in one process: `bench/losses.py:bench_shape`,
   `bench/envs.py:bench_physics`, `bench/render.py:main`, `bench/data.py:bench_collect` /
-  `bench_loader`, `bench/torch_train_step.py:bench_torch_vs_jax`, `bench/eval.py:bench_eval`.
-  Each script keeps its own CLI. The XLA flag of SPEC §9 is set before JAX starts, as in
-  `train.py`/`eval.py`, so every JAX figure is measured the way the project runs it.
+  `bench_loader`, `bench/eval.py:bench_eval`; the train section runs
+  `bench/torch_train_step.py` in its own process. Each script keeps its own CLI. The XLA flag of
+  SPEC §9 is set before JAX starts, as in collection and `eval.py`; the train section runs
+  without it and on the scale's CPU devices, as `train.py` trains, so every JAX figure is
+  measured the way the project runs it.
 - Raw results (every repeat) are written to `bench/results/results.json` (or `--out-dir`);
   the plots next to it.
 - Compile time is excluded from step medians and reported separately where it matters.
