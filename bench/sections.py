@@ -147,14 +147,14 @@ def run_loader(plan, args):
 
 def run_train(plan, args):
     """bench/torch_train_step.py in its own process, set up as train.py trains: without the MJX
-    flag this process carries, on the scale's CPU devices (config.MESH_DEFAULTS)."""
+    flag this process carries, on the scale's CPU devices (its run preset's mesh)."""
     import subprocess
     import tempfile
 
     from envs.xla import without_mjx_flag
-    from leevla_jax.config import MESH_DEFAULTS, MeshConfig
+    from leevla_jax.config import run_preset
 
-    cpu_devices = MESH_DEFAULTS.get(plan["scale"], MeshConfig()).cpu_devices
+    cpu_devices = run_preset(plan["scale"]).mesh.cpu_devices
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "train.json")
         cmd = [
