@@ -655,6 +655,7 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
     from leevla_jax.training import run_dir
     from leevla_jax.training.budget import recent_step_s
     from leevla_jax.training.loop import NonFiniteLossError, train
+    from leevla_jax.training.preemption import stop_on_signals
     from leevla_jax.training.sharding import mesh_size
 
     model_cfg, train_cfg, out = s.run.model, s.run.train, s.out
@@ -697,8 +698,8 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
         dataset, train_cfg.batch_size, train_cfg.seed, jax.process_index(), jax.process_count()
     )
 
-    def run_to(steps: int, **kwargs):
-        return train(
+    def run_to(steps: int, should_stop=None, **kwargs):
+        state, metrics = train(
             model_cfg,
             train_cfg,
             batches,
@@ -708,10 +709,20 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
             num_tokens=dataset.max_tokens,
             mesh=s.mesh,
             on_metrics=on_metrics,
+            should_stop=lambda n: stop(n) or (should_stop is not None and should_stop(n)),
         )
+        if stop():  # the loop saved the state at the step it stopped at
+            raise PhaseError(
+                f"stopped by {stop.name} after step {int(state.step)} of {train_cfg.steps}, "
+                f"checkpoint saved; continue with `python train.py --resume {out}`",
+                code=128 + stop.signum,
+            )
+        return state, metrics
 
     try:
-        if budgeted:
+        with stop_on_signals(enabled=jax.process_count() == 1) as stop:
+            if not budgeted:
+                return run_to(train_cfg.steps)
             probe_start = time.perf_counter()
             run_to(train_cfg.warmup_steps)
             train_cfg, plan = plan_budget(s, started, [probe_start, *step_ends])
@@ -729,7 +740,6 @@ def train_phase(s: Setup, dataset, resume_step, started: float):
                     s, int(state.step), train_cfg.steps, time.perf_counter() - started
                 )
             return state, metrics
-        return run_to(train_cfg.steps)
     except NonFiniteLossError as e:
         raise PhaseError(str(e), code=3) from e
     except DatasetError as e:  # stream mode reads images during training
@@ -835,7 +845,9 @@ def evaluate_phase(s: Setup) -> None:
 
 def main(argv=None) -> int:
     """collect -> dataset -> train -> evaluate; 0 on success, 2 for bad input or an unwritable
-    run folder, 3 for a non-finite loss, the evaluation's exit code if it fails."""
+    run folder, 3 for a non-finite loss, 128 + N after signal N (SIGTERM, SIGINT: the state is
+    checkpointed at the step it stopped at, training/preemption.py), the evaluation's exit code
+    if it fails."""
     started = time.perf_counter()
     argv = list(sys.argv[1:] if argv is None else argv)
     phases: dict[str, float] = {}

@@ -127,6 +127,44 @@ def test_existing_out_refused_then_resumed(tiny_run, tmp_path, capsys):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_sigterm_checkpoints_the_step_then_resume_equals_uninterrupted(
+    tiny_run, tmp_path, monkeypatch, capsys
+):
+    """SIGTERM mid-run (sent after the 6th step, between checkpoints 4 and 8) ends train.py with
+    143 and a checkpoint at step 6, the rows logged up to it; `--resume RUN` then finishes the
+    schedule bitwise at the fixture's parameters and metrics, every step logged once."""
+    import signal
+
+    import jax
+
+    from leevla_jax.training import loop
+
+    _, data = tiny_run
+    check_finite = loop.check_finite
+
+    def check_then_signal(metrics, step, last_saved):
+        check_finite(metrics, step, last_saved)
+        if step == 5:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    out, handler = tmp_path / "stopped", signal.getsignal(signal.SIGTERM)
+    with monkeypatch.context() as mp:
+        mp.setattr(loop, "check_finite", check_then_signal)
+        code = run_train(out, data, LONG_STEPS, "--save-every", str(SAVE_EVERY))
+    assert code == 128 + signal.SIGTERM
+    err = capsys.readouterr().err
+    assert f"stopped by SIGTERM after step 6 of {LONG_STEPS}" in err and "--resume" in err
+    assert sorted(d for d in os.listdir(out / "checkpoints") if d.isdigit()) == ["4", "6"]
+    assert [r["step"] for r in _metric_rows(out)][-1] <= 5
+    assert signal.getsignal(signal.SIGTERM) is handler  # train.py's handler is gone again
+    assert train.main(["--resume", str(out), "--no-progress"]) == 0
+    assert _metric_rows(out) == _metric_rows(tiny_run[0])
+    (step_a, params_a), (step_b, params_b) = _final_params(out), _final_params(tiny_run[0])
+    assert step_a == step_b == LONG_STEPS
+    for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def _final_params(out):
     from leevla_jax.evaluation.trained_run import load_run
 

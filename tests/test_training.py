@@ -468,3 +468,25 @@ def test_budget_deadline_stretches_with_the_pace():
     clock = [0.0, 10.0, 10.2, 10.5, 10.6]  # steps of 10, 0.2, 0.3, 0.1 s
     assert recent_step_s(clock) == pytest.approx(0.25)  # median of the four
     assert recent_step_s(clock, n=3) == pytest.approx(0.2)  # the last three
+
+
+def test_stop_on_signals_sets_the_request_then_restores_handlers():
+    """The first SIGTERM / SIGINT only sets the request (the loop's should_stop), a second SIGINT
+    raises KeyboardInterrupt, and the previous handlers are back outside; disabled, the request
+    stays unset and no handler is installed."""
+    import signal
+
+    from leevla_jax.training.preemption import stop_on_signals
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    with stop_on_signals() as stop:
+        assert not stop(0)
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop(3) and stop.signum == signal.SIGTERM and stop.name == "SIGTERM"
+        os.kill(os.getpid(), signal.SIGTERM)  # a repeated SIGTERM keeps the first request
+        assert stop.signum == signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+    assert {s: signal.getsignal(s) for s in before} == before
+    with stop_on_signals(enabled=False) as stop:
+        assert {s: signal.getsignal(s) for s in before} == before and not stop(0)
