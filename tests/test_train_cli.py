@@ -108,8 +108,6 @@ def test_existing_out_refused_then_resumed(tiny_run, tmp_path, capsys):
     LEEVLA_SLOW_TESTS=1)."""
     import shutil
 
-    import jax
-
     out, data = tiny_run
     assert run_train(out, data, LONG_STEPS) == 2
     assert "--resume" in capsys.readouterr().err
@@ -121,10 +119,7 @@ def test_existing_out_refused_then_resumed(tiny_run, tmp_path, capsys):
     (cut / "metrics.jsonl").write_text("".join(rows[: SAVE_EVERY + 2]))
     assert train.main(["--resume", str(cut), "--no-progress"]) == 0  # data cached: no collection
     assert _metric_rows(cut) == _metric_rows(out)
-    (step_a, params_a), (step_b, params_b) = _final_params(cut), _final_params(out)
-    assert step_a == step_b == LONG_STEPS
-    for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    _assert_same_final_params(cut, out, LONG_STEPS)
 
 
 def test_sigterm_checkpoints_the_step_then_resume_equals_uninterrupted(
@@ -134,8 +129,6 @@ def test_sigterm_checkpoints_the_step_then_resume_equals_uninterrupted(
     143 and a checkpoint at step 6, the rows logged up to it; `--resume RUN` then finishes the
     schedule bitwise at the fixture's parameters and metrics, every step logged once."""
     import signal
-
-    import jax
 
     from leevla_jax.training import loop
 
@@ -159,8 +152,15 @@ def test_sigterm_checkpoints_the_step_then_resume_equals_uninterrupted(
     assert signal.getsignal(signal.SIGTERM) is handler  # train.py's handler is gone again
     assert train.main(["--resume", str(out), "--no-progress"]) == 0
     assert _metric_rows(out) == _metric_rows(tiny_run[0])
-    (step_a, params_a), (step_b, params_b) = _final_params(out), _final_params(tiny_run[0])
-    assert step_a == step_b == LONG_STEPS
+    _assert_same_final_params(out, tiny_run[0], LONG_STEPS)
+
+
+def _assert_same_final_params(out_a, out_b, steps):
+    """Both runs' latest checkpoints are step `steps` with bitwise equal parameters."""
+    import jax
+
+    (step_a, params_a), (step_b, params_b) = _final_params(out_a), _final_params(out_b)
+    assert step_a == step_b == steps
     for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -249,12 +249,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
 
     ref = tmp_path / "uninterrupted"
     assert train.main([*flags, "--out", str(ref)]) == 0
-    (step_a, params_a), (step_b, params_b) = _final_params(out), _final_params(ref)
-    assert step_a == step_b == steps
-    import jax
-
-    for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    _assert_same_final_params(out, ref, steps)
     rows, ref_rows = _metric_rows(out), _metric_rows(ref)
     assert [r["step"] for r in rows] == list(range(steps))
     assert rows == ref_rows
@@ -391,7 +386,6 @@ def test_budgeted_run_equals_a_run_of_its_steps(tiny_run, tmp_path, monkeypatch)
     schedule bitwise where a plain run of the planned steps ends, every step logged once. The
     planner is fixed at the fixture's step count and a deadline of 0 s here, so training stops
     after the first step past the probe (its arithmetic: tests/test_training.py)."""
-    import jax
 
     from leevla_jax.training import budget
 
@@ -411,10 +405,7 @@ def test_budgeted_run_equals_a_run_of_its_steps(tiny_run, tmp_path, monkeypatch)
     assert config["budget_plan"]["probe_steps"] == 2
     assert config["budget_plan"]["stopped_at_step"] == 3 == _final_params(out)[0]
     assert train.main(["--resume", str(out), "--no-progress"]) == 0
-    (step_a, params_a), (step_b, params_b) = _final_params(out), _final_params(tiny_run[0])
-    assert step_a == step_b == LONG_STEPS
-    for a, b in zip(jax.tree_util.tree_leaves(params_a), jax.tree_util.tree_leaves(params_b)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    _assert_same_final_params(out, tiny_run[0], LONG_STEPS)
     assert _metric_rows(out) == _metric_rows(tiny_run[0])
 
 
