@@ -2,8 +2,7 @@
 # Session 29, issue 17 req. 7: held-out action L1 (leevla_jax.evaluation.heldout) of the curve
 # run's checkpoints (docs/s28_runs/curve.sh), policy EMA, on 50 fresh expert demos of the goal
 # suite (5 per task, collection seed 1; the run trained on seed 0's), collected here once.
-# Optional DATA=folder to measure on other demos (e.g. the training set: DATA=ROOT/data/64px/goal
-# TAG=train). The machine alone. Resumable: a finished step is skipped.
+# The machine alone. Resumable: a finished step is skipped.
 # Usage: docs/s29_runs/heldout.sh ROOT STEP...   e.g. docs/s29_runs/heldout.sh /tmp/s28 15000 24000
 set -u
 R=${1:?ROOT}; shift; W=$R/wt
@@ -14,10 +13,9 @@ summary=$R/heldout_collect.json; [ -f $summary ] && summary=$R/heldout_collect.r
 python -m leevla_jax.data.collect --suite goal --episodes 5 --seed 1 --image-size 64 \
   --out $R/heldout --no-progress --summary-json $summary >> $R/heldout_collect.log 2>&1 \
   || { echo "held-out collection incomplete: $R/heldout_collect.log" >&2; exit 1; }
-data=${DATA:-$R/heldout/goal}; tag=${TAG:-heldout}
 for s in "$@"; do
-  out=$R/curve_${s}_ema.$tag.json
+  out=$R/curve_${s}_ema.heldout.json
   [ -f $out ] && continue
   python -m leevla_jax.evaluation.heldout --checkpoint $R/curve_s0 --step $s --weights ema \
-    --data $data --out $out >> $R/curve_$tag.log 2>&1
+    --data $R/heldout/goal --out $out >> $R/curve_heldout.log 2>&1
 done
