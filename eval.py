@@ -38,7 +38,7 @@ class EvalArgs:
     )
     progress: bool = True  # progress bar
     replan_every: int | None = (
-        None  # re-query the policy every K steps, 1 <= K <= chunk T (default: the whole chunk, the LIBERO protocol; 1 with --temporal-ensemble)
+        None  # re-query the policy every K steps, 1 <= K <= chunk T (K = T: the whole chunk, the LIBERO protocol; default: the run's eval.replan_every from config.json, 4 for `mini`, else the whole chunk; 1 with --temporal-ensemble)
     )
     temporal_ensemble: float | None = (
         None  # ACT temporal ensembling of overlapping chunks, weights exp(-M*i), i = 0 the oldest prediction (M >= 0; default: off)
@@ -98,6 +98,7 @@ def main(argv=None) -> int:
         return 2
 
     import envs
+    from leevla_jax.evaluation.protocol import query_interval
     from leevla_jax.evaluation.trained_run import load_run
     from leevla_jax.evaluation.run_eval import run_evaluation
     from leevla_jax.training.run_dir import RunDirError
@@ -119,6 +120,14 @@ def main(argv=None) -> int:
         args.checkpoint, f"eval-{args.suite}" + ("" if args.step is None else f"-step{args.step}")
     )
     seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
+    replan_every = args.replan_every
+    if replan_every is None and args.temporal_ensemble is None:
+        replan_every = run.replan_every  # the run's own chunk execution (config.json)
+    try:
+        query_interval(run.model_cfg.chunk, replan_every, args.temporal_ensemble)
+    except ValueError as e:  # names the field and the run's chunk
+        print(f"eval.py: {e}", file=sys.stderr)
+        return 2
     run_evaluation(
         run,
         suites,
@@ -128,7 +137,7 @@ def main(argv=None) -> int:
         tasks=list(args.tasks) if args.tasks is not None else None,
         videos_per_task=args.videos,
         progress=args.progress,
-        replan_every=args.replan_every,
+        replan_every=replan_every,
         temporal_ensemble=args.temporal_ensemble,
         workers=args.workers,
     )

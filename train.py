@@ -174,6 +174,7 @@ RESUMABLE = (
     "train.keep_checkpoints",
     "train.log_every",
     "eval.episodes",
+    "eval.replan_every",  # how eval.py executes the chunks; training never reads it
     "budget.minutes",  # a resumed run keeps its steps: the budget plans only new runs
     "budget.eval_reserve_min",
     "budget.eval_floor_min",
@@ -205,6 +206,12 @@ CHECKS = (
     ("data.demos_per_task", "--demos", lambda v: v >= 1, ">= 1"),
     ("data.dart_noise", "--dart-noise", lambda v: v >= 0, ">= 0 (0 = off)"),
     ("eval.episodes", "--eval-episodes", lambda v: v >= 0, ">= 0 (0 skips the evaluation)"),
+    (
+        "eval.replan_every",
+        "--eval-replan-every",
+        lambda v: v is None or v >= 1,
+        ">= 1 (a query every K steps; unset: the whole chunk)",
+    ),
     ("budget.minutes", "--budget-min", lambda v: v >= 0, ">= 0 (0 = off)"),
     ("budget.eval_reserve_min", "--budget.eval-reserve-min", lambda v: v >= 0, ">= 0"),
     ("budget.eval_floor_min", "--budget.eval-floor-min", lambda v: v >= 0, ">= 0"),
@@ -247,6 +254,11 @@ def check_run(run: RunConfig, process_count: int = 1) -> None:
         raise UsageError(
             f"--batch-size {run.train.batch_size}: must be a multiple of the "
             f"{process_count} processes"
+        )
+    if run.eval.replan_every is not None and run.eval.replan_every > run.model.chunk:
+        raise UsageError(
+            f"--eval-replan-every {run.eval.replan_every}: must be at most the chunk, "
+            f"{run.model.chunk} (the actions the policy predicts per query)"
         )
     if run.train.aux_batch > run.train.batch_size:
         raise UsageError(

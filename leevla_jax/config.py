@@ -528,6 +528,12 @@ TRAIN_DEFAULTS: dict[str, TrainConfig] = {
 # Demonstrations and the final evaluation per scale: (demos per task, eval episodes per task).
 DATA_DEFAULTS = {"tiny": (2, 1), "mini": (50, 10), "mini-paper": (50, 10), "large-paper": (50, 10)}
 
+# How a scale's policy executes its chunks in evaluation (EvalConfig.replan_every; absent = the
+# whole chunk, the LIBERO / OpenVLA-OFT protocol). `mini` re-queries every 4 of its 8 steps: on
+# every checkpoint of its recipe measured, 3,493 to 24,000 steps, that solved more of the same
+# design-search episodes than the whole chunk, +5 to +15 points (docs/EVALUATION.md).
+REPLAN_DEFAULTS = {"mini": 4}
+
 
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
@@ -549,9 +555,16 @@ class DataConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """The closed-loop evaluation at the end of training (eval.py, one seed)."""
+    """The closed-loop evaluation at the end of training (eval.py, one seed), and how the run's
+    policy executes its chunks there and in `eval.py` (which records it in results.json)."""
 
     episodes: Annotated[int, _alias("--eval-episodes")] = 10  # episodes per task; 0 skips it
+    # Query the policy every K steps and execute the first K actions of each chunk (1 <= K <= T;
+    # None: the whole chunk, the LIBERO / OpenVLA-OFT protocol). eval.py uses it unless given
+    # --replan-every / --temporal-ensemble; the scale's default: REPLAN_DEFAULTS.
+    replan_every: Annotated[int | None, _alias("--eval-replan-every")] = dataclasses.field(
+        default=None, metadata={"omit_if_default": True}
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -638,7 +651,7 @@ def run_preset(scale: str) -> RunConfig:
         model=get_scale(scale),
         train=TRAIN_DEFAULTS[scale],
         data=DataConfig(demos_per_task=demos),
-        eval=EvalConfig(episodes=episodes),
+        eval=EvalConfig(episodes=episodes, replan_every=REPLAN_DEFAULTS.get(scale)),
         mesh=MESH_DEFAULTS.get(scale, MeshConfig()),
         budget=BUDGET_DEFAULTS.get(scale, BudgetConfig()),
     )

@@ -127,6 +127,11 @@ TRAIN_ROWS = {
         "--train.aux-batch 5: must be at most --batch-size 4",
     ),
     "dart_noise_neg": (["--dart-noise", "-0.1"], "--dart-noise -0.1: must be >= 0"),
+    "eval_replan_every_0": (["--eval-replan-every", "0"], "--eval-replan-every 0: must be >= 1"),
+    "eval_replan_every_over": (  # tiny's chunk is 2
+        ["--eval-replan-every", "3"],
+        "--eval-replan-every 3: must be at most the chunk, 2",
+    ),
     "suite": (["--suite", "nope"], "--suite 'nope': no such suite"),
     "tasks": (["--tasks", "nope_task"], "--tasks: nope_task not in suite 'goal'"),
     "model_config": (
@@ -195,6 +200,9 @@ def test_resume_config_of_an_older_layout_loads(tmp_path):
     assert resumed == run and changes == {}
     args, _, _, changes = train.resume_run(["--resume", str(folder), "--steps", "9"], str(folder))
     assert changes == {"train.steps": [raw["train"]["steps"], 9]}
+    assert run.eval.replan_every is None  # a run from before eval.replan_every: whole chunks
+    flags = ["--resume", str(folder), "--eval-replan-every", "4"]
+    assert train.resume_run(flags, str(folder))[3] == {"eval.replan_every": [None, 4]}
 
 
 def test_dart_collection_has_its_own_folder_and_is_recorded():
@@ -266,6 +274,10 @@ def test_flags_set_nested_fields():
     assert mini.scale == "mini" and mini.train == TRAIN_DEFAULTS["mini"]
     assert mini.model == SCALES["mini"] and mini.data.demos_per_task == 50
     assert mini.mesh.cpu_devices == 2  # MESH_DEFAULTS
+    # mini's policy re-queries every 4 steps in evaluation (REPLAN_DEFAULTS); tiny: whole chunks
+    assert mini.eval.replan_every == 4 and run.eval.replan_every is None
+    assert run_config_to_json(mini)["eval"] == {"episodes": 10, "replan_every": 4}
+    assert train.build_run(["--eval-replan-every", "8"])[1].eval.replan_every == 8
     # mini's 45-minute budget chooses the steps, unless the command line names them
     assert mini.budget.minutes == 45.0 and run.budget.minutes == 0  # tiny: no budget
     for flags in (["--steps", "300"], ["--train.steps=300"]):
@@ -597,6 +609,64 @@ def test_model_fields_are_flags(cache, tmp_path, capsys):
     assert "--model.backbone.layers 3 contradicts model.backbone.layers = 2" in one_line(capsys)
     _, resumed, _, changes = train.resume_run(["--resume", folder, "--model.chunk", "2"], folder)
     assert resumed.model == tiny and changes == {}  # the recorded value: no change
+
+
+def saved_checkpoint(folder):
+    """A step-0 checkpoint of the tiny model in a make_run folder (what load_run restores)."""
+    import jax
+
+    from leevla_jax.config import SCALES, TRAIN_DEFAULTS
+    from leevla_jax.training.checkpoint import Checkpointer
+    from leevla_jax.training.state import create_train_state
+
+    ckpt = Checkpointer(os.path.join(folder, "checkpoints"))
+    ckpt.save(create_train_state(SCALES["tiny"], TRAIN_DEFAULTS["tiny"], jax.random.key(0)))
+    ckpt.close()
+
+
+# (config.json's eval.replan_every, eval.py flags) -> the execution eval.py evaluates with
+EXECUTION_ROWS = {
+    "recorded": (1, [], (1, None)),
+    "recorded_none": (None, [], (None, None)),
+    "flag_wins": (1, ["--replan-every", "2"], (2, None)),
+    "ensemble_alone_queries_every_step": (1, ["--temporal-ensemble", "0.1"], (None, 0.1)),
+}
+
+
+@pytest.mark.parametrize("row", sorted(EXECUTION_ROWS))
+def test_eval_uses_the_runs_chunk_execution(row, cache, tmp_path, monkeypatch):
+    """eval.py executes the chunks as the run's config.json says (eval.replan_every) unless an
+    execution flag is given; the protocol that reaches run_evaluation is checked, not run."""
+    from leevla_jax.evaluation import run_eval
+
+    recorded, flags, expected = EXECUTION_ROWS[row]
+    folder = make_run(str(tmp_path / "run"), cache[0])
+    raw = json.load(open(os.path.join(folder, "config.json")))
+    raw["eval"]["replan_every"] = recorded
+    with open(os.path.join(folder, "config.json"), "w") as f:
+        json.dump(raw, f)
+    saved_checkpoint(folder)
+    seen = {}
+
+    def fake_run_evaluation(run, suites, *, out_dir, replan_every, temporal_ensemble, **kw):
+        seen["execution"] = (replan_every, temporal_ensemble)
+        os.makedirs(out_dir)
+        open(os.path.join(out_dir, "results.md"), "w").close()
+
+    monkeypatch.setattr(run_eval, "run_evaluation", fake_run_evaluation)
+    assert eval_cli.main(["--checkpoint", folder, "--no-progress", *flags]) == 0
+    assert seen["execution"] == expected
+
+
+def test_eval_rejects_a_recorded_execution_beyond_the_chunk(cache, tmp_path, capsys):
+    folder = make_run(str(tmp_path / "run"), cache[0])
+    raw = json.load(open(os.path.join(folder, "config.json")))
+    raw["eval"]["replan_every"] = 3  # tiny's chunk is 2
+    with open(os.path.join(folder, "config.json"), "w") as f:
+        json.dump(raw, f)
+    saved_checkpoint(folder)
+    assert eval_cli.main(["--checkpoint", folder, "--no-progress"]) == 2
+    assert "replan_every must be in [1, chunk = 2]" in one_line(capsys)
 
 
 def test_eval_flags_keep_their_names():

@@ -23,6 +23,9 @@ class LoadedRun:
     data: dict  # config.json's "data" entry (where the demonstrations are)
     tokenizer_file: str | None = None  # the run's tokenizer.json (pretrained backbone) or None
     weights: str = "online"  # which parameters `params` holds: "ema" or "online"
+    # config.json's eval.replan_every: how the run's policy executes its chunks unless eval.py
+    # is told otherwise (None: the whole chunk, the LIBERO protocol).
+    replan_every: int | None = None
 
     def policy(self):
         from leevla_jax.model.policy import policy_for
@@ -99,4 +102,5 @@ def load_run(path: str, step: int | None = None, weights: str = "auto") -> Loade
         raw.get("data", {}),
         tok if os.path.isfile(tok) else None,
         "ema" if use_ema else "online",
+        (raw.get("eval") or {}).get("replan_every"),
     )
