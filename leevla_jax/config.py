@@ -531,7 +531,7 @@ DATA_DEFAULTS = {"tiny": (2, 1), "mini": (50, 10), "mini-paper": (50, 10), "larg
 # How a scale's policy executes its chunks in evaluation (EvalConfig.replan_every; absent = the
 # whole chunk, the LIBERO / OpenVLA-OFT protocol). `mini` re-queries every 4 of its 8 steps: on
 # every checkpoint of its recipe measured, 3,493 to 24,000 steps, that solved more of the same
-# design-search episodes than the whole chunk, +5 to +15 points (docs/EVALUATION.md).
+# design-search episodes than the whole chunk, +3.4 to +15 points (docs/EVALUATION.md).
 REPLAN_DEFAULTS = {"mini": 4}
 
 
