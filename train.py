@@ -25,7 +25,7 @@ from typing import Annotated, Any
 import tyro
 
 from leevla_jax.cli import UsageError, parse
-from leevla_jax.config import DATA_DEFAULTS, SCALES, RunConfig  # noqa: F401 (DATA_DEFAULTS: API)
+from leevla_jax.config import DATA_DEFAULTS, REPLAN_DEFAULTS, SCALES, RunConfig  # noqa: F401 (DATA_DEFAULTS: API)
 
 COLLECT_BATCH = 64
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -256,9 +256,12 @@ def check_run(run: RunConfig, process_count: int = 1) -> None:
             f"{process_count} processes"
         )
     if run.eval.replan_every is not None and run.eval.replan_every > run.model.chunk:
+        preset = REPLAN_DEFAULTS.get(run.scale)
         raise UsageError(
             f"--eval-replan-every {run.eval.replan_every}: must be at most the chunk, "
-            f"{run.model.chunk} (the actions the policy predicts per query)"
+            f"{run.model.chunk} (--model.chunk, the actions the policy predicts per query"
+            + (f"; the {run.scale} preset's is {preset}" if preset else "")
+            + ")"
         )
     if run.train.aux_batch > run.train.batch_size:
         raise UsageError(

@@ -130,7 +130,7 @@ TRAIN_ROWS = {
     "eval_replan_every_0": (["--eval-replan-every", "0"], "--eval-replan-every 0: must be >= 1"),
     "eval_replan_every_over": (  # tiny's chunk is 2
         ["--eval-replan-every", "3"],
-        "--eval-replan-every 3: must be at most the chunk, 2",
+        "--eval-replan-every 3: must be at most the chunk, 2 (--model.chunk",
     ),
     "suite": (["--suite", "nope"], "--suite 'nope': no such suite"),
     "tasks": (["--tasks", "nope_task"], "--tasks: nope_task not in suite 'goal'"),
