@@ -611,17 +611,25 @@ def test_model_fields_are_flags(cache, tmp_path, capsys):
     assert resumed.model == tiny and changes == {}  # the recorded value: no change
 
 
-def saved_checkpoint(folder):
-    """A step-0 checkpoint of the tiny model in a make_run folder (what load_run restores)."""
+def run_recording_execution(folder, data_root, replan_every):
+    """A make_run folder whose config.json records eval.replan_every = `replan_every`, with a
+    step-0 checkpoint of the tiny model (what load_run restores)."""
     import jax
 
     from leevla_jax.config import SCALES, TRAIN_DEFAULTS
     from leevla_jax.training.checkpoint import Checkpointer
     from leevla_jax.training.state import create_train_state
 
+    make_run(folder, data_root)
+    path = os.path.join(folder, "config.json")
+    raw = json.load(open(path))
+    raw["eval"]["replan_every"] = replan_every
+    with open(path, "w") as f:
+        json.dump(raw, f)
     ckpt = Checkpointer(os.path.join(folder, "checkpoints"))
     ckpt.save(create_train_state(SCALES["tiny"], TRAIN_DEFAULTS["tiny"], jax.random.key(0)))
     ckpt.close()
+    return folder
 
 
 # (config.json's eval.replan_every, eval.py flags) -> the execution eval.py evaluates with
@@ -640,12 +648,7 @@ def test_eval_uses_the_runs_chunk_execution(row, cache, tmp_path, monkeypatch):
     from leevla_jax.evaluation import run_eval
 
     recorded, flags, expected = EXECUTION_ROWS[row]
-    folder = make_run(str(tmp_path / "run"), cache[0])
-    raw = json.load(open(os.path.join(folder, "config.json")))
-    raw["eval"]["replan_every"] = recorded
-    with open(os.path.join(folder, "config.json"), "w") as f:
-        json.dump(raw, f)
-    saved_checkpoint(folder)
+    folder = run_recording_execution(str(tmp_path / "run"), cache[0], recorded)
     seen = {}
 
     def fake_run_evaluation(run, suites, *, out_dir, replan_every, temporal_ensemble, **kw):
@@ -659,12 +662,7 @@ def test_eval_uses_the_runs_chunk_execution(row, cache, tmp_path, monkeypatch):
 
 
 def test_eval_rejects_a_recorded_execution_beyond_the_chunk(cache, tmp_path, capsys):
-    folder = make_run(str(tmp_path / "run"), cache[0])
-    raw = json.load(open(os.path.join(folder, "config.json")))
-    raw["eval"]["replan_every"] = 3  # tiny's chunk is 2
-    with open(os.path.join(folder, "config.json"), "w") as f:
-        json.dump(raw, f)
-    saved_checkpoint(folder)
+    folder = run_recording_execution(str(tmp_path / "run"), cache[0], 3)  # tiny's chunk is 2
     assert eval_cli.main(["--checkpoint", folder, "--no-progress"]) == 2
     assert "replan_every must be in [1, chunk = 2]" in one_line(capsys)
 
