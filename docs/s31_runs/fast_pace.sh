@@ -9,12 +9,13 @@
 # The machine alone. Usage: docs/s31_runs/fast_pace.sh [ROOT]   (ROOT default /tmp/s31)
 set -u
 R=${1:-/tmp/s31}; W=$R/wt; run=$R/fast_s0; log=$R/fast_s0.train.log
-here=$(cd "$(dirname "$0")/../.." && pwd)
+here=${HERE:-$(cd "$(dirname "$0")/../.." && pwd)}  # the repository to clone (HERE= when the script is copied)
 mkdir -p $R
 [ -d $W ] || git clone -q "$here" $W
 # The default's demos (collection seed 0, the same 500 every default run collects).
 [ -d $R/data ] || cp -a "${DATA_FROM:-/tmp/s28/data}" $R/data
-cd $W && export PYTHONPATH=$W
+cd $W || exit 1
+export PYTHONPATH=$W
 git log -1 --format='%H %s' > $R/fast_s0.commit.txt
 stdbuf -oL vmstat -t 30 >> $R/fast_s0.vmstat.log &
 trap "kill $!" EXIT
