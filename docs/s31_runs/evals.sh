@@ -2,7 +2,7 @@
 # Session 31, issue 17 req. 5: fast_pace.sh's 12,664-step run on the 200 design-search episodes of
 # req. 7's curve (goal, 20 per task, evaluation seed 100), in this order: online weights
 # re-querying every 4 steps (the new default's execution), online whole chunks (the protocol of
-# session 25's 65.9 %), the policy EMA re-querying every 4, online re-querying every 2.
+# session 25's 65.9 %), the policy EMA re-querying every 4, online re-querying every 2 and 6.
 # The machine alone; resumable.
 # Usage: [RESULTS=DIR] docs/s31_runs/evals.sh ROOT   (ROOT: fast_pace.sh's, e.g. /tmp/s31)
 set -u
@@ -10,7 +10,7 @@ R=${1:?ROOT}; W=$R/wt; results=${RESULTS:-$(cd "$(dirname "$0")" && pwd)/results
 run=$R/fast_s0
 cd $W || exit 1
 export PYTHONPATH=$W
-for spec in online:4 online:8 ema:4 online:2; do
+for spec in online:4 online:8 ema:4 online:2 online:6; do
   weights=${spec%:*}; k=${spec#*:}
   name=fast_s0_${weights}.replan$k
   [ -f $results/$name.results.json ] && continue
